@@ -1,0 +1,169 @@
+"""Terrain of section 3.1 as plain geometry: a ground polyline, 4 obstacles, LIDAR casting.
+
+The same arrays build the pymunk shapes and answer the LIDAR rays, so what the robot
+collides with and what it sees cannot drift apart.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from envs.constants import (
+    NUM_OBSTACLES,
+    PIT_DEPTH,
+    PIT_WIDTH_RANGE,
+    ROUGHNESS,
+    STUMP_SIZE_RANGE,
+    TERRAIN_FINISH,
+    TERRAIN_HEIGHT,
+    TERRAIN_LENGTH,
+    TERRAIN_STARTPAD,
+    TERRAIN_STEP,
+)
+
+TERRAIN_KINDS = ("rough", "flat")
+OBSTACLE_KINDS = ("pit", "stump", "none")
+FLAT_MARGIN_STEPS = 2  # flat ground kept on each side of an obstacle
+MAX_SEGMENT_WIDTH = max(PIT_WIDTH_RANGE[1], STUMP_SIZE_RANGE[1], TERRAIN_STEP)
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    kind: str  # "pit" or "stump"
+    x: float  # left edge, m
+    width: float  # m
+    height: float  # stump height or pit depth, m
+    ground_y: float  # ground level at the obstacle, m
+
+
+@dataclass(frozen=True)
+class Terrain:
+    kind: str
+    surface: np.ndarray  # (n, 2) ground polyline, left to right, pit walls included
+    obstacles: tuple[Obstacle, ...]
+    segments: np.ndarray  # (m, 4) x1, y1, x2, y2 of every edge a ray can hit, by min x
+    segments_xmin: np.ndarray  # (m,) sorted min x of each segment, for windowing
+    segment_columns: np.ndarray  # (4, m) x1, y1, x2 - x1, y2 - y1, for cast_rays
+
+    def ground_height(self, x: float | np.ndarray) -> float | np.ndarray:
+        """Height of the ground surface (pit floors included, stump tops not) at x."""
+        return np.interp(x, self.surface[:, 0], self.surface[:, 1])
+
+    def stumps(self) -> list[Obstacle]:
+        return [o for o in self.obstacles if o.kind == "stump"]
+
+
+def obstacle_centres() -> np.ndarray:
+    """Centres (in terrain steps) of the evenly spaced obstacle slots on the course."""
+    course = TERRAIN_LENGTH - TERRAIN_FINISH - TERRAIN_STARTPAD
+    return TERRAIN_STARTPAD + course * (np.arange(NUM_OBSTACLES) + 0.5) / NUM_OBSTACLES
+
+
+def generate_terrain(
+    rng: np.random.Generator, kind: str = "rough", obstacles: list[str] | None = None
+) -> Terrain:
+    """Build a terrain. The random draws are the same whatever `kind` and `obstacles` say,
+    so one seed gives the same obstacle sizes on rough and flat ground."""
+    if kind not in TERRAIN_KINDS:
+        raise ValueError(f"terrain must be one of {TERRAIN_KINDS}, got {kind!r}")
+    random_kinds = rng.choice(["pit", "stump"], size=NUM_OBSTACLES)
+    pit_widths = rng.uniform(*PIT_WIDTH_RANGE, size=NUM_OBSTACLES)
+    stump_sizes = rng.uniform(*STUMP_SIZE_RANGE, size=NUM_OBSTACLES)
+    slope_noise = rng.uniform(-1.0, 1.0, size=TERRAIN_LENGTH + 1) * ROUGHNESS
+    kinds = _resolve_obstacle_kinds(obstacles, random_kinds)
+
+    # Where each obstacle sits, in grid steps, and the flat ground it needs around it.
+    flat = np.zeros(TERRAIN_LENGTH + 1, dtype=bool)
+    flat[: TERRAIN_STARTPAD + 1] = True
+    placed: list[tuple[str, int, float]] = []  # kind, left grid index, width
+    for slot, (centre, obstacle_kind) in enumerate(zip(obstacle_centres(), kinds)):
+        if obstacle_kind == "none":
+            continue
+        width = pit_widths[slot] if obstacle_kind == "pit" else stump_sizes[slot]
+        left = round(centre - width / TERRAIN_STEP / 2)
+        right = int(np.ceil(left + width / TERRAIN_STEP))
+        flat[left - FLAT_MARGIN_STEPS : right + FLAT_MARGIN_STEPS + 1] = True
+        placed.append((obstacle_kind, left, width))
+
+    ys = _ground_profile(kind, flat, slope_noise)
+    xs = np.arange(TERRAIN_LENGTH + 1) * TERRAIN_STEP
+
+    surface = [(x, y) for x, y in zip(xs, ys)]
+    built: list[Obstacle] = []
+    for obstacle_kind, left, width in placed:
+        x0, y0 = xs[left], ys[left]
+        if obstacle_kind == "pit":
+            built.append(Obstacle("pit", x0, width, PIT_DEPTH, y0))
+            surface = [p for p in surface if not x0 < p[0] < x0 + width]
+            at = surface.index((x0, y0)) + 1
+            surface[at:at] = [
+                (x0, y0 - PIT_DEPTH),
+                (x0 + width, y0 - PIT_DEPTH),
+                (x0 + width, y0),
+            ]
+        else:
+            built.append(Obstacle("stump", x0, width, width, y0))
+    surface_array = np.array(surface, dtype=np.float64)
+
+    segments = [np.hstack([surface_array[:-1], surface_array[1:]])]
+    for stump in (o for o in built if o.kind == "stump"):
+        x0, y0, x1, y1 = stump.x, stump.ground_y, stump.x + stump.width, stump.ground_y + stump.height
+        segments.append(np.array([[x0, y0, x0, y1], [x0, y1, x1, y1], [x1, y1, x1, y0]]))
+    all_segments = np.vstack(segments)
+    xmin = np.minimum(all_segments[:, 0], all_segments[:, 2])
+    order = np.argsort(xmin, kind="stable")
+    segments_sorted = all_segments[order]
+    columns = np.ascontiguousarray(
+        np.stack([*segments_sorted[:, :2].T, *(segments_sorted[:, 2:] - segments_sorted[:, :2]).T])
+    )
+    return Terrain(kind, surface_array, tuple(built), segments_sorted, xmin[order], columns)
+
+
+def _resolve_obstacle_kinds(requested: list[str] | None, random_kinds: np.ndarray) -> list[str]:
+    if requested is None:
+        return [str(k) for k in random_kinds]
+    requested = list(requested)
+    if len(requested) > NUM_OBSTACLES:
+        raise ValueError(f"at most {NUM_OBSTACLES} obstacles, got {len(requested)}")
+    requested += ["none"] * (NUM_OBSTACLES - len(requested))
+    kinds = [str(random_kinds[i]) if k == "random" else k for i, k in enumerate(requested)]
+    for k in kinds:
+        if k not in OBSTACLE_KINDS:
+            raise ValueError(f"obstacle kinds are {OBSTACLE_KINDS} or 'random', got {k!r}")
+    return kinds
+
+
+def _ground_profile(kind: str, flat: np.ndarray, slope_noise: np.ndarray) -> np.ndarray:
+    """BipedalWalker's ground: a damped random walk of the slope pulled back to the mean
+    height; held level on the start pad and around obstacles, level everywhere if flat."""
+    ys = np.empty(TERRAIN_LENGTH + 1)
+    y, slope = TERRAIN_HEIGHT, 0.0
+    for i in range(TERRAIN_LENGTH + 1):
+        if kind == "rough" and not flat[i]:
+            slope = 0.8 * slope + 0.01 * np.sign(TERRAIN_HEIGHT - y) + slope_noise[i]
+            y += slope
+        else:
+            slope = 0.0
+        ys[i] = y
+    return ys
+
+
+def cast_rays(terrain: Terrain, origins: np.ndarray, directions: np.ndarray, max_range: float) -> np.ndarray:
+    """Distance along each ray (origins, unit directions: (k, 2)) to the first segment hit,
+    max_range where nothing is hit. Only segments within the rays' x-extent are tested."""
+    ox, oy = origins[:, :1], origins[:, 1:]
+    dx, dy = directions[:, :1], directions[:, 1:]
+    reach = ox + dx * max_range
+    lo, hi = np.searchsorted(
+        terrain.segments_xmin,
+        (min(ox.min(), reach.min()) - MAX_SEGMENT_WIDTH, max(ox.max(), reach.max())),
+    )
+    px, py, ex, ey = terrain.segment_columns[:, lo:hi]
+    wx, wy = px - ox, py - oy
+    denom = dx * ey - dy * ex
+    denom[denom == 0.0] = 1e-300  # parallel: pushes the hit beyond range
+    inverse = 1.0 / denom
+    t = (wx * ey - wy * ex) * inverse
+    u = (wx * dy - wy * dx) * inverse
+    t[(u < 0.0) | (u > 1.0) | (t < 0.0)] = max_range
+    return np.minimum(t.min(axis=1, initial=max_range), max_range)
