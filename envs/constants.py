@@ -91,7 +91,7 @@ BASELINE_C1 = 1.0
 BASELINE_C2 = 0.00035  # per N m, per joint, per step
 BASELINE_C3 = 130 / 30  # per m travelled
 BASELINE_C4 = 5.0  # per rad of body angle
-BASELINE_C5 = 0.02  # per m/s of x-velocity error, per step
+BASELINE_C5 = 0.1  # per m/s of x-velocity error, per step
 # New reward, eq. 4.5, table B.1.
 VELOCITY_C1, VELOCITY_C2, VELOCITY_C3 = 1.0, 1.0, 0.5
 # DRS coefficients (eq. 4.9-4.10) exactly as table B.1 prints them.

@@ -39,6 +39,12 @@ JOINT_SPEED_LIMIT = np.array([C.HIP_SPEED_LIMIT, C.KNEE_SPEED_LIMIT] * C.NUM_LEG
 KP = np.array([C.KP_HIP, C.KP_KNEE] * C.NUM_LEGS)
 KD = np.array([C.KD_HIP, C.KD_KNEE] * C.NUM_LEGS)
 PHYSICS_DT = C.PD_DT / C.PHYSICS_SUBSTEPS
+# A joint motor drives towards the speed limit in the torque's direction. pymunk's motor
+# rate is minus the (child - parent) angular velocity it drives to. Indexed [torque >= 0].
+MOTOR_RATE = {
+    positive: (-JOINT_SIGN * (1.0 if positive else -1.0) * JOINT_SPEED_LIMIT).tolist()
+    for positive in (False, True)
+}
 
 # Observation layout (section 3.2).
 OBS_BODY_ANGLE, OBS_BODY_ANGULAR_VELOCITY = 0, 1
@@ -55,6 +61,14 @@ ROBOT_GROUP = 1  # shapes in one group never collide: no self-collision
 # Python __setattr__, which doubles the cost of the 8 writes per PD tick.
 SET_RATE = pymunk.SimpleMotor.rate.fset
 SET_MAX_FORCE = pymunk.Constraint.max_force.fset
+SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
+GET_ANGLE = pymunk.Body.angle.fget
+GET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fget
+SET_FRICTION = pymunk.Shape.friction.fset
+SET_COLLISION_TYPE = pymunk.Shape.collision_type.fset
+# Ground shapes exist at least this far ahead of the body (m): past the reach of the legs
+# and LIDAR, and more than one step of travel.
+GROUND_LOOKAHEAD = 12.0
 
 
 def px(x: float, y: float = 0.0) -> tuple[float, float]:
@@ -172,7 +186,8 @@ class QuadrupedWalker(gym.Env):
         # A fresh space every episode: pymunk caches contact impulses between steps.
         self._space = pymunk.Space()
         self._space.gravity = (0.0, C.GRAVITY)
-        self._add_terrain_shapes(self.terrain)
+        self._pending_polygons = self.terrain.solid_polygons()[::-1]  # next one last
+        self._build_ground_until(self.start_x + GROUND_LOOKAHEAD)
         start_y = self.terrain.ground_height(self.start_x) + LEG_LENGTH + BODY_HALF_HEIGHT + 0.02
         if options.get("hold_body", False):
             start_y += LEG_LENGTH  # high enough for the legs to swing freely
@@ -191,32 +206,32 @@ class QuadrupedWalker(gym.Env):
 
         self._steps = 0
         self._episode_return = 0.0
-        self._torque_positive = np.zeros(C.NUM_JOINTS, dtype=bool)
+        self._torque_positive = [None] * C.NUM_JOINTS  # every motor's rate gets set
         self._q, self._qd = self._read_joints()
         self._previous_shaping = 0.0
-        self._last_torques = np.zeros((C.PD_TICKS, C.NUM_JOINTS))
-        self._last_targets = self._q.copy()
-        observation = self._observe()
-        return observation, {"distance": 0.0, "foot_contacts": self.foot_contacts}
+        foot_contact = self.foot_contacts
+        return self._observe(foot_contact), {"distance": 0.0, "foot_contacts": foot_contact}
 
     @property
     def start_x(self) -> float:
         return C.TERRAIN_STEP * C.TERRAIN_STARTPAD / 2
 
-    def _add_terrain_shapes(self, terrain: Terrain) -> None:
-        static = self._space.static_body
-        bottom = float(terrain.surface[:, 1].min()) - 1.0
+    def _build_ground_until(self, x: float) -> None:
+        """Add the terrain's collision shapes whose left edge is before x. The ground is
+        built ahead of the robot as it goes (GROUND_LOOKAHEAD), not all at reset: creating
+        the ~200 shapes dominated the cost of a reset. Shapes far ahead never touch the
+        robot; when they are added changes only the order in which pymunk visits shapes,
+        which is fixed for a given seed and actions."""
+        polygons = self._pending_polygons
         shapes = []
-        for (x1, y1), (x2, y2) in zip(terrain.surface[:-1], terrain.surface[1:]):
-            if x2 > x1:  # pit walls are the sides of their neighbours' quads
-                shapes.append(pymunk.Poly(static, [(x1, y1), (x2, y2), (x2, bottom), (x1, bottom)]))
-        for stump in terrain.stumps():
-            x0, y0, w, h = stump.x, stump.ground_y, stump.width, stump.height
-            shapes.append(pymunk.Poly(static, [(x0, y0), (x0 + w, y0), (x0 + w, y0 + h), (x0, y0 + h)]))
-        for shape in shapes:
-            shape.friction = 1.0  # pymunk multiplies frictions: 1.0 * legs' 2.5
-            shape.collision_type = COLLISION_GROUND
-        self._space.add(*shapes)
+        while polygons and polygons[-1][0][0] < x:
+            shape = pymunk.Poly(self._space.static_body, polygons.pop())
+            SET_FRICTION(shape, 1.0)  # pymunk multiplies frictions: 1.0 * the legs' 2.5
+            SET_COLLISION_TYPE(shape, COLLISION_GROUND)
+            shapes.append(shape)
+        if shapes:
+            self._space.add(*shapes)
+        self._ground_built_until = x
 
     def _build_robot(self, x: float, y: float, hold: bool) -> None:
         body_type = pymunk.Body.KINEMATIC if hold else pymunk.Body.DYNAMIC
@@ -283,35 +298,38 @@ class QuadrupedWalker(gym.Env):
 
     # --- Control -----------------------------------------------------------------------
     def _read_joints(self) -> tuple[np.ndarray, np.ndarray]:
-        joints = JOINT_MATRIX @ np.array([(b.angle, b.angular_velocity) for b in self._bodies])
-        return joints[:, 0], joints[:, 1]
+        """Joint angles and velocities, with algorithm 2's velocity clip applied."""
+        bodies = self._bodies
+        q = JOINT_MATRIX @ np.array([GET_ANGLE(b) for b in bodies])
+        link_w = [GET_ANGULAR_VELOCITY(b) for b in bodies]
+        qd = JOINT_MATRIX @ np.array(link_w)
+        if (np.abs(qd) > JOINT_SPEED_LIMIT).any():
+            qd = self._clip_joint_velocities(qd, link_w[0])
+        return q, qd
 
     def _apply_torques(self, torque: np.ndarray) -> None:
         """Algorithm 2 with pymunk's solver: each joint motor drives its joint towards the
         velocity limit in the torque's direction with at most |torque|, so the joint gets
-        the torque unless that would push it past the limit, which the motor then holds.
-        A pymunk motor's rate is minus the relative angular velocity it drives to."""
-        positive = torque >= 0.0
-        for j in np.flatnonzero(positive != self._torque_positive).tolist():
-            direction = 1.0 if positive[j] else -1.0
-            SET_RATE(self._motors[j], -JOINT_SIGN[j] * direction * JOINT_SPEED_LIMIT[j])
-        self._torque_positive = positive
+        the torque unless that would push it past the limit, which the motor then holds."""
+        positive = (torque >= 0.0).tolist()
+        if positive != self._torque_positive:
+            for j, (now, before) in enumerate(zip(positive, self._torque_positive)):
+                if now != before:
+                    SET_RATE(self._motors[j], MOTOR_RATE[now][j])
+            self._torque_positive = positive
         for motor, magnitude in zip(self._motors, np.abs(torque).tolist()):
             SET_MAX_FORCE(motor, magnitude)
 
-    def _clip_joint_velocities(self, qd: np.ndarray) -> np.ndarray:
-        """The clip of algorithm 2, applied to the simulated joints after each PD tick:
-        a joint faster than its limit (pushed by a collision or by the joint it hangs
-        from) is set back to the limit by changing its child link's angular velocity."""
+    def _clip_joint_velocities(self, qd: np.ndarray, body_angular_velocity: float) -> np.ndarray:
+        """The clip of algorithm 2 on the simulated joints, after each PD tick: a joint
+        faster than its limit (pushed by a collision, or by the joint it hangs from) is
+        set back to the limit by changing its child link's angular velocity."""
         clipped = np.clip(qd, -JOINT_SPEED_LIMIT, JOINT_SPEED_LIMIT)
-        body_w = self._body.angular_velocity
-        for leg in range(C.NUM_LEGS):
-            hip, knee = 2 * leg, 2 * leg + 1
-            if qd[hip] == clipped[hip] and qd[knee] == clipped[knee]:
-                continue
-            upper, lower = self._bodies[1 + hip], self._bodies[2 + hip]
-            upper.angular_velocity = body_w + clipped[hip]
-            lower.angular_velocity = upper.angular_velocity - clipped[knee]
+        upper_w = body_angular_velocity + clipped[0::2]  # hip: upper - body
+        lower_w = upper_w - clipped[1::2]  # knee: upper - lower
+        for leg in ((clipped != qd).reshape(C.NUM_LEGS, 2).any(axis=1)).nonzero()[0].tolist():
+            SET_ANGULAR_VELOCITY(self._bodies[1 + 2 * leg], upper_w[leg])
+            SET_ANGULAR_VELOCITY(self._bodies[2 + 2 * leg], lower_w[leg])
         return clipped
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -328,13 +346,12 @@ class QuadrupedWalker(gym.Env):
                 self._space.step(PHYSICS_DT)
             torques[tick] = torque
             q, qd = self._read_joints()
-            if (np.abs(qd) > JOINT_SPEED_LIMIT).any():
-                qd = self._clip_joint_velocities(qd)
         self._q, self._qd = q, qd
-        self._last_torques, self._last_targets = torques, targets
         self._steps += 1
 
         x = self._body.position.x
+        if x + GROUND_LOOKAHEAD > self._ground_built_until:
+            self._build_ground_until(x + GROUND_LOOKAHEAD + C.TERRAIN_STEP)
         velocity = np.array(self._body.velocity)
         foot_contact = self.foot_contacts
         distance = x - self.start_x
@@ -345,7 +362,7 @@ class QuadrupedWalker(gym.Env):
             body_angle=self._body.angle,
             velocity=velocity,
             joint_torque=np.abs(torques).mean(axis=0),
-            joint_velocity_change=qd - previous_qd,
+            joint_acceleration=(qd - previous_qd) * C.POLICY_HZ,
             foot_contact=foot_contact,
         )
         if fallen:
@@ -371,7 +388,8 @@ class QuadrupedWalker(gym.Env):
             "joint_positions": q,
             "torques": torques,  # (PD_TICKS, 8): the 100 Hz torque commands of this step
         }
-        return self._observe(), unscaled * self.reward_config.scale, terminated, truncated, info
+        observation = self._observe(foot_contact)
+        return observation, unscaled * self.reward_config.scale, terminated, truncated, info
 
     # --- Observation -------------------------------------------------------------------
     def lidar_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -383,7 +401,7 @@ class QuadrupedWalker(gym.Env):
         directions = self._lidar_directions_local @ rotation
         return origins, directions, cast_rays(self.terrain, origins, directions, C.LIDAR_RANGE)
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self, foot_contact: np.ndarray) -> np.ndarray:
         lidar = self.lidar_rays()[2] / C.LIDAR_RANGE
         angle = (self._body.angle + math.pi) % (2 * math.pi) - math.pi
         obs = np.empty(OBS_SIZE)
@@ -392,9 +410,9 @@ class QuadrupedWalker(gym.Env):
         obs[OBS_BODY_VELOCITY] = np.array(self._body.velocity) / C.LINEAR_VELOCITY_SCALE
         obs[OBS_JOINT_ANGLES] = 2.0 * (self._q - JOINT_LOW) / JOINT_SPAN - 1.0
         obs[OBS_JOINT_VELOCITIES] = self._qd / JOINT_SPEED_LIMIT
-        obs[OBS_FOOT_CONTACTS] = self.foot_contacts
+        obs[OBS_FOOT_CONTACTS] = foot_contact
         obs[OBS_LIDAR] = lidar
-        return np.clip(obs, -1.0, 1.0).astype(np.float32)
+        return np.minimum(np.maximum(obs, -1.0), 1.0).astype(np.float32)
 
     # --- Introspection for tests, analysis and rendering ------------------------------
     @property

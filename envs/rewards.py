@@ -17,7 +17,7 @@ PENALTY_KINDS = ("static", "drs")
 DRS_COEFFICIENT_ORDERS = ("text", "table")
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class StepMeasurements:
     """What one policy step measured, in SI units."""
 
@@ -25,7 +25,7 @@ class StepMeasurements:
     body_angle: float  # rad
     velocity: np.ndarray  # (2,) body velocity, m/s
     joint_torque: np.ndarray  # (8,) mean |torque| over the PD ticks, N m
-    joint_velocity_change: np.ndarray  # (8,) qdot_t - qdot_{t-1}, rad/s per policy step
+    joint_acceleration: np.ndarray  # (8,) (qdot_t - qdot_{t-1}) / policy step, rad/s^2
     foot_contact: np.ndarray  # (4,) bool
 
 
@@ -96,8 +96,8 @@ def torque_penalty(m: StepMeasurements, k1: np.ndarray) -> float:
 
 
 def joint_acceleration_penalty(m: StepMeasurements, k2: np.ndarray) -> float:
-    """-||k2 o qddot||_2^2, with qddot in rad/s per policy step."""
-    return -float(np.sum((k2 * m.joint_velocity_change) ** 2))
+    """-||k2 o qddot||_2^2, qddot in rad/s^2 over the policy step."""
+    return -float(np.sum((k2 * m.joint_acceleration) ** 2))
 
 
 def reward_terms(config: RewardConfig, m: StepMeasurements, previous_shaping: float) -> dict[str, float]:

@@ -4,6 +4,7 @@ The same arrays build the pymunk shapes and answer the LIDAR rays, so what the r
 collides with and what it sees cannot drift apart.
 """
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,7 +43,7 @@ class Terrain:
     surface: np.ndarray  # (n, 2) ground polyline, left to right, pit walls included
     obstacles: tuple[Obstacle, ...]
     segments: np.ndarray  # (m, 4) x1, y1, x2, y2 of every edge a ray can hit, by min x
-    segments_xmin: np.ndarray  # (m,) sorted min x of each segment, for windowing
+    segments_xmin_list: list[float]  # sorted min x of each segment, for windowing
     segment_columns: np.ndarray  # (4, m) x1, y1, x2 - x1, y2 - y1, for cast_rays
 
     def ground_height(self, x: float | np.ndarray) -> float | np.ndarray:
@@ -51,6 +52,21 @@ class Terrain:
 
     def stumps(self) -> list[Obstacle]:
         return [o for o in self.obstacles if o.kind == "stump"]
+
+    def solid_polygons(self) -> list[list[tuple[float, float]]]:
+        """Convex polygons filling the ground and the stumps, ordered by their left edge:
+        one quad under each surface segment (pit walls are the sides of their
+        neighbours), one box per stump."""
+        bottom = float(self.surface[:, 1].min()) - 1.0
+        polygons = [
+            [(x1, y1), (x2, y2), (x2, bottom), (x1, bottom)]
+            for (x1, y1), (x2, y2) in zip(self.surface[:-1].tolist(), self.surface[1:].tolist())
+            if x2 > x1
+        ]
+        for stump in self.stumps():
+            x0, y0, x1, y1 = stump.x, stump.ground_y, stump.x + stump.width, stump.ground_y + stump.height
+            polygons.append([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
+        return sorted(polygons, key=lambda polygon: polygon[0][0])
 
 
 def obstacle_centres() -> np.ndarray:
@@ -116,7 +132,7 @@ def generate_terrain(
     columns = np.ascontiguousarray(
         np.stack([*segments_sorted[:, :2].T, *(segments_sorted[:, 2:] - segments_sorted[:, :2]).T])
     )
-    return Terrain(kind, surface_array, tuple(built), segments_sorted, xmin[order], columns)
+    return Terrain(kind, surface_array, tuple(built), segments_sorted, xmin[order].tolist(), columns)
 
 
 def _resolve_obstacle_kinds(requested: list[str] | None, random_kinds: np.ndarray) -> list[str]:
@@ -153,11 +169,9 @@ def cast_rays(terrain: Terrain, origins: np.ndarray, directions: np.ndarray, max
     max_range where nothing is hit. Only segments within the rays' x-extent are tested."""
     ox, oy = origins[:, :1], origins[:, 1:]
     dx, dy = directions[:, :1], directions[:, 1:]
-    reach = ox + dx * max_range
-    lo, hi = np.searchsorted(
-        terrain.segments_xmin,
-        (min(ox.min(), reach.min()) - MAX_SEGMENT_WIDTH, max(ox.max(), reach.max())),
-    )
+    x_low, x_high = float(ox.min()), float(ox.max())
+    lo = bisect.bisect_left(terrain.segments_xmin_list, x_low - max_range - MAX_SEGMENT_WIDTH)
+    hi = bisect.bisect_right(terrain.segments_xmin_list, x_high + max_range)
     px, py, ex, ey = terrain.segment_columns[:, lo:hi]
     wx, wy = px - ox, py - oy
     denom = dx * ey - dy * ex

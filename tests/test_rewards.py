@@ -29,7 +29,7 @@ def _measurements(contact) -> StepMeasurements:
         body_angle=0.1,
         velocity=np.array([3.0, 0.5]),
         joint_torque=np.full(8, 10.0),
-        joint_velocity_change=np.full(8, 2.0),
+        joint_acceleration=np.full(8, 50.0),
         foot_contact=np.array(contact),
     )
 
@@ -62,7 +62,7 @@ def test_new_reward_terms_by_hand():
     terms = reward_terms(RewardConfig(penalty="static", velocity_dims="xy"), _measurements([True] * 4), 0.0)
     assert terms["velocity"] == pytest.approx(1.0 - 0.5 * (1.0**2 + 0.5**2))
     assert terms["torque"] == pytest.approx(-C.STATIC_K1 * 8 * 10.0)
-    assert terms["joint_acceleration"] == pytest.approx(-8 * (C.STATIC_K2 * 2.0) ** 2)
+    assert terms["joint_acceleration"] == pytest.approx(-8 * (C.STATIC_K2 * 50.0) ** 2)
 
 
 def test_baseline_terms_by_hand():
