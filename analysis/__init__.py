@@ -1,0 +1,1 @@
+"""Evaluation, tables and figures from runs and evaluation CSVs."""

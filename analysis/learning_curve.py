@@ -1,0 +1,96 @@
+"""Learning curves read from a run's TensorBoard event files: a CSV and a PNG.
+
+drs curve RUN_DIR [--out DIR]
+"""
+
+import pathlib
+
+import pandas as pd
+
+TAG_PREFIX = "ray/tune/"
+# Column name -> TensorBoard tag (without the ray/tune/ prefix).
+CURVE_TAGS = {
+    "env_steps": "env_runners/num_env_steps_sampled_lifetime",
+    "episode_return_mean": "env_runners/episode_return_mean",
+    "episode_return_min": "env_runners/episode_return_min",
+    "episode_return_max": "env_runners/episode_return_max",
+    "episode_len_mean": "env_runners/episode_len_mean",
+    "success_rate": "env_runners/success_rate",
+    "falling_rate": "env_runners/falling_rate",
+    "mean_x_velocity": "env_runners/mean_x_velocity",
+    "distance": "env_runners/distance",
+    "entropy": "learners/default_policy/entropy",
+    "mean_kl_loss": "learners/default_policy/mean_kl_loss",
+    "time_this_iter_s": "time_this_iter_s",
+}
+PANELS = (
+    ("episode_return_mean", "mean episode return"),
+    ("distance", "distance (m)"),
+    ("mean_x_velocity", "mean x-velocity (m/s)"),
+    ("falling_rate", "falling rate"),
+    ("success_rate", "success rate"),
+    ("entropy", "policy entropy"),
+)
+
+
+def read_curves(run_dir: pathlib.Path) -> pd.DataFrame:
+    """One row per training iteration of the run's (single) trial."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    event_files = sorted(pathlib.Path(run_dir).rglob("events.out.tfevents.*"))
+    if not event_files:
+        raise FileNotFoundError(f"{run_dir}: no TensorBoard event files")
+    columns: dict[str, dict[int, float]] = {}
+    for event_file in event_files:  # a resumed trial writes a second file
+        accumulator = EventAccumulator(str(event_file), size_guidance={"scalars": 0})
+        accumulator.Reload()
+        available = set(accumulator.Tags()["scalars"])
+        for column, tag in CURVE_TAGS.items():
+            if TAG_PREFIX + tag in available:
+                for event in accumulator.Scalars(TAG_PREFIX + tag):
+                    columns.setdefault(column, {})[event.step] = event.value
+    frame = pd.DataFrame(columns).sort_index()
+    frame.index.name = "training_iteration"
+    return frame
+
+
+def plot_curves(frame: pd.DataFrame, title: str, path: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    for axis, (column, label) in zip(axes.flat, PANELS):
+        if column in frame:
+            axis.plot(frame.index, frame[column], color="tab:blue", linewidth=1)
+            if column == "episode_return_mean" and {"episode_return_min", "episode_return_max"} <= set(frame):
+                axis.fill_between(
+                    frame.index,
+                    frame["episode_return_min"],
+                    frame["episode_return_max"],
+                    color="gold",
+                    alpha=0.3,
+                    linewidth=0,
+                    label="min-max",
+                )
+                axis.legend(loc="lower right", fontsize=8)
+        axis.set_title(label, fontsize=10)
+        axis.grid(alpha=0.3)
+    for axis in axes[-1]:
+        axis.set_xlabel("training iteration")
+    figure.suptitle(title, fontsize=11)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def export(
+    run_dir: pathlib.Path, out_dir: pathlib.Path, title: str | None = None
+) -> tuple[pathlib.Path, pathlib.Path]:
+    frame = read_curves(run_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path, png_path = out_dir / "learning_curve.csv", out_dir / "learning_curve.png"
+    frame.to_csv(csv_path)
+    plot_curves(frame, title or pathlib.Path(run_dir).name, png_path)
+    return csv_path, png_path

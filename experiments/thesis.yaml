@@ -1,0 +1,87 @@
+# The experiments of tables 4.1-4.3, in RLlib/Tune's experiment layout:
+#   name: {run, env, stop, config, checkpoint_config, ...}
+# `x-` keys hold the shared parts (YAML anchors); every experiment is the shared PPO set-up
+# plus its diff. Run one with:  drs run experiments/thesis.yaml --only exp6
+# Which entry is which row: experiments/README.md.
+
+x-env: &env  # eq. 4.5 reward, old LIDAR, static penalty, target [v_x*, 0] (experiments 1-4)
+  reward: velocity
+  velocity_dims: xy
+  target_velocity: 4.0
+  lidar: old
+  penalty: static
+  terrain: rough  # training terrain (section 4.3.2); evaluation uses rough and flat
+
+x-ppo-config: &ppo_config  # appendix A.1, RLlib's new API stack names
+  _model_config:
+    fcnet_hiddens: [256, 256]
+    fcnet_activation: tanh
+  lr: 0.00005
+  lambda: 0.95
+  gamma: 0.99
+  vf_loss_coeff: 0.62
+  entropy_coeff: 0.00045
+  clip_param: 0.3
+  kl_coeff: 1.0
+  kl_target: 0.01
+  vf_clip_param: 10.0
+  minibatch_size: 20
+  num_epochs: 20
+  train_batch_size: 4000
+  rollout_fragment_length: 200
+  num_env_runners: 1  # fits 2 cores: the learner plus one sampling process
+  num_envs_per_env_runner: 1
+  seed: 0
+
+x-experiment: &experiment
+  run: PPO
+  env: QuadrupedWalker-v0
+  stop:
+    training_iteration: 1000  # N_train (section 4.5: converged after ~1000 iterations)
+    entropy_convergence: {window: 500, threshold: 0.025}  # algorithm 4, appendix A.2
+  checkpoint_config:
+    checkpoint_frequency: 10
+    checkpoint_at_end: true
+    num_to_keep: 5
+
+baseline:  # eq. 4.1-4.2, target v_x* = 2
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, reward: baseline, target_velocity: 2.0}
+
+exp1:  # table 4.1: target [2, 0]
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, target_velocity: 2.0}
+
+exp2:  # tables 4.1, 4.2: target [4, 0]
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, target_velocity: 4.0}
+
+exp3:  # table 4.1: target [5, 0]
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, target_velocity: 5.0}
+
+exp4:  # table 4.2: new LIDAR
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, lidar: new}
+
+exp5:  # table 4.3: new LIDAR, v_x* = 4 (x-velocity only)
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, lidar: new, velocity_dims: x}
+
+exp6:  # table 4.3: DRS
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, lidar: new, velocity_dims: x, penalty: drs}

@@ -1,0 +1,240 @@
+"""Experiment files: every entry validates and builds the appendix-A PPO config; bad input
+gets one clear line and a non-zero exit; the entropy stopper of algorithm 4."""
+
+import pathlib
+import pickle
+
+import numpy as np
+import pytest
+
+from tuning import cli, experiment
+from tuning.runner import build_ppo_config, build_stopper
+from tuning.stoppers import EntropyConvergenceStopper, entropy_has_converged
+
+THESIS = pathlib.Path(__file__).parent.parent / "experiments" / "thesis.yaml"
+
+# Table 4.3: LIDAR, target velocity, penalty; the baseline uses eq. 4.1.
+TABLE_4_3 = {
+    "baseline": {"reward": "baseline", "lidar": "old", "target_velocity": 2.0, "penalty": "static"},
+    "exp1": {
+        "reward": "velocity",
+        "lidar": "old",
+        "target_velocity": 2.0,
+        "velocity_dims": "xy",
+        "penalty": "static",
+    },
+    "exp2": {
+        "reward": "velocity",
+        "lidar": "old",
+        "target_velocity": 4.0,
+        "velocity_dims": "xy",
+        "penalty": "static",
+    },
+    "exp3": {
+        "reward": "velocity",
+        "lidar": "old",
+        "target_velocity": 5.0,
+        "velocity_dims": "xy",
+        "penalty": "static",
+    },
+    "exp4": {
+        "reward": "velocity",
+        "lidar": "new",
+        "target_velocity": 4.0,
+        "velocity_dims": "xy",
+        "penalty": "static",
+    },
+    "exp5": {
+        "reward": "velocity",
+        "lidar": "new",
+        "target_velocity": 4.0,
+        "velocity_dims": "x",
+        "penalty": "static",
+    },
+    "exp6": {
+        "reward": "velocity",
+        "lidar": "new",
+        "target_velocity": 4.0,
+        "velocity_dims": "x",
+        "penalty": "drs",
+    },
+}
+
+APPENDIX_A = {
+    "lr": 0.00005,
+    "lambda_": 0.95,
+    "gamma": 0.99,
+    "vf_loss_coeff": 0.62,
+    "entropy_coeff": 0.00045,
+    "clip_param": 0.3,
+    "kl_coeff": 1.0,
+    "kl_target": 0.01,
+    "vf_clip_param": 10.0,
+    "minibatch_size": 20,
+    "num_epochs": 20,
+    "train_batch_size_per_learner": 4000,
+    "rollout_fragment_length": 200,
+}
+
+
+def test_the_file_holds_the_baseline_and_experiments_1_to_6():
+    assert list(experiment.load_file(THESIS)) == list(TABLE_4_3)
+
+
+@pytest.mark.parametrize("name", list(TABLE_4_3))
+def test_every_experiment_builds_exactly_the_appendix_a_config(name):
+    entry = experiment.load_file(THESIS)[name]
+    experiment.validate(name, entry)
+    config = build_ppo_config(entry)
+    for attribute, value in APPENDIX_A.items():
+        assert getattr(config, attribute) == value, attribute
+    assert config.model_config["fcnet_hiddens"] == [256, 256]
+    assert config.model_config["fcnet_activation"] == "tanh"
+    assert config.enable_rl_module_and_learner  # the new API stack
+    for key, value in TABLE_4_3[name].items():
+        assert config.env_config[key] == value, (name, key)
+    assert config.env_config["terrain"] == "rough"  # trained on rough terrain (section 4.3.2)
+
+
+def test_experiments_differ_from_the_shared_base_only_in_env_config():
+    entries = experiment.load_file(THESIS)
+    reference = {k: v for k, v in entries["exp6"].items() if k != "config"}
+    reference_config = {k: v for k, v in entries["exp6"]["config"].items() if k != "env_config"}
+    for entry in entries.values():
+        assert {k: v for k, v in entry.items() if k != "config"} == reference
+        assert {k: v for k, v in entry["config"].items() if k != "env_config"} == reference_config
+
+
+def test_stop_block_builds_max_iterations_and_entropy_convergence():
+    stopper = build_stopper(
+        {"training_iteration": 3, "entropy_convergence": {"window": 5, "threshold": 0.025}}
+    )
+    flat = {"learners": {"default_policy": {"entropy": 2.0}}}
+    assert [stopper("t", {**flat, "training_iteration": i}) for i in (1, 2, 3)] == [False, False, True]
+
+
+# --- Algorithm 4 -----------------------------------------------------------------------
+def test_entropy_convergence_needs_a_full_window():
+    assert not entropy_has_converged([2.0] * 499, window=500, threshold=0.025)
+    assert entropy_has_converged([2.0] * 500, window=500, threshold=0.025)
+
+
+def test_entropy_convergence_uses_the_slope_of_the_last_window():
+    rng = np.random.default_rng(0)
+    falling = 10.0 - 0.05 * np.arange(600)  # slope -0.05 per iteration
+    assert not entropy_has_converged(falling, window=500, threshold=0.025)
+    plateau = np.concatenate([falling, 2.0 + rng.normal(0, 0.05, 500)])  # flat + noise
+    assert entropy_has_converged(plateau, window=500, threshold=0.025)
+    slow = 5.0 - 0.02 * np.arange(500)  # |slope| 0.02 < 0.025
+    assert entropy_has_converged(slow, window=500, threshold=0.025)
+
+
+def test_entropy_stopper_reads_nested_results_per_trial_and_pickles():
+    stopper = EntropyConvergenceStopper(window=10, threshold=0.025)
+    decisions = []
+    for i in range(30):
+        entropy = 5.0 - 0.1 * i if i < 15 else 3.5
+        decisions.append(stopper("a", {"learners": {"default_policy": {"entropy": entropy}}}))
+    first = decisions.index(True)
+    assert 15 <= first <= 24  # not while falling at 0.1 per iteration; once on the plateau
+    assert not stopper("b", {"learners": {"default_policy": {"entropy": 1.0}}})  # own history
+    assert not stopper("a", {"env_runners": {}})  # results without a learner update
+    restored = pickle.loads(pickle.dumps(stopper))
+    assert restored("a", {"learners": {"default_policy": {"entropy": 3.5}}})
+
+
+# --- Overrides -------------------------------------------------------------------------
+def test_overrides_default_to_config_and_parse_yaml_values():
+    entry = experiment.load_file(THESIS)["exp6"]
+    resolved = experiment.apply_overrides(
+        entry,
+        [
+            "lr=1e-4",
+            "env_config.penalty=static",
+            "stop.training_iteration=7",
+            "_model_config.fcnet_hiddens=[64, 64]",
+        ],
+    )
+    assert resolved["config"]["lr"] == 1e-4
+    assert resolved["config"]["env_config"]["penalty"] == "static"
+    assert resolved["stop"]["training_iteration"] == 7
+    assert resolved["config"]["_model_config"]["fcnet_hiddens"] == [64, 64]
+    assert entry["config"]["lr"] == 0.00005  # the loaded entry is untouched
+
+
+# --- Bad input: one line, exit 2 -------------------------------------------------------
+def _drs_error(capsys, *argv: str) -> str:
+    status = cli.main(["validate", *argv])
+    captured = capsys.readouterr()
+    assert status == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("drs: error: "), captured.err
+    assert "Traceback" not in captured.err
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "overrides, expected",
+    [
+        (["lrr=0.001"], "unknown key 'lrr' (did you mean 'lr'?)"),
+        (
+            ["sgd_minibatch_size=20"],
+            "'sgd_minibatch_size' is an old RLlib name that the new API stack ignores; use 'minibatch_size'",
+        ),
+        (["num_sgd_iter=20"], "use 'num_epochs'"),
+        (["model={}"], "use '_model_config'"),
+        (["lr=fast"], "config.lr: expected int or float, got 'fast'"),
+        (["num_epochs=2.5"], "config.num_epochs: expected int, got 2.5"),
+        (["env_config.penalty=dynamic"], "penalty must be one of ('static', 'drs')"),
+        (["env_config.lidr=new"], "unknown key 'lidr' (did you mean 'lidar'?)"),
+        (
+            ["stop.training_iteraton=3"],
+            "unknown key 'training_iteraton' (did you mean 'training_iteration'?)",
+        ),
+        (["stop.training_iteration=0"], "must be positive"),
+        (["checkpoint_config.checkpoint_freq=1"], "did you mean 'checkpoint_frequency'?"),
+        (["_model_config.fcnet_hidden=[8]"], "did you mean 'fcnet_hiddens'?"),
+        (["run=APPO"], "run must be 'PPO'"),
+        (["env=QuadrupedWalker-v9"], "unknown env 'QuadrupedWalker-v9' (did you mean 'QuadrupedWalker-v0'?)"),
+        (["callbacks=x"], "'callbacks' is set by drs"),
+        (["lr"], "--set 'lr': expected KEY=VALUE"),
+        (["lr=[1, 2"], "--set 'lr=[1, 2': cannot parse the value"),
+        (["=3"], "expected KEY=VALUE"),
+    ],
+)
+def test_bad_overrides_are_rejected_with_a_clear_line(capsys, overrides, expected):
+    argv = [str(THESIS), "--only", "exp6"]
+    for override in overrides:
+        argv += ["--set", override]
+    assert expected in _drs_error(capsys, *argv)
+
+
+def test_unknown_experiment_name(capsys):
+    message = _drs_error(capsys, str(THESIS), "--only", "exp7")
+    assert "no experiment 'exp7' (did you mean 'exp1'?)" in message or "no experiment 'exp7'" in message
+    assert "baseline, exp1" in message
+
+
+def test_missing_file(capsys, tmp_path):
+    assert "no such experiment file" in _drs_error(capsys, str(tmp_path / "nope.yaml"))
+
+
+def test_malformed_yaml_names_the_line(capsys, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("exp:\n  run: PPO\n  config: {lr: 1\n")
+    assert "malformed YAML at line" in _drs_error(capsys, str(bad))
+
+
+def test_entry_that_is_not_a_mapping(capsys, tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("exp: 3\n")
+    assert "experiment 'exp' must be a mapping" in _drs_error(capsys, str(bad))
+
+
+def test_negative_stop_iters(capsys):
+    assert "--stop-iters must be positive" in _drs_error(capsys, str(THESIS), "--stop-iters", "0")
+
+
+def test_validate_command_accepts_the_thesis_file(capsys):
+    assert cli.main(["validate", str(THESIS)]) == 0
+    assert capsys.readouterr().out.count(": ok") == len(TABLE_4_3)

@@ -1,0 +1,144 @@
+"""A real `drs run` through Ray Tune on a tiny budget, and `drs resume` after a kill."""
+
+import json
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+from tuning.runner import RUN_INFO_FILE
+
+REPO = pathlib.Path(__file__).parent.parent
+TINY = [
+    "--set",
+    "train_batch_size=200",
+    "--set",
+    "minibatch_size=100",
+    "--set",
+    "num_epochs=1",
+    "--set",
+    "_model_config.fcnet_hiddens=[32, 32]",
+    "--set",
+    "checkpoint_config.checkpoint_frequency=1",
+]
+
+
+def _drs(*args: str, **kwargs) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tuning.cli", *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kwargs,
+    )
+
+
+def _trial_dir(run_dir: pathlib.Path) -> pathlib.Path:
+    (trial,) = [p for p in run_dir.iterdir() if p.is_dir() and p.name.startswith("PPO_")]
+    return trial
+
+
+def _iterations(trial: pathlib.Path) -> list[int]:
+    return [
+        json.loads(line)["training_iteration"] for line in (trial / "result.json").read_text().splitlines()
+    ]
+
+
+def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path):
+    process = _drs(
+        "run",
+        "experiments/thesis.yaml",
+        "--only",
+        "exp6",
+        "--stop-iters",
+        "2",
+        "--storage",
+        str(tmp_path),
+        *TINY,
+    )
+    output, _ = process.communicate(timeout=300)
+    assert process.returncode == 0, output
+    run_dir = tmp_path / "exp6"
+    trial = _trial_dir(run_dir)
+    assert sorted(p.name for p in trial.glob("checkpoint_*")) == ["checkpoint_000000", "checkpoint_000001"]
+    assert list(trial.glob("events.out.tfevents.*")), "no TensorBoard event file"
+    last = json.loads((trial / "result.json").read_text().splitlines()[-1])
+    assert last["training_iteration"] == 2
+    runners, learner = last["env_runners"], last["learners"]["default_policy"]
+    for key in (
+        "episode_return_mean",
+        "success_rate",
+        "falling_rate",
+        "mean_x_velocity",
+        "distance",
+        "reward/velocity",
+        "reward/torque",
+        "reward/joint_acceleration",
+        "reward/fall",
+    ):
+        assert key in runners, key
+    for key in ("entropy", "mean_kl_loss", "policy_loss", "vf_loss"):
+        assert key in learner, key
+    assert last["num_env_steps_sampled_lifetime"] >= 400
+    assert 0.0 <= runners["falling_rate"] <= 1.0
+    assert last["torch_threads"] == 1  # pinned
+    info = yaml.safe_load((run_dir / RUN_INFO_FILE).read_text())
+    assert info["seed"] == 0 and info["packages"]["ray"] == "2.61.0"
+    assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry
+    assert f"drs resume {run_dir}" in output
+
+    curve = _drs("curve", str(run_dir), "--out", str(tmp_path / "curve"))
+    curve_output, _ = curve.communicate(timeout=120)
+    assert curve.returncode == 0, curve_output
+    rows = (tmp_path / "curve" / "learning_curve.csv").read_text().splitlines()
+    assert rows[0].startswith("training_iteration,") and len(rows) == 3  # header + 2 iterations
+    assert (tmp_path / "curve" / "learning_curve.png").stat().st_size > 10_000
+
+
+def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path):
+    process = _drs(
+        "run",
+        "experiments/thesis.yaml",
+        "--only",
+        "exp6",
+        "--stop-iters",
+        "30",
+        "--storage",
+        str(tmp_path),
+        *TINY,
+    )
+    run_dir = tmp_path / "exp6"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and process.poll() is None:
+        if list(run_dir.glob("PPO_*/checkpoint_000001")):
+            break
+        time.sleep(0.2)
+    assert process.poll() is None, "the run ended before it could be interrupted"
+    process.send_signal(signal.SIGINT)  # as Ctrl-C would
+    process.communicate(timeout=120)
+    trial = _trial_dir(run_dir)
+    before = _iterations(trial)
+    assert 2 <= before[-1] < 30
+    checkpoints = sorted(trial.glob("checkpoint_*"))
+    last_checkpoint_iteration = (
+        int(checkpoints[-1].name.split("_")[1]) + 1
+    )  # checkpoint_00000k after iteration k+1
+
+    resumed = _drs("resume", str(run_dir))
+    output, _ = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, output
+    after = _iterations(trial)[len(before) :]
+    assert after[0] == last_checkpoint_iteration + 1, (before, after)  # not from zero
+    assert after[-1] == 30
+    assert after == list(range(after[0], 31))
+
+
+def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
+    from tuning import cli
+
+    assert cli.main(["resume", str(tmp_path)]) == 2
+    assert "not a Tune run directory" in capsys.readouterr().err

@@ -1,0 +1,1 @@
+"""Experiment files -> Ray Tune / RLlib PPO: the `drs` command line, stoppers, callbacks."""

@@ -1,0 +1,126 @@
+"""The `drs` command line.
+
+drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR]
+drs resume DIR
+drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
+drs curve RUN_DIR [--out DIR]
+"""
+
+import argparse
+import pathlib
+import sys
+
+DEFAULT_STORAGE = pathlib.Path("runs")
+
+
+def _add_selection(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", type=pathlib.Path, help="experiment YAML file")
+    parser.add_argument(
+        "--only", action="append", metavar="NAME", help="run only this experiment (repeatable)"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a value: a dotted path, relative to `config` unless it starts with an entry key "
+        "(e.g. --set lr=1e-4, --set env_config.penalty=static, --set stop.training_iteration=5)",
+    )
+    parser.add_argument("--stop-iters", type=int, metavar="N", help="stop after N training iterations")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="drs", description="DRS quadruped experiments on Ray Tune / RLlib")
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="run experiments of a YAML file through Ray Tune")
+    _add_selection(run)
+    run.add_argument(
+        "--storage", type=pathlib.Path, default=DEFAULT_STORAGE, help="results directory (runs/)"
+    )
+    resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
+    resume.add_argument("run_dir", type=pathlib.Path, help="the run directory drs run printed")
+    validate = commands.add_parser("validate", help="check an experiment file without running it")
+    _add_selection(validate)
+    curve = commands.add_parser("curve", help="learning curves of a run (TensorBoard data) to CSV and PNG")
+    curve.add_argument("run_dir", type=pathlib.Path)
+    curve.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
+    return parser
+
+
+def _resolved_entries(args: argparse.Namespace) -> dict[str, dict]:
+    from tuning import experiment
+
+    entries = experiment.select(experiment.load_file(args.file), args.only)
+    overrides = list(args.set)
+    if args.stop_iters is not None:
+        if args.stop_iters < 1:
+            raise experiment.ConfigError(f"--stop-iters must be positive, got {args.stop_iters}")
+        overrides.append(f"stop.training_iteration={args.stop_iters}")
+    resolved = {name: experiment.apply_overrides(entry, overrides) for name, entry in entries.items()}
+    for name, entry in resolved.items():
+        experiment.validate(name, entry)
+    return resolved
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tuning import runner
+
+    status = 0
+    for name, entry in _resolved_entries(args).items():
+        results, run_dir = runner.run_experiment(name, entry, args.storage)
+        status |= _report(name, results, run_dir)
+    return status
+
+
+def _report(name: str, results, run_dir: pathlib.Path) -> int:
+    errors = results.errors
+    for result in results:
+        metrics = result.metrics or {}
+        runners = metrics.get("env_runners", {})
+        print(
+            f"drs: {name}: {metrics.get('training_iteration', 0)} iterations, "
+            f"return {runners.get('episode_return_mean', float('nan')):.1f}, "
+            f"success {runners.get('success_rate', float('nan')):.2f}, "
+            f"distance {runners.get('distance', float('nan')):.1f} m, "
+            f"checkpoint {result.checkpoint.path if result.checkpoint else None}"
+        )
+    if errors:
+        print(f"drs: {name}: {len(errors)} trial(s) failed; see {run_dir}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from tuning.experiment import ConfigError
+
+    try:
+        if args.command == "validate":
+            for name in _resolved_entries(args):
+                print(f"drs: {args.file}: {name}: ok")
+            return 0
+        if args.command == "run":
+            return _run(args)
+        if args.command == "curve":
+            from analysis.learning_curve import export
+
+            try:
+                paths = export(args.run_dir, args.out or args.run_dir)
+            except FileNotFoundError as error:
+                raise ConfigError(str(error)) from None
+            print("drs: wrote " + ", ".join(map(str, paths)))
+            return 0
+        from tuning import runner
+
+        results = runner.resume(args.run_dir)
+        return _report(args.run_dir.name, results, args.run_dir)
+    except ConfigError as error:
+        print(f"drs: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("drs: interrupted; resume with: drs resume <run directory>", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

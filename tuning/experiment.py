@@ -1,0 +1,273 @@
+"""Experiment files (YAML, RLlib/Tune's experiment layout) -> validated PPO runs on Tune.
+
+A file maps experiment names to entries {run, env, stop, config, checkpoint_config, ...};
+top-level keys starting with `x-` hold shared, anchored parts and are not experiments.
+Everything a user can get wrong is checked here, before Ray starts, and reported as a
+ConfigError naming the key and, for a misspelling, the closest valid name.
+"""
+
+import dataclasses
+import difflib
+import inspect
+import pathlib
+import re
+from typing import Any
+
+import yaml
+
+from envs import ENV_ID, QuadrupedWalker
+
+ENTRY_KEYS = (
+    "run",
+    "env",
+    "stop",
+    "config",
+    "checkpoint_config",
+    "num_samples",
+    "max_failures",
+    "description",
+)
+STOP_KEYS = ("training_iteration", "entropy_convergence", "num_env_steps_sampled_lifetime", "time_total_s")
+CHECKPOINT_KEYS = (
+    "checkpoint_frequency",
+    "checkpoint_at_end",
+    "num_to_keep",
+    "checkpoint_score_attribute",
+    "checkpoint_score_order",
+)
+# Names that RLlib's config dict silently ignores or rejects on the new API stack.
+RENAMED_CONFIG_KEYS = {
+    "sgd_minibatch_size": "minibatch_size",
+    "num_sgd_iter": "num_epochs",
+    "num_workers": "num_env_runners",
+    "model": "_model_config",
+    "model_config": "_model_config",
+    "num_envs_per_worker": "num_envs_per_env_runner",
+}
+# Set by the runner itself; a file must not override them.
+RESERVED_CONFIG_KEYS = ("callbacks", "env")
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading 1e-4 as a float (YAML 1.1 wants 1.0e-4)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: safe
+
+
+class ConfigError(ValueError):
+    """A problem with an experiment file or its overrides, as one readable line."""
+
+
+def _closest(name: str, valid: list[str] | tuple[str, ...]) -> str:
+    match = difflib.get_close_matches(name, list(valid), n=1, cutoff=0.6)
+    return f" (did you mean {match[0]!r}?)" if match else ""
+
+
+def _check_keys(given: dict, valid: tuple[str, ...] | list[str], where: str) -> None:
+    for key in given:
+        if key not in valid:
+            raise ConfigError(f"{where}: unknown key {key!r}{_closest(str(key), valid)}")
+
+
+# --- Loading ---------------------------------------------------------------------------
+def load_file(path: str | pathlib.Path) -> dict[str, dict]:
+    """The experiments of a YAML file, name -> entry (the `x-` keys removed)."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such experiment file")
+    try:
+        document = parse_yaml(path.read_text())
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(error, "problem", None) or str(error).splitlines()[0]
+        raise ConfigError(f"{path}: malformed YAML{where}: {problem}") from None
+    if not isinstance(document, dict):
+        raise ConfigError(f"{path}: expected a mapping of experiment names to entries")
+    experiments = {str(name): entry for name, entry in document.items() if not str(name).startswith("x-")}
+    if not experiments:
+        raise ConfigError(f"{path}: no experiments (top-level keys other than x-...)")
+    for name, entry in experiments.items():
+        if not isinstance(entry, dict):
+            raise ConfigError(f"{path}: experiment {name!r} must be a mapping, got {type(entry).__name__}")
+    return experiments
+
+
+def select(experiments: dict[str, dict], only: list[str] | None) -> dict[str, dict]:
+    if not only:
+        return experiments
+    for name in only:
+        if name not in experiments:
+            raise ConfigError(
+                f"no experiment {name!r}{_closest(name, list(experiments))}; "
+                f"this file has: {', '.join(experiments)}"
+            )
+    return {name: experiments[name] for name in only}
+
+
+# --- Overrides -------------------------------------------------------------------------
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """`--set KEY=VALUE`: KEY is a dotted path; VALUE is parsed as a YAML scalar or list."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip() or any(not part for part in key.strip().split(".")):
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. --set lr=0.0001")
+    try:
+        value = parse_yaml(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        raise ConfigError(f"--set {text!r}: cannot parse the value {raw!r}") from None
+    if raw.strip() and value is None and raw.strip() not in ("null", "~"):
+        raise ConfigError(f"--set {text!r}: cannot parse the value {raw!r}")
+    return key.strip().split("."), value
+
+
+def apply_overrides(entry: dict, overrides: list[str]) -> dict:
+    """A copy of the entry with `--set` overrides applied. A path whose first part is not
+    an entry key (run, stop, config, ...) is taken as relative to `config`."""
+    entry = _deep_copy(entry)
+    for text in overrides:
+        path, value = parse_override(text)
+        if path[0] not in ENTRY_KEYS:
+            path = ["config", *path]
+        node = entry
+        for part in path[:-1]:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"--set {text!r}: {part!r} is not a mapping")
+            node = child
+        node[path[-1]] = value
+    return entry
+
+
+def _deep_copy(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _deep_copy(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_deep_copy(v) for v in value]
+    return value
+
+
+# --- Validation ------------------------------------------------------------------------
+def validate(name: str, entry: dict) -> None:
+    """Raise ConfigError for anything that would make Tune or RLlib fail or silently run
+    something else than the file says."""
+    where = f"experiment {name!r}"
+    _check_keys(entry, ENTRY_KEYS, where)
+    if entry.get("run", "PPO") != "PPO":
+        raise ConfigError(f"{where}: run must be 'PPO', got {entry['run']!r}")
+    _validate_env_id(entry.get("env", ENV_ID), where)
+    _validate_stop(entry.get("stop", {}), f"{where}: stop")
+    checkpoints = entry.get("checkpoint_config", {})
+    _require_type(checkpoints, dict, f"{where}: checkpoint_config")
+    _check_keys(checkpoints, CHECKPOINT_KEYS, f"{where}: checkpoint_config")
+    for key in ("num_samples", "max_failures"):
+        if key in entry:
+            _require_type(entry[key], int, f"{where}: {key}")
+    config = entry.get("config", {})
+    _require_type(config, dict, f"{where}: config")
+    _validate_config(config, f"{where}: config")
+    if entry.get("env", ENV_ID) == ENV_ID:
+        validate_env_config(config.get("env_config", {}), f"{where}: config.env_config")
+
+
+def _require_type(value: Any, expected: type | tuple[type, ...], where: str) -> None:
+    if isinstance(value, bool) and expected in (int, float, (int, float)):
+        ok = False
+    else:
+        ok = isinstance(value, expected)
+    if not ok:
+        names = expected.__name__ if isinstance(expected, type) else " or ".join(t.__name__ for t in expected)
+        raise ConfigError(f"{where}: expected {names}, got {value!r} ({type(value).__name__})")
+
+
+def _validate_env_id(env_id: Any, where: str) -> None:
+    import gymnasium
+
+    _require_type(env_id, str, f"{where}: env")
+    if env_id not in gymnasium.registry:
+        raise ConfigError(f"{where}: unknown env {env_id!r}{_closest(env_id, list(gymnasium.registry))}")
+
+
+def _validate_stop(stop: Any, where: str) -> None:
+    _require_type(stop, dict, where)
+    _check_keys(stop, STOP_KEYS, where)
+    for key in ("training_iteration", "num_env_steps_sampled_lifetime"):
+        if key in stop:
+            _require_type(stop[key], int, f"{where}.{key}")
+            if stop[key] < 1:
+                raise ConfigError(f"{where}.{key}: must be positive, got {stop[key]}")
+    if "time_total_s" in stop:
+        _require_type(stop["time_total_s"], (int, float), f"{where}.time_total_s")
+    if "entropy_convergence" in stop:
+        convergence = stop["entropy_convergence"]
+        _require_type(convergence, dict, f"{where}.entropy_convergence")
+        _check_keys(convergence, ("window", "threshold"), f"{where}.entropy_convergence")
+        _require_type(convergence.get("window", 500), int, f"{where}.entropy_convergence.window")
+        _require_type(
+            convergence.get("threshold", 0.025), (int, float), f"{where}.entropy_convergence.threshold"
+        )
+
+
+def _ppo_defaults() -> dict[str, Any]:
+    from ray.rllib.algorithms.ppo import PPOConfig
+
+    return PPOConfig().to_dict()
+
+
+def _validate_config(config: dict, where: str) -> None:
+    defaults = _ppo_defaults()
+    for key, value in config.items():
+        if key in RENAMED_CONFIG_KEYS:
+            raise ConfigError(
+                f"{where}: {key!r} is an old RLlib name that the new API stack ignores; "
+                f"use {RENAMED_CONFIG_KEYS[key]!r}"
+            )
+        if key in RESERVED_CONFIG_KEYS:
+            raise ConfigError(f"{where}: {key!r} is set by drs, not by the experiment file")
+        if key not in defaults:
+            raise ConfigError(f"{where}: unknown key {key!r}{_closest(key, list(defaults))}")
+        default = defaults[key]
+        if isinstance(default, bool):
+            _require_type(value, bool, f"{where}.{key}")
+        elif isinstance(default, float):
+            _require_type(value, (int, float), f"{where}.{key}")
+        elif isinstance(default, int) and value is not None:
+            _require_type(value, int, f"{where}.{key}")
+        elif isinstance(default, (dict, list)) and value is not None:
+            _require_type(value, type(default), f"{where}.{key}")
+    if "_model_config" in config:
+        from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+
+        fields = [f.name for f in dataclasses.fields(DefaultModelConfig)]
+        _check_keys(config["_model_config"], fields, f"{where}._model_config")
+
+
+def env_parameters() -> list[str]:
+    return [
+        p for p in inspect.signature(QuadrupedWalker.__init__).parameters if p not in ("self", "render_mode")
+    ]
+
+
+def validate_env_config(env_config: Any, where: str) -> None:
+    """Build the environment once: every parameter is checked by the env itself."""
+    _require_type(env_config, dict, where)
+    _check_keys(env_config, env_parameters(), where)
+    try:
+        QuadrupedWalker(**env_config).close()
+    except (TypeError, ValueError) as error:
+        raise ConfigError(f"{where}: {error}") from None

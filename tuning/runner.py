@@ -1,0 +1,159 @@
+"""Run validated experiment entries through Ray Tune with RLlib PPO, and resume them."""
+
+import datetime
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+from importlib import metadata
+from typing import Any
+
+import yaml
+
+# One torch/OpenMP thread per process unless the user says otherwise: on 2 cores the
+# learner and the env runners oversubscribe the CPU and an iteration grows from 20 s to
+# minutes. Set before torch is imported anywhere in this process; Ray's workers inherit
+# the variables (and get them through the runtime env on a cluster).
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+for _variable in THREAD_VARIABLES:
+    os.environ.setdefault(_variable, "1")
+
+from envs import ENV_ID, QuadrupedWalker  # noqa: E402
+from tuning.callbacks import ThesisMetrics  # noqa: E402
+from tuning.experiment import ConfigError  # noqa: E402
+from tuning.stoppers import EntropyConvergenceStopper, ResultLimitStopper  # noqa: E402
+
+RUN_INFO_FILE = "drs_run.yaml"
+RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
+
+
+def register_env() -> None:
+    from ray.tune.registry import register_env as tune_register_env
+
+    tune_register_env(ENV_ID, lambda env_config: QuadrupedWalker(**env_config))
+
+
+def build_ppo_config(entry: dict[str, Any]):
+    """The PPOConfig an entry describes (RLlib config-dict names, new API stack)."""
+    from ray.rllib.algorithms.ppo import PPOConfig
+
+    config = dict(entry.get("config", {}))
+    env_config = config.pop("env_config", {})
+    return (
+        PPOConfig()
+        .environment(entry.get("env", ENV_ID), env_config=env_config)
+        .update_from_dict(config)
+        .callbacks(ThesisMetrics)
+    )
+
+
+def build_stopper(stop: dict[str, Any]):
+    from ray.tune.stopper import CombinedStopper, MaximumIterationStopper
+
+    stoppers = []
+    if "training_iteration" in stop:
+        stoppers.append(MaximumIterationStopper(stop["training_iteration"]))
+    if "entropy_convergence" in stop:
+        stoppers.append(EntropyConvergenceStopper(**stop["entropy_convergence"]))
+    for key in ("num_env_steps_sampled_lifetime", "time_total_s"):
+        if key in stop:
+            stoppers.append(ResultLimitStopper(key, stop[key]))
+    if not stoppers:
+        raise ConfigError("stop: give at least training_iteration, so that the run ends")
+    return stoppers[0] if len(stoppers) == 1 else CombinedStopper(*stoppers)
+
+
+def init_ray(address: str | None = None) -> None:
+    import ray
+
+    if ray.is_initialized():
+        return
+    runtime_env = {"env_vars": {v: os.environ[v] for v in THREAD_VARIABLES}}
+    ray.init(address=address, runtime_env=runtime_env, include_dashboard=False, log_to_driver=False)
+
+
+def unique_run_name(storage: pathlib.Path, name: str) -> str:
+    """`name`, or `name_<timestamp>` if a run of that name is already in storage."""
+    if not (storage / name).exists():
+        return name
+    return f"{name}_{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}"
+
+
+def run_info(entry: dict[str, Any], name: str) -> dict[str, Any]:
+    """What a repeat of this run needs: the resolved entry, seed, versions, commit."""
+    versions = {}
+    for package in RECORDED_PACKAGES:
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=pathlib.Path(__file__).parent,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = None
+    return {
+        "name": name,
+        "started": datetime.datetime.now().isoformat(timespec="seconds"),
+        "command": sys.argv,
+        "seed": entry.get("config", {}).get("seed"),
+        "git_commit": commit,
+        "python": platform.python_version(),
+        "host": platform.node(),
+        "packages": versions,
+        "threads": {v: os.environ.get(v) for v in THREAD_VARIABLES},
+        "experiment": entry,
+    }
+
+
+def run_experiment(name: str, entry: dict[str, Any], storage: pathlib.Path, address: str | None = None):
+    """Run one validated entry; returns Tune's ResultGrid and the run directory."""
+    from ray import tune
+
+    storage = storage.resolve()
+    storage.mkdir(parents=True, exist_ok=True)
+    run_name = unique_run_name(storage, name)
+    config = build_ppo_config(entry)
+    checkpoints = entry.get("checkpoint_config", {})
+    init_ray(address)
+    register_env()
+    tuner = tune.Tuner(
+        entry.get("run", "PPO"),
+        param_space=config,
+        tune_config=tune.TuneConfig(num_samples=entry.get("num_samples", 1), reuse_actors=False),
+        run_config=tune.RunConfig(
+            name=run_name,
+            storage_path=str(storage),
+            stop=build_stopper(entry.get("stop", {})),
+            checkpoint_config=tune.CheckpointConfig(**checkpoints),
+            failure_config=tune.FailureConfig(max_failures=entry.get("max_failures", 0)),
+            verbose=1,
+        ),
+    )
+    run_dir = storage / run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / RUN_INFO_FILE).write_text(yaml.safe_dump(run_info(entry, run_name), sort_keys=False))
+    print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
+    return tuner.fit(), run_dir
+
+
+def resume(run_dir: pathlib.Path, address: str | None = None):
+    """Continue an interrupted run from its last checkpoint."""
+    from ray import tune
+
+    run_dir = run_dir.resolve()
+    if not run_dir.is_dir():
+        raise ConfigError(f"{run_dir}: no such run directory")
+    if not tune.Tuner.can_restore(str(run_dir)):
+        raise ConfigError(f"{run_dir}: not a Tune run directory (no experiment state to resume)")
+    init_ray(address)
+    register_env()
+    print(f"drs: resuming {run_dir}", flush=True)
+    tuner = tune.Tuner.restore(str(run_dir), trainable="PPO", resume_unfinished=True, resume_errored=True)
+    return tuner.fit()
