@@ -85,7 +85,8 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path):
         assert key in learner, key
     assert last["num_env_steps_sampled_lifetime"] >= 400
     assert 0.0 <= runners["falling_rate"] <= 1.0
-    assert last["torch_threads"] == 1  # pinned
+    assert last["drs"]["torch_threads"] == 1  # pinned
+    assert last["drs"]["learner_lr"] == 0.00005 and last["drs"]["learner_clip_param"] == 0.3
     info = yaml.safe_load((run_dir / RUN_INFO_FILE).read_text())
     assert info["seed"] == 0 and info["packages"]["ray"] == "2.61.0"
     assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry

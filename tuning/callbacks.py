@@ -10,15 +10,70 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 METRICS_WINDOW = 100
 
 
+def _learner_hyperparameters(learner: Any) -> dict[str, float]:
+    """The learning rate in the optimizers and the clip_param the loss reads."""
+    module_id = next(iter(learner.module.keys()))
+    lrs = {
+        g["lr"]
+        for _, optimizer in learner.get_optimizers_for_module(module_id)
+        for g in optimizer.param_groups
+    }
+    return {
+        "lr": float(next(iter(lrs))) if len(lrs) == 1 else float("nan"),
+        "clip_param": float(learner.config.get_config_for_module(module_id).clip_param),
+    }
+
+
+def _apply_config_lr(learner: Any) -> dict[str, float]:
+    """Set every optimizer's lr to the config's; return the lr found before and after."""
+    found = _learner_hyperparameters(learner)["lr"]
+    module_id = next(iter(learner.module.keys()))
+    lr = learner.config.get_config_for_module(module_id).lr
+    for _, optimizer in learner.get_optimizers_for_module(module_id):
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+    return {"lr_in_checkpoint": found, "lr_applied": _learner_hyperparameters(learner)["lr"]}
+
+
+def _on_first_learner(algorithm: Any, func: Any) -> Any:
+    """func(learner) on the first Learner (the local one on one machine)."""
+    return next(iter(algorithm.learner_group.foreach_learner(func))).get()
+
+
 class ThesisMetrics(RLlibCallback):
     """success_rate, falling_rate, distance, mean_x_velocity and reward/<term> (each reward
-    term's sum over the episode, unscaled); and torch_threads, the learner process's torch
-    thread count, to show the thread pinning at work."""
+    term's sum over the episode, unscaled), logged by the env runners.
 
-    def on_train_result(self, *, result: dict, **kwargs: Any) -> None:
+    Also, in each training result, under `drs/`: torch_threads (the learner process's torch
+    thread count, to show the pinning at work), learner_lr and learner_clip_param (what the
+    learner actually uses), and after a checkpoint restore the lr found in the restored
+    optimizer and the lr applied.
+
+    Why the last: restoring a checkpoint (PBT's exploit, `drs resume`) loads the donor's
+    optimizer state, param groups included, so the first update after a PBT exploit would
+    run with the donor's learning rate, not the perturbed one, until RLlib's lr schedule
+    resets it after that update. on_checkpoint_loaded re-applies the config's lr first."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._restored: dict[str, float] | None = None
+
+    def on_checkpoint_loaded(self, *, algorithm: Any, **kwargs: Any) -> None:
+        self._restored = _on_first_learner(algorithm, _apply_config_lr)
+
+    def on_train_result(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
         import torch
 
-        result["torch_threads"] = torch.get_num_threads()
+        learner = _on_first_learner(algorithm, _learner_hyperparameters)
+        extra = {
+            "torch_threads": torch.get_num_threads(),
+            "learner_lr": learner["lr"],
+            "learner_clip_param": learner["clip_param"],
+        }
+        if self._restored is not None:
+            extra.update(self._restored)
+            self._restored = None
+        result["drs"] = extra
 
     def on_episode_step(self, *, episode: Any, **kwargs: Any) -> None:
         info = episode.get_infos(-1)

@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     curve = commands.add_parser("curve", help="learning curves of a run (TensorBoard data) to CSV and PNG")
     curve.add_argument("run_dir", type=pathlib.Path)
     curve.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
+    pbt = commands.add_parser("pbt-report", help="PBT sweep: returns figure, perturbations, best config")
+    pbt.add_argument("run_dir", type=pathlib.Path)
+    pbt.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
     return parser
 
 
@@ -90,6 +93,23 @@ def _report(name: str, results, run_dir: pathlib.Path) -> int:
     return 0
 
 
+def _report_files(args: argparse.Namespace) -> int:
+    from tuning.experiment import ConfigError
+
+    if args.command == "curve":
+        from analysis.learning_curve import export as make
+    else:
+        from analysis.pbt_report import report as make
+    if not args.run_dir.is_dir():
+        raise ConfigError(f"{args.run_dir}: no such run directory")
+    try:
+        paths = make(args.run_dir, args.out or args.run_dir)
+    except (FileNotFoundError, ValueError) as error:
+        raise ConfigError(str(error)) from None
+    print("drs: wrote " + ", ".join(map(str, paths)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from tuning.experiment import ConfigError
@@ -101,15 +121,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "run":
             return _run(args)
-        if args.command == "curve":
-            from analysis.learning_curve import export
-
-            try:
-                paths = export(args.run_dir, args.out or args.run_dir)
-            except FileNotFoundError as error:
-                raise ConfigError(str(error)) from None
-            print("drs: wrote " + ", ".join(map(str, paths)))
-            return 0
+        if args.command in ("curve", "pbt-report"):
+            return _report_files(args)
         from tuning import runner
 
         results = runner.resume(args.run_dir)

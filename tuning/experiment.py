@@ -1,7 +1,9 @@
 """Experiment files (YAML, RLlib/Tune's experiment layout) -> validated PPO runs on Tune.
 
 A file maps experiment names to entries {run, env, stop, config, checkpoint_config, ...};
-top-level keys starting with `x-` hold shared, anchored parts and are not experiments.
+top-level keys starting with `x-` hold shared, anchored parts and are not experiments. An
+entry may start from an entry of another file with `base: FILE:NAME` (FILE relative to
+this one): the base is deep-merged under the entry.
 Everything a user can get wrong is checked here, before Ray starts, and reported as a
 ConfigError naming the key and, for a misspelling, the closest valid name.
 """
@@ -25,6 +27,8 @@ ENTRY_KEYS = (
     "checkpoint_config",
     "num_samples",
     "max_failures",
+    "max_concurrent_trials",
+    "scheduler",
     "description",
 )
 STOP_KEYS = ("training_iteration", "entropy_convergence", "num_env_steps_sampled_lifetime", "time_total_s")
@@ -106,7 +110,30 @@ def load_file(path: str | pathlib.Path) -> dict[str, dict]:
     for name, entry in experiments.items():
         if not isinstance(entry, dict):
             raise ConfigError(f"{path}: experiment {name!r} must be a mapping, got {type(entry).__name__}")
+        if "base" in entry:
+            experiments[name] = _merge(_load_base(path, name, entry.pop("base")), entry)
     return experiments
+
+
+def _load_base(path: pathlib.Path, name: str, reference: Any) -> dict:
+    file_part, sep, entry_name = str(reference).rpartition(":")
+    if not sep or not file_part or not entry_name:
+        raise ConfigError(f"{path}: experiment {name!r}: base must be FILE:NAME, got {reference!r}")
+    base_path = (path.parent / file_part).resolve()
+    if base_path == path.resolve():
+        raise ConfigError(f"{path}: experiment {name!r}: base must name another file")
+    return _deep_copy(select(load_file(base_path), [entry_name])[entry_name])
+
+
+def _merge(base: dict, update: dict) -> dict:
+    merged = dict(base)
+    for key, value in update.items():
+        merged[key] = (
+            _merge(merged[key], value)
+            if isinstance(value, dict) and isinstance(merged.get(key), dict)
+            else value
+        )
+    return merged
 
 
 def select(experiments: dict[str, dict], only: list[str] | None) -> dict[str, dict]:
@@ -175,9 +202,22 @@ def validate(name: str, entry: dict) -> None:
     checkpoints = entry.get("checkpoint_config", {})
     _require_type(checkpoints, dict, f"{where}: checkpoint_config")
     _check_keys(checkpoints, CHECKPOINT_KEYS, f"{where}: checkpoint_config")
-    for key in ("num_samples", "max_failures"):
+    for key in ("num_samples", "max_failures", "max_concurrent_trials"):
         if key in entry:
             _require_type(entry[key], int, f"{where}: {key}")
+    if "scheduler" in entry:
+        from tuning.pbt import validate_scheduler
+
+        validate_scheduler(entry["scheduler"], f"{where}: scheduler", _validate_config)
+        interval = entry["scheduler"].get("perturbation_interval")
+        frequency = checkpoints.get("checkpoint_frequency", 0)
+        if entry["scheduler"].get("time_attr", "training_iteration") == "training_iteration" and (
+            not frequency or not interval or interval % frequency
+        ):
+            raise ConfigError(
+                f"{where}: checkpoint_config.checkpoint_frequency ({frequency}) must divide "
+                f"scheduler.perturbation_interval ({interval}): every exploit needs a checkpoint"
+            )
     config = entry.get("config", {})
     _require_type(config, dict, f"{where}: config")
     _validate_config(config, f"{where}: config")

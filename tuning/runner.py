@@ -119,14 +119,32 @@ def run_experiment(name: str, entry: dict[str, Any], storage: pathlib.Path, addr
     storage = storage.resolve()
     storage.mkdir(parents=True, exist_ok=True)
     run_name = unique_run_name(storage, name)
-    config = build_ppo_config(entry)
+    param_space, scheduler, num_samples = build_ppo_config(entry), None, entry.get("num_samples", 1)
+    if "scheduler" in entry:
+        from tuning.pbt import build_scheduler
+
+        scheduler = build_scheduler(entry["scheduler"])
+        # PBT samples each trial's start from hyperparam_mutations for keys not in the config.
+        param_space = param_space.to_dict()
+        for key in entry["scheduler"]["hyperparam_mutations"]:
+            param_space.pop(key, None)
+        # One trial per seed, seed, seed + 1, ...: a population that samples the same
+        # episodes would learn in lockstep. num_samples stays the population size.
+        base_seed = param_space.get("seed") or 0
+        param_space["seed"] = tune.grid_search([base_seed + i for i in range(num_samples)])
+        num_samples = 1
     checkpoints = entry.get("checkpoint_config", {})
     init_ray(address)
     register_env()
     tuner = tune.Tuner(
         entry.get("run", "PPO"),
-        param_space=config,
-        tune_config=tune.TuneConfig(num_samples=entry.get("num_samples", 1), reuse_actors=False),
+        param_space=param_space,
+        tune_config=tune.TuneConfig(
+            num_samples=num_samples,
+            scheduler=scheduler,
+            max_concurrent_trials=entry.get("max_concurrent_trials"),
+            reuse_actors=False,  # RLlib's Algorithm has no reset_config
+        ),
         run_config=tune.RunConfig(
             name=run_name,
             storage_path=str(storage),

@@ -1,0 +1,40 @@
+# Section 4.4: the PPO hyperparameters tuned with Ray Tune's Population Based Training
+# (figure 4.15), on the DRS task (experiment 6) with the reward scaled by 5.
+#   drs run experiments/pbt.yaml            # 4 trials, 2 at a time on 2 cores
+#   drs pbt-report runs/pbt                 # figure, perturbation table, best config
+# On a cluster, scale by configuration alone, e.g.:
+#   drs run experiments/pbt.yaml --set num_samples=16 --set max_concurrent_trials=16 \
+#       --set num_env_runners=4
+
+pbt:
+  base: thesis.yaml:exp6  # appendix-A PPO, DRS environment; the keys below change it
+  num_samples: 4  # population size
+  max_concurrent_trials: 2  # one CPU each (no remote env runners): fits 2 cores
+  stop:
+    training_iteration: 300
+  checkpoint_config:
+    checkpoint_frequency: 10  # a checkpoint at every perturbation: exploits need one
+  config:
+    num_env_runners: 0  # sample in the trial's own process
+    env_config:
+      reward_scale: 5.0  # "the reward is scaled up by a factor of 5 in this experiment"
+  scheduler:
+    type: PopulationBasedTraining
+    time_attr: training_iteration
+    metric: env_runners/episode_return_mean
+    mode: max
+    perturbation_interval: 10  # iterations
+    burn_in_period: 10
+    quantile_fraction: 0.25
+    resample_probability: 0.25
+    perturbation_factors: [1.2, 0.8]
+    synch: true  # with 2 of 4 trials running at a time, asynchronous PBT skipped exploits
+    hyperparam_mutations:
+      lr: {loguniform: [1.0e-5, 1.0e-3]}
+      lambda: {uniform: [0.9, 1.0]}
+      clip_param: {uniform: [0.1, 0.4]}
+      entropy_coeff: {loguniform: [1.0e-5, 1.0e-2]}
+      vf_loss_coeff: {uniform: [0.3, 1.0]}
+      kl_target: {loguniform: [0.003, 0.03]}
+      num_epochs: {choice: [5, 10, 20, 30]}
+      minibatch_size: {choice: [20, 64, 128, 256]}

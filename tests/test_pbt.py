@@ -1,0 +1,206 @@
+"""The PBT sweep of section 4.4: the experiment file, a real tiny sweep with exploits whose
+learner really uses the perturbed lr and clip_param, the report, and resuming a sweep."""
+
+import json
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from analysis.pbt_report import first_result_after, mutated_keys, read_exploits, read_trials, trial_index
+from tuning import cli, experiment
+from tuning.pbt import KeepInsideSpaces, build_scheduler
+
+REPO = pathlib.Path(__file__).parent.parent
+PBT = REPO / "experiments" / "pbt.yaml"
+REQUIRED_MUTATIONS = {
+    "lr",
+    "lambda",
+    "clip_param",
+    "entropy_coeff",
+    "vf_loss_coeff",
+    "kl_target",
+    "num_epochs",
+    "minibatch_size",
+}
+TINY_SWEEP = [
+    "--set",
+    "num_samples=2",
+    "--set",
+    "checkpoint_config.checkpoint_frequency=2",
+    "--set",
+    "scheduler.perturbation_interval=2",
+    "--set",
+    "scheduler.burn_in_period=0",
+    "--set",
+    "scheduler.quantile_fraction=0.5",
+    "--set",
+    "train_batch_size=200",
+    "--set",
+    "_model_config.fcnet_hiddens=[32, 32]",
+    "--set",
+    "scheduler.hyperparam_mutations.num_epochs={choice: [1, 2]}",
+    "--set",
+    "scheduler.hyperparam_mutations.minibatch_size={choice: [50, 100]}",
+]
+
+
+def test_pbt_file_is_the_drs_task_with_reward_scale_5_and_fits_two_cores():
+    entry = experiment.load_file(PBT)["pbt"]
+    experiment.validate("pbt", entry)
+    env_config = entry["config"]["env_config"]
+    assert (
+        env_config["penalty"] == "drs" and env_config["lidar"] == "new" and env_config["velocity_dims"] == "x"
+    )
+    assert env_config["reward_scale"] == 5.0
+    assert set(entry["scheduler"]["hyperparam_mutations"]) >= REQUIRED_MUTATIONS
+    cpus_per_trial = entry["config"]["num_env_runners"] + 1
+    assert entry["max_concurrent_trials"] * cpus_per_trial <= 2
+    scheduler = build_scheduler(entry["scheduler"])
+    assert scheduler._perturbation_interval == 10 and scheduler._quantile_fraction == 0.25
+    assert (
+        entry["scheduler"]["perturbation_interval"] % entry["checkpoint_config"]["checkpoint_frequency"] == 0
+    )
+
+
+def test_perturbed_values_are_kept_inside_their_spaces():
+    mutations = {
+        "lambda": {"uniform": [0.9, 1.0]},
+        "lr": {"loguniform": [1e-5, 1e-3]},
+        "num_epochs": {"choice": [5, 10]},
+        "rollout_fragment_length": {"randint": [10, 20]},
+    }
+    explore = KeepInsideSpaces(mutations)
+    assert explore({"lambda": 1.14, "lr": 5e-6, "num_epochs": 12, "rollout_fragment_length": 24.0}) == {
+        "lambda": 1.0,
+        "lr": 1e-5,
+        "num_epochs": 12,
+        "rollout_fragment_length": 19,
+    }
+
+
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        (
+            "scheduler.hyperparam_mutations.lrr={uniform: [0.1, 0.2]}",
+            "unknown key 'lrr' (did you mean 'lr'?)",
+        ),
+        ("scheduler.hyperparam_mutations.lr={normal: [0.1, 0.2]}", "expected one of {uniform"),
+        ("scheduler.hyperparam_mutations.lr={loguniform: [0, 0.2]}", "need 0 < low < high"),
+        ("scheduler.perturbaton_interval=5", "did you mean 'perturbation_interval'?"),
+        ("scheduler.perturbation_interval=15", "must divide scheduler.perturbation_interval (15)"),
+        ("scheduler.quantile_fraction=0.9", "quantile_fraction: out of range"),
+        ("scheduler.mode=maximum", "mode: must be 'min' or 'max'"),
+    ],
+)
+def test_bad_scheduler_blocks_are_rejected(capsys, override, expected):
+    assert cli.main(["validate", str(PBT), "--set", override]) == 2
+    assert expected in capsys.readouterr().err
+
+
+def _drs(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "tuning.cli", *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def _result_rows(run_dir: pathlib.Path) -> dict[str, list[dict]]:
+    """Result rows by trial index ("0", "1"), in the order reported."""
+    rows: dict[str, list[dict]] = {}
+    for row in _result_rows_with_order(run_dir):
+        rows.setdefault(row["trial"], []).append(row)
+    return rows
+
+
+def _result_rows_with_order(run_dir: pathlib.Path) -> list[dict]:
+    rows = []
+    for path in run_dir.glob("*/result.json"):
+        for order, line in enumerate(path.read_text().splitlines()):
+            rows.append(
+                {**json.loads(line), "trial": trial_index(json.loads(line)["trial_id"]), "order": order}
+            )
+    return rows
+
+
+def _assert_exploits_use_the_new_hyperparameters(run_dir: pathlib.Path) -> int:
+    """After every exploit, the target's first update ran with the new lr and clip_param,
+    read from the learner itself. Returns how many exploits restored an optimizer whose lr
+    differed from the new one (where RLlib alone would have trained with the wrong lr)."""
+    exploits, trials = read_exploits(run_dir), read_trials(run_dir)
+    rows = {(row["trial"], row["order"]): row for row in _result_rows_with_order(run_dir)}
+    keys = mutated_keys(run_dir)
+    checked, corrected = 0, 0
+    for number, exploit in enumerate(exploits):
+        new_lr, new_clip = exploit.new_config["lr"], exploit.new_config["clip_param"]
+        restart = first_result_after(trials, exploit, keys)
+        if restart is None:  # synchronous PBT can exploit a paused trial again before it runs
+            assert any(later.target == exploit.target for later in exploits[number + 1 :])
+            continue
+        learner = rows[(restart["trial"], restart["order"])]["drs"]
+        assert learner["lr_applied"] == pytest.approx(new_lr)
+        assert learner["learner_lr"] == pytest.approx(new_lr)
+        assert learner["learner_clip_param"] == pytest.approx(new_clip)
+        checked += 1
+        corrected += learner["lr_in_checkpoint"] != pytest.approx(new_lr)
+    assert checked >= 1
+    return corrected
+
+
+def test_tiny_sweep_exploits_and_the_learner_trains_with_the_perturbed_values(tmp_path):
+    process = _drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "6", *TINY_SWEEP)
+    output, _ = process.communicate(timeout=400)
+    assert process.returncode == 0, output[-3000:]
+    run_dir = tmp_path / "pbt"
+    # The donor's checkpoint carried another lr: without the fix the update would use it.
+    assert _assert_exploits_use_the_new_hyperparameters(run_dir) >= 1
+    seeds = {rows[0]["config"]["seed"] for rows in _result_rows(run_dir).values()}
+    assert seeds == {0, 1}  # one seed per member of the population
+
+    report = _drs("pbt-report", str(run_dir), "--out", str(tmp_path / "report"))
+    report_output, _ = report.communicate(timeout=120)
+    assert report.returncode == 0, report_output
+    out = tmp_path / "report"
+    assert (out / "pbt_returns.png").stat().st_size > 10_000 and (out / "pbt_returns.pdf").exists()
+    table = (out / "pbt_perturbations.csv").read_text().splitlines()
+    assert len(table) == 1 + len(read_exploits(run_dir)) and "lr (new)" in table[0]
+    fragment = yaml.safe_load((out / "pbt_best_config.yaml").read_text())
+    assert set(fragment) == set(yaml.safe_load(PBT.read_text())["pbt"]["scheduler"]["hyperparam_mutations"])
+    # The fragment drops into an experiment: exp6 with it validates.
+    entry = experiment.load_file(REPO / "experiments" / "thesis.yaml")["exp6"]
+    entry["config"].update(fragment)
+    experiment.validate("exp6", entry)
+    trials = read_trials(run_dir)
+    assert fragment["lr"] in {row["lr"] for row in trials["config"]}
+
+
+def test_an_interrupted_sweep_resumes_and_keeps_exploiting(tmp_path):
+    process = _drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "8", *TINY_SWEEP)
+    run_dir = tmp_path / "pbt"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and process.poll() is None:
+        if (run_dir / "pbt_global.txt").exists() and list(run_dir.glob("*/checkpoint_000001")):
+            break
+        time.sleep(0.2)
+    assert process.poll() is None, "the sweep ended before it could be interrupted"
+    process.send_signal(signal.SIGINT)
+    process.communicate(timeout=120)
+    exploits_before = len(read_exploits(run_dir))
+    resumed = _drs("resume", str(run_dir))
+    # A hang guard, not a speed check: without ResumablePBT the restored synchronous sweep
+    # left its trials PAUSED (about 5 minutes until Tune gave up waiting); with it the
+    # resume takes under a minute.
+    output, _ = resumed.communicate(timeout=240)
+    assert resumed.returncode == 0, output[-3000:]
+    rows = _result_rows(run_dir)
+    assert all(trial_rows[-1]["training_iteration"] == 8 for trial_rows in rows.values())
+    assert len(read_exploits(run_dir)) > exploits_before  # PBT went on perturbing after the restore
+    _assert_exploits_use_the_new_hyperparameters(run_dir)
