@@ -4,8 +4,6 @@ learner really uses the perturbed lr and clip_param, the report, and resuming a 
 import json
 import pathlib
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -103,16 +101,6 @@ def test_bad_scheduler_blocks_are_rejected(capsys, override, expected):
     assert expected in capsys.readouterr().err
 
 
-def _drs(*args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "tuning.cli", *args],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-
-
 def _result_rows(run_dir: pathlib.Path) -> dict[str, list[dict]]:
     """Result rows by trial index ("0", "1"), in the order reported."""
     rows: dict[str, list[dict]] = {}
@@ -155,19 +143,19 @@ def _assert_exploits_use_the_new_hyperparameters(run_dir: pathlib.Path) -> int:
     return corrected
 
 
-def test_tiny_sweep_exploits_and_the_learner_trains_with_the_perturbed_values(tmp_path):
-    process = _drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "6", *TINY_SWEEP)
-    output, _ = process.communicate(timeout=400)
-    assert process.returncode == 0, output[-3000:]
+def test_tiny_sweep_exploits_and_the_learner_trains_with_the_perturbed_values(tmp_path, drs):
+    status, output = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "6", *TINY_SWEEP).wait(
+        400
+    )
+    assert status == 0, output[-3000:]
     run_dir = tmp_path / "pbt"
     # The donor's checkpoint carried another lr: without the fix the update would use it.
     assert _assert_exploits_use_the_new_hyperparameters(run_dir) >= 1
     seeds = {rows[0]["config"]["seed"] for rows in _result_rows(run_dir).values()}
     assert seeds == {0, 1}  # one seed per member of the population
 
-    report = _drs("pbt-report", str(run_dir), "--out", str(tmp_path / "report"))
-    report_output, _ = report.communicate(timeout=120)
-    assert report.returncode == 0, report_output
+    status, report_output = drs("pbt-report", str(run_dir), "--out", str(tmp_path / "report")).wait(120)
+    assert status == 0, report_output
     out = tmp_path / "report"
     assert (out / "pbt_returns.png").stat().st_size > 10_000 and (out / "pbt_returns.pdf").exists()
     table = (out / "pbt_perturbations.csv").read_text().splitlines()
@@ -182,25 +170,25 @@ def test_tiny_sweep_exploits_and_the_learner_trains_with_the_perturbed_values(tm
     assert fragment["lr"] in {row["lr"] for row in trials["config"]}
 
 
-def test_an_interrupted_sweep_resumes_and_keeps_exploiting(tmp_path):
-    process = _drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "8", *TINY_SWEEP)
+def test_an_interrupted_sweep_resumes_and_keeps_exploiting(tmp_path, drs):
+    process = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "10", *TINY_SWEEP)
     run_dir = tmp_path / "pbt"
     deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and process.poll() is None:
-        if (run_dir / "pbt_global.txt").exists() and list(run_dir.glob("*/checkpoint_000001")):
+    while time.monotonic() < deadline and process.running():
+        if len(list(run_dir.glob("*/checkpoint_000000"))) == 2:  # both trials past iteration 2
             break
         time.sleep(0.2)
-    assert process.poll() is None, "the sweep ended before it could be interrupted"
+    assert process.running(), "the sweep ended before it could be interrupted"
     process.send_signal(signal.SIGINT)
-    process.communicate(timeout=120)
+    process.wait(120)
     exploits_before = len(read_exploits(run_dir))
-    resumed = _drs("resume", str(run_dir))
+    resumed = drs("resume", str(run_dir))
     # A hang guard, not a speed check: without ResumablePBT the restored synchronous sweep
     # left its trials PAUSED (about 5 minutes until Tune gave up waiting); with it the
     # resume takes under a minute.
-    output, _ = resumed.communicate(timeout=240)
-    assert resumed.returncode == 0, output[-3000:]
+    status, output = resumed.wait(240)
+    assert status == 0, output[-3000:]
     rows = _result_rows(run_dir)
-    assert all(trial_rows[-1]["training_iteration"] == 8 for trial_rows in rows.values())
+    assert all(trial_rows[-1]["training_iteration"] == 10 for trial_rows in rows.values())
     assert len(read_exploits(run_dir)) > exploits_before  # PBT went on perturbing after the restore
     _assert_exploits_use_the_new_hyperparameters(run_dir)

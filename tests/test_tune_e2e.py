@@ -3,15 +3,12 @@
 import json
 import pathlib
 import signal
-import subprocess
-import sys
 import time
 
 import yaml
 
 from tuning.runner import RUN_INFO_FILE
 
-REPO = pathlib.Path(__file__).parent.parent
 TINY = [
     "--set",
     "train_batch_size=200",
@@ -26,17 +23,6 @@ TINY = [
 ]
 
 
-def _drs(*args: str, **kwargs) -> subprocess.Popen:
-    return subprocess.Popen(
-        [sys.executable, "-m", "tuning.cli", *args],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        **kwargs,
-    )
-
-
 def _trial_dir(run_dir: pathlib.Path) -> pathlib.Path:
     (trial,) = [p for p in run_dir.iterdir() if p.is_dir() and p.name.startswith("PPO_")]
     return trial
@@ -48,8 +34,8 @@ def _iterations(trial: pathlib.Path) -> list[int]:
     ]
 
 
-def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path):
-    process = _drs(
+def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
+    process = drs(
         "run",
         "experiments/thesis.yaml",
         "--only",
@@ -60,8 +46,8 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path):
         str(tmp_path),
         *TINY,
     )
-    output, _ = process.communicate(timeout=300)
-    assert process.returncode == 0, output
+    status, output = process.wait(300)
+    assert status == 0, output
     run_dir = tmp_path / "exp6"
     trial = _trial_dir(run_dir)
     assert sorted(p.name for p in trial.glob("checkpoint_*")) == ["checkpoint_000000", "checkpoint_000001"]
@@ -92,16 +78,15 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path):
     assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry
     assert f"drs resume {run_dir}" in output
 
-    curve = _drs("curve", str(run_dir), "--out", str(tmp_path / "curve"))
-    curve_output, _ = curve.communicate(timeout=120)
-    assert curve.returncode == 0, curve_output
+    status, curve_output = drs("curve", str(run_dir), "--out", str(tmp_path / "curve")).wait(120)
+    assert status == 0, curve_output
     rows = (tmp_path / "curve" / "learning_curve.csv").read_text().splitlines()
     assert rows[0].startswith("training_iteration,") and len(rows) == 3  # header + 2 iterations
     assert (tmp_path / "curve" / "learning_curve.png").stat().st_size > 10_000
 
 
-def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path):
-    process = _drs(
+def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
+    process = drs(
         "run",
         "experiments/thesis.yaml",
         "--only",
@@ -114,13 +99,13 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path):
     )
     run_dir = tmp_path / "exp6"
     deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and process.poll() is None:
+    while time.monotonic() < deadline and process.running():
         if list(run_dir.glob("PPO_*/checkpoint_000001")):
             break
         time.sleep(0.2)
-    assert process.poll() is None, "the run ended before it could be interrupted"
+    assert process.running(), "the run ended before it could be interrupted"
     process.send_signal(signal.SIGINT)  # as Ctrl-C would
-    process.communicate(timeout=120)
+    process.wait(120)
     trial = _trial_dir(run_dir)
     before = _iterations(trial)
     assert 2 <= before[-1] < 30
@@ -129,9 +114,8 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path):
         int(checkpoints[-1].name.split("_")[1]) + 1
     )  # checkpoint_00000k after iteration k+1
 
-    resumed = _drs("resume", str(run_dir))
-    output, _ = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0, output
+    status, output = drs("resume", str(run_dir)).wait(300)
+    assert status == 0, output
     after = _iterations(trial)[len(before) :]
     assert after[0] == last_checkpoint_iteration + 1, (before, after)  # not from zero
     assert after[-1] == 30

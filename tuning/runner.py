@@ -49,16 +49,17 @@ def build_ppo_config(entry: dict[str, Any]):
 
 
 def build_stopper(stop: dict[str, Any]):
-    from ray.tune.stopper import CombinedStopper, MaximumIterationStopper
+    """Limits on the reported values, not on the number of results a trial has sent (as
+    Tune's MaximumIterationStopper counts): a restored or PBT-exploited trial continues at
+    its checkpoint's iteration, and Tune rebuilds stoppers from scratch on restore."""
+    from ray.tune.stopper import CombinedStopper
 
     stoppers = []
-    if "training_iteration" in stop:
-        stoppers.append(MaximumIterationStopper(stop["training_iteration"]))
-    if "entropy_convergence" in stop:
-        stoppers.append(EntropyConvergenceStopper(**stop["entropy_convergence"]))
-    for key in ("num_env_steps_sampled_lifetime", "time_total_s"):
+    for key in ("training_iteration", "num_env_steps_sampled_lifetime", "time_total_s"):
         if key in stop:
             stoppers.append(ResultLimitStopper(key, stop[key]))
+    if "entropy_convergence" in stop:
+        stoppers.append(EntropyConvergenceStopper(**stop["entropy_convergence"]))
     if not stoppers:
         raise ConfigError("stop: give at least training_iteration, so that the run ends")
     return stoppers[0] if len(stoppers) == 1 else CombinedStopper(*stoppers)

@@ -1,0 +1,55 @@
+"""Shared fixtures: `drs` command-line runs in subprocesses."""
+
+import itertools
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+REPO = pathlib.Path(__file__).parent.parent
+
+
+class DrsProcess:
+    """`python -m tuning.cli ARGS` with its output going to a file: a pipe that nobody reads
+    while the run goes on fills up, and Tune's progress printing then blocks the run."""
+
+    def __init__(self, args: tuple[str, ...], log: pathlib.Path) -> None:
+        self.log = log
+        self._output = log.open("w")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "tuning.cli", *args],
+            cwd=REPO,
+            stdout=self._output,
+            stderr=subprocess.STDOUT,
+        )
+
+    def running(self) -> bool:
+        return self.process.poll() is None
+
+    def send_signal(self, signal_number: int) -> None:
+        self.process.send_signal(signal_number)
+
+    def wait(self, timeout: float) -> tuple[int, str]:
+        """Exit status and everything the command printed."""
+        status = self.process.wait(timeout=timeout)
+        self._output.close()
+        return status, self.log.read_text()
+
+
+@pytest.fixture
+def drs(tmp_path):
+    """Start `drs ARGS...`; every process still running at the end of the test is killed."""
+    started: list[DrsProcess] = []
+    numbers = itertools.count()
+
+    def start(*args: str) -> DrsProcess:
+        process = DrsProcess(args, tmp_path / f"drs-{next(numbers)}.log")
+        started.append(process)
+        return process
+
+    yield start
+    for process in started:
+        if process.running():
+            process.process.kill()
+            process.process.wait()
