@@ -1,18 +1,22 @@
 # Two commands do all the set-up on a fresh machine with Python 3.11 and pip:
-#   make demo   install, then render an episode of the open-loop trot to demo/trot.gif
+#   make train  install, then train an experiment of tables 4.1-4.3 (EXPERIMENT=exp6)
 #   make test   install, then run the test suite
+# and `make demo` renders an episode of the open-loop trot to demo/trot.gif.
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
+EXPERIMENT ?= exp6
 
-.PHONY: demo test lint benchmark clean
+.PHONY: train demo test lint benchmark clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[train,dev]'
 	touch $@
+
+train: $(BIN)/.installed
+	$(BIN)/drs run experiments/thesis.yaml --only $(EXPERIMENT)
 
 demo: $(BIN)/.installed
 	$(BIN)/python -m envs.demo --out demo/trot.gif

@@ -34,19 +34,22 @@ def _iterations(trial: pathlib.Path) -> list[int]:
     ]
 
 
-def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
-    process = drs(
+def _tiny_exp6(drs, storage: pathlib.Path, iterations: int):
+    return drs(
         "run",
         "experiments/thesis.yaml",
         "--only",
         "exp6",
         "--stop-iters",
-        "2",
+        str(iterations),
         "--storage",
-        str(tmp_path),
+        str(storage),
         *TINY,
     )
-    status, output = process.wait(300)
+
+
+def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
+    status, output = _tiny_exp6(drs, tmp_path, 2).wait(300)
     assert status == 0, output
     run_dir = tmp_path / "exp6"
     trial = _trial_dir(run_dir)
@@ -86,17 +89,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
 
 
 def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
-    process = drs(
-        "run",
-        "experiments/thesis.yaml",
-        "--only",
-        "exp6",
-        "--stop-iters",
-        "30",
-        "--storage",
-        str(tmp_path),
-        *TINY,
-    )
+    process = _tiny_exp6(drs, tmp_path, 30)
     run_dir = tmp_path / "exp6"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and process.running():
