@@ -188,10 +188,11 @@ class QuadrupedWalker(gym.Env):
         self._space.gravity = (0.0, C.GRAVITY)
         self._pending_polygons = self.terrain.solid_polygons()[::-1]  # next one last
         self._build_ground_until(self.start_x + GROUND_LOOKAHEAD)
+        hold = bool(options.get("hold_body", False))
         start_y = self.terrain.ground_height(self.start_x) + LEG_LENGTH + BODY_HALF_HEIGHT + 0.02
-        if options.get("hold_body", False):
+        if hold:
             start_y += LEG_LENGTH  # high enough for the legs to swing freely
-        self._build_robot(self.start_x, start_y, hold=bool(options.get("hold_body", False)))
+        self._build_robot(self.start_x, start_y, hold=hold)
         self._foot_contact_count = [0] * C.NUM_LEGS
         self._body_touched_ground = False
         for leg in range(C.NUM_LEGS):
@@ -418,6 +419,15 @@ class QuadrupedWalker(gym.Env):
     @property
     def body(self) -> pymunk.Body:
         return self._body
+
+    @property
+    def hull_shape(self) -> pymunk.Poly:
+        return self._hull
+
+    @property
+    def leg_shapes(self) -> list[tuple[pymunk.Shape, pymunk.Shape]]:
+        """(upper, lower) leg shapes of legs 0..3."""
+        return self._leg_shapes
 
     @property
     def masses(self) -> dict[str, float]:

@@ -86,7 +86,7 @@ class Renderer:
         right_legs = [1, 3]
         for leg in right_legs:
             self._leg(env, leg, RIGHT_LEG, screen)
-        self._polygon(env._hull, BODY, screen, edge=BODY_EDGE)
+        self._polygon(env.hull_shape, BODY, screen, edge=BODY_EDGE)
         for leg in (0, 2):
             self._leg(env, leg, LEFT_LEG, screen)
         return np.transpose(pygame.surfarray.array3d(surf), axes=(1, 0, 2))
@@ -101,7 +101,7 @@ class Renderer:
             pygame.draw.lines(self.surface, colour, False, [screen(x, y) for x, y in line], MARKER_WIDTH)
 
     def _leg(self, env: QuadrupedWalker, leg: int, colour: tuple[int, int, int], screen) -> None:
-        for shape in env._leg_shapes[leg]:
+        for shape in env.leg_shapes[leg]:
             self._polygon(shape, colour, screen)
 
     def _polygon(self, shape, fill: tuple[int, int, int], screen, edge=LEG_EDGE) -> None:
