@@ -47,6 +47,13 @@ def build_parser() -> argparse.ArgumentParser:
     pbt = commands.add_parser("pbt-report", help="PBT sweep: returns figure, perturbations, best config")
     pbt.add_argument("run_dir", type=pathlib.Path)
     pbt.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
+    evaluate = commands.add_parser("evaluate", help="deterministic policy over fixed terrain seeds: CSVs")
+    evaluate.add_argument("checkpoint", type=pathlib.Path)
+    evaluate.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind (100)")
+    evaluate.add_argument("--terrain", nargs="+", choices=["rough", "flat"], default=["rough", "flat"])
+    evaluate.add_argument("--seed", type=int, default=1000, help="first terrain seed (seeds S .. S+N-1)")
+    evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
+    evaluate.add_argument("--out", type=pathlib.Path, help="default: evaluation_<checkpoint> beside it")
     return parser
 
 
@@ -110,6 +117,32 @@ def _report_files(args: argparse.Namespace) -> int:
     return 0
 
 
+def _evaluate(args: argparse.Namespace) -> int:
+    from analysis import evaluation
+    from tuning.experiment import ConfigError
+
+    if args.episodes < 1 or args.workers < 1:
+        raise ConfigError("--episodes and --workers must be positive")
+    checkpoint = args.checkpoint.resolve()
+    try:
+        evaluation.validate_checkpoint(checkpoint)
+    except FileNotFoundError as error:
+        raise ConfigError(str(error)) from None
+    out = args.out or checkpoint.parent / f"evaluation_{checkpoint.name}"
+    paths = evaluation.write(
+        checkpoint,
+        out,
+        episodes=args.episodes,
+        terrains=tuple(args.terrain),
+        seed=args.seed,
+        workers=args.workers,
+    )
+    summary = evaluation.summarize(evaluation.pd.read_csv(paths[0]))
+    print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+    print("drs: wrote " + ", ".join(map(str, paths)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from tuning.experiment import ConfigError
@@ -123,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args)
         if args.command in ("curve", "pbt-report"):
             return _report_files(args)
+        if args.command == "evaluate":
+            return _evaluate(args)
         from tuning import runner
 
         results = runner.resume(args.run_dir)

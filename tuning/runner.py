@@ -65,13 +65,19 @@ def build_stopper(stop: dict[str, Any]):
     return stoppers[0] if len(stoppers) == 1 else CombinedStopper(*stoppers)
 
 
-def init_ray(address: str | None = None) -> None:
+def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     import ray
 
     if ray.is_initialized():
         return
     runtime_env = {"env_vars": {v: os.environ[v] for v in THREAD_VARIABLES}}
-    ray.init(address=address, runtime_env=runtime_env, include_dashboard=False, log_to_driver=False)
+    ray.init(
+        address=address,
+        num_cpus=num_cpus,
+        runtime_env=runtime_env,
+        include_dashboard=False,
+        log_to_driver=False,
+    )
 
 
 def unique_run_name(storage: pathlib.Path, name: str) -> str:

@@ -1,0 +1,207 @@
+"""The test protocol of section 2.4 / tables 4.1-4.3: a checkpoint's deterministic policy
+(the distribution's mean, no exploration) over N episodes per terrain kind, on a fixed,
+recorded set of terrain seeds, so that two checkpoints meet the same terrains.
+
+    drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--workers N] [--out DIR]
+
+Writes episodes.csv (one row per episode) and summary.csv (per terrain: success, failure
+and falling rates with 95 % Wilson intervals).
+"""
+
+import functools
+import math
+import pathlib
+import pickle
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from envs.constants import LEG_NAMES
+from envs.quadruped_walker import QuadrupedWalker
+
+CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
+TROT_SYNCHRONY = 0.6  # share of steps with diagonal pairs in step and the pairs opposed
+Z_95 = 1.959963984540054
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
+    """95 % Wilson score interval of a binomial proportion."""
+    if trials == 0:
+        return (float("nan"), float("nan"))
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def gait_label(foot_contacts: np.ndarray, mean_x_velocity: float) -> str:
+    """The thesis's gait column from the (steps, 4) foot-contact sequence and speed:
+    "crawling" below 0.5 m/s; "trotting" when the diagonal pairs (legs 0+3 and 1+2) move
+    together and against each other on most steps; otherwise "skipping"."""
+    if mean_x_velocity < CRAWLING_SPEED:
+        return "crawling"
+    contacts = np.asarray(foot_contacts, dtype=bool)
+    if len(contacts) == 0:
+        return "crawling"
+    pair_a = contacts[:, 0] == contacts[:, 3]
+    pair_b = contacts[:, 1] == contacts[:, 2]
+    opposed = contacts[:, 0] != contacts[:, 1]
+    return "trotting" if np.mean(pair_a & pair_b & opposed) >= TROT_SYNCHRONY else "skipping"
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    return [seed + index for index in range(episodes)]
+
+
+def _module_path(checkpoint: pathlib.Path) -> pathlib.Path:
+    return checkpoint / "learner_group" / "learner" / "rl_module" / "default_policy"
+
+
+def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
+    """The env_config the checkpoint's algorithm was built with."""
+    with open(checkpoint / "class_and_ctor_args.pkl", "rb") as handle:
+        args, kwargs = pickle.load(handle)["ctor_args_and_kwargs"]
+    config = args[0] if args else kwargs["config"]
+    return dict(config["env_config"] if isinstance(config, dict) else config.env_config)
+
+
+def validate_checkpoint(checkpoint: pathlib.Path) -> None:
+    if not (checkpoint / "class_and_ctor_args.pkl").is_file() or not _module_path(checkpoint).is_dir():
+        raise FileNotFoundError(
+            f"{checkpoint}: not an RLlib checkpoint (no learner_group/.../default_policy)"
+        )
+
+
+@functools.lru_cache(maxsize=4)
+def _load_module(checkpoint: str):
+    """The policy network, loaded once per process and checkpoint."""
+    import torch
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    torch.set_num_threads(1)
+    return RLModule.from_checkpoint(str(_module_path(pathlib.Path(checkpoint))))
+
+
+def run_episodes(checkpoint: str, env_config: dict, jobs: list[tuple[str, int]]) -> list[dict]:
+    """Run (terrain, seed) episodes with the checkpoint's mean action; one row each."""
+    import torch
+
+    module = _load_module(checkpoint)
+    rows = []
+    for terrain, seed in jobs:
+        env = QuadrupedWalker(**{**env_config, "terrain": terrain})
+        obs, _ = env.reset(seed=seed)
+        velocities, contacts, terms, episode_return, info = [], [], {}, 0.0, {}
+        for _ in range(env.max_episode_steps):
+            with torch.no_grad():
+                inputs = module.forward_inference({"obs": torch.as_tensor(obs[None])})["action_dist_inputs"]
+            action = inputs[0, : env.action_space.shape[0]].numpy()  # the Gaussian's mean
+            obs, reward, terminated, truncated, info = env.step(action)
+            episode_return += reward
+            velocities.append(info["x_velocity"])
+            contacts.append(info["foot_contacts"])
+            for name, value in info["reward_terms"].items():
+                terms[name] = terms.get(name, 0.0) + value
+            if terminated or truncated:
+                break
+        mean_vx = float(np.mean(velocities))
+        rows.append(
+            {
+                "terrain": terrain,
+                "seed": seed,
+                "return": episode_return,
+                "success": bool(info["success"]),
+                "fallen": bool(info["fallen"]),
+                "distance": float(info["distance"]),
+                "steps": len(velocities),
+                "mean_x_velocity": mean_vx,
+                "std_x_velocity": float(np.std(velocities)),
+                "gait": gait_label(np.array(contacts), mean_vx),
+                **{
+                    f"contact_share/{LEG_NAMES[leg]}": float(np.mean(np.array(contacts)[:, leg]))
+                    for leg in range(4)
+                },
+                **{f"reward/{name}": value for name, value in terms.items()},
+            }
+        )
+    return rows
+
+
+def evaluate(
+    checkpoint: pathlib.Path,
+    episodes: int = 100,
+    terrains: tuple[str, ...] = ("rough", "flat"),
+    seed: int = 0,
+    workers: int = 1,
+) -> pd.DataFrame:
+    """Episodes spread over `workers` Ray tasks (in-process when 1), progress on stderr."""
+    checkpoint = pathlib.Path(checkpoint).resolve()
+    validate_checkpoint(checkpoint)
+    env_config = checkpoint_env_config(checkpoint)
+    jobs = [(terrain, s) for terrain in terrains for s in episode_seeds(seed, episodes)]
+    rows: list[dict] = []
+    start = time.monotonic()
+    if workers == 1:
+        for job in jobs:
+            rows += run_episodes(str(checkpoint), env_config, [job])
+            _progress(len(rows), len(jobs), start)
+    else:
+        import ray
+
+        from tuning.runner import init_ray
+
+        init_ray(num_cpus=workers)
+        remote = ray.remote(num_cpus=1)(run_episodes)
+        # One episode per task, so that the progress line moves and the workers stay busy.
+        pending = [remote.remote(str(checkpoint), env_config, [job]) for job in jobs]
+        while pending:
+            ready, pending = ray.wait(pending)
+            for ref in ready:
+                rows += ray.get(ref)
+            _progress(len(rows), len(jobs), start)
+    print(file=sys.stderr)
+    frame = pd.DataFrame(rows)
+    frame["terrain"] = pd.Categorical(frame["terrain"], categories=list(terrains))
+    return frame.sort_values(["terrain", "seed"]).reset_index(drop=True)
+
+
+def _progress(done: int, total: int, start: float) -> None:
+    elapsed = time.monotonic() - start
+    eta = elapsed / done * (total - done) if done else float("nan")
+    print(
+        f"\rdrs evaluate: {done}/{total} episodes, {elapsed:.0f} s, ~{eta:.0f} s left",
+        end="",
+        file=sys.stderr,
+    )
+
+
+def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per terrain: success, failure (= 1 - success) and falling (part of failure) rates,
+    with 95 % Wilson intervals, and the most common gait."""
+    rows = []
+    for terrain, group in episodes.groupby("terrain", sort=False, observed=True):
+        n, successes, falls = len(group), int(group["success"].sum()), int(group["fallen"].sum())
+        row = {"terrain": terrain, "episodes": n}
+        for name, count in (("success", successes), ("failure", n - successes), ("falling", falls)):
+            low, high = wilson_interval(count, n)
+            row.update({f"{name}_rate": count / n, f"{name}_low": low, f"{name}_high": high})
+        row.update(
+            mean_return=float(group["return"].mean()),
+            mean_distance=float(group["distance"].mean()),
+            mean_x_velocity=float(group["mean_x_velocity"].mean()),
+            gait=str(group["gait"].mode().iloc[0]),
+        )
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> list[pathlib.Path]:
+    episodes = evaluate(checkpoint, **options)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / "episodes.csv", out_dir / "summary.csv"]
+    episodes.to_csv(paths[0], index=False)
+    summarize(episodes).to_csv(paths[1], index=False)
+    return paths

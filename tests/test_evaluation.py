@@ -1,0 +1,104 @@
+"""The evaluation protocol: Wilson intervals, gait labels, and `drs evaluate` on a freshly
+built (untrained) policy."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.evaluation import evaluate, gait_label, summarize, wilson_interval
+from tuning import experiment
+from tuning.runner import build_ppo_config, register_env
+
+
+def test_wilson_interval_known_values():
+    assert wilson_interval(0, 100) == pytest.approx((0.0, 0.0370), abs=1e-4)
+    assert wilson_interval(50, 100) == pytest.approx((0.4038, 0.5962), abs=1e-4)
+    assert wilson_interval(91, 100) == pytest.approx((0.8377, 0.9519), abs=1e-4)
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+
+
+def _pattern(rows: list[tuple[int, int, int, int]], repeats: int = 25) -> np.ndarray:
+    return np.array(rows * repeats, dtype=bool)
+
+
+def test_gait_labels_on_synthetic_contact_patterns():
+    trot = _pattern([(1, 0, 0, 1), (1, 0, 0, 1), (0, 1, 1, 0), (0, 1, 1, 0)])
+    pace = _pattern([(1, 0, 1, 0), (0, 1, 0, 1)])  # lateral pairs: not a trot
+    bound = _pattern([(1, 1, 0, 0), (0, 0, 1, 1)])  # front and rear pairs
+    front_hops = _pattern([(0, 0, 1, 1), (1, 1, 1, 1), (0, 0, 1, 1)])  # rear legs dragged
+    assert gait_label(trot, 4.0) == "trotting"
+    assert gait_label(pace, 4.0) == "skipping"
+    assert gait_label(bound, 4.0) == "skipping"
+    assert gait_label(front_hops, 4.0) == "skipping"
+    assert gait_label(trot, 0.3) == "crawling"  # figure 4.5b: below 0.5 m/s
+
+
+@pytest.fixture(scope="module")
+def untrained_checkpoint(tmp_path_factory):
+    """A PPO algorithm built from exp6's entry (small network), saved without training."""
+    import ray
+
+    entry = experiment.apply_overrides(
+        experiment.load_file("experiments/thesis.yaml")["exp6"],
+        ["num_env_runners=0", "_model_config.fcnet_hiddens=[16, 16]"],
+    )
+    register_env()
+    algorithm = build_ppo_config(entry).build_algo()
+    path = tmp_path_factory.mktemp("untrained") / "checkpoint_000000"
+    algorithm.save_to_path(str(path))
+    algorithm.stop()
+    ray.shutdown()
+    return path
+
+
+def test_evaluation_writes_episodes_and_rates_that_add_up(untrained_checkpoint, tmp_path):
+    from analysis.evaluation import write
+
+    episodes_path, summary_path = write(
+        untrained_checkpoint, tmp_path, episodes=2, terrains=("rough", "flat"), seed=7
+    )
+    episodes = pd.read_csv(episodes_path)
+    assert list(episodes["terrain"]) == ["rough", "rough", "flat", "flat"]
+    assert list(episodes["seed"]) == [7, 8, 7, 8]
+    for column in (
+        "return",
+        "success",
+        "fallen",
+        "distance",
+        "steps",
+        "mean_x_velocity",
+        "std_x_velocity",
+        "gait",
+        "reward/velocity",
+        "reward/torque",
+        "reward/joint_acceleration",
+        "reward/fall",
+    ):
+        assert column in episodes, column
+    terms = episodes[[c for c in episodes if c.startswith("reward/")]].sum(axis=1)
+    np.testing.assert_allclose(terms, episodes["return"])  # reward_scale 1: the terms are the return
+    summary = pd.read_csv(summary_path)
+    assert list(summary["terrain"]) == ["rough", "flat"]
+    np.testing.assert_allclose(summary["success_rate"] + summary["failure_rate"], 1.0)
+    assert (summary["falling_rate"] <= summary["failure_rate"]).all()
+    assert (summary["success_low"] <= summary["success_rate"]).all()
+    assert (summary["success_rate"] <= summary["success_high"]).all()
+
+
+def test_same_seeds_same_results_in_process_and_on_ray_workers(untrained_checkpoint):
+    first = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=3)
+    again = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=3)
+    parallel = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=3, workers=2)
+    pd.testing.assert_frame_equal(first, again)
+    pd.testing.assert_frame_equal(first, parallel)
+    other = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=5)
+    assert not np.allclose(first["return"], other["return"])
+    assert summarize(first)["episodes"].iloc[0] == 2
+
+
+def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys):
+    from tuning import cli
+
+    assert cli.main(["evaluate", str(tmp_path)]) == 2
+    assert "not an RLlib checkpoint" in capsys.readouterr().err
+    assert cli.main(["evaluate", str(tmp_path), "--episodes", "0"]) == 2
