@@ -102,3 +102,27 @@ def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys):
     assert cli.main(["evaluate", str(tmp_path)]) == 2
     assert "not an RLlib checkpoint" in capsys.readouterr().err
     assert cli.main(["evaluate", str(tmp_path), "--episodes", "0"]) == 2
+
+
+def test_thesis_table_transcription_is_consistent_across_tables():
+    """Tables 4.1 and 4.2 repeat rows of table 4.3; they agree except where the thesis
+    itself differs (experiment 3's falling rates: 20 %/18 % in 4.1, 19 %/17 % in 4.3)."""
+    import pathlib
+
+    paper = pd.read_csv(pathlib.Path(__file__).parent.parent / "analysis" / "thesis_tables.csv")
+    final = paper[paper["table"] == 4.3].set_index("exp")
+    assert list(final.index) == ["baseline", "exp1", "exp2", "exp3", "exp4", "exp5", "exp6"]
+    columns = [
+        "lidar",
+        "target_velocity",
+        "penalty",
+        "gait",
+        "rough_success",
+        "rough_falling",
+        "flat_success",
+        "flat_falling",
+    ]
+    for _, row in paper[paper["table"] != 4.3].iterrows():
+        expected = final.loc[row["exp"], columns]
+        differing = [c for c in columns if row[c] != expected[c]]
+        assert differing == ([] if row["exp"] != "exp3" else ["rough_falling", "flat_falling"]), row["exp"]
