@@ -199,9 +199,22 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
 
 
 def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> list[pathlib.Path]:
+    """episodes.csv, summary.csv and evaluation.yaml (checkpoint, env_config, seeds)."""
+    import yaml
+
     episodes = evaluate(checkpoint, **options)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / "episodes.csv", out_dir / "summary.csv"]
+    paths = [out_dir / "episodes.csv", out_dir / "summary.csv", out_dir / "evaluation.yaml"]
     episodes.to_csv(paths[0], index=False)
     summarize(episodes).to_csv(paths[1], index=False)
+    checkpoint = pathlib.Path(checkpoint).resolve()
+    info = {
+        "checkpoint": str(checkpoint),
+        "env_config": checkpoint_env_config(checkpoint),
+        "terrains": list(options.get("terrains", ("rough", "flat"))),
+        "episodes_per_terrain": options.get("episodes", 100),
+        "seeds": f"{options.get('seed', 0)}..{options.get('seed', 0) + options.get('episodes', 100) - 1}",
+        "policy": "deterministic (the Gaussian's mean)",
+    }
+    paths[2].write_text(yaml.safe_dump(info, sort_keys=False))
     return paths

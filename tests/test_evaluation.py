@@ -4,6 +4,7 @@ built (untrained) policy."""
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
 from analysis.evaluation import evaluate, gait_label, summarize, wilson_interval
 from tuning import experiment
@@ -54,7 +55,7 @@ def untrained_checkpoint(tmp_path_factory):
 def test_evaluation_writes_episodes_and_rates_that_add_up(untrained_checkpoint, tmp_path):
     from analysis.evaluation import write
 
-    episodes_path, summary_path = write(
+    episodes_path, summary_path, info_path = write(
         untrained_checkpoint, tmp_path, episodes=2, terrains=("rough", "flat"), seed=7
     )
     episodes = pd.read_csv(episodes_path)
@@ -77,6 +78,8 @@ def test_evaluation_writes_episodes_and_rates_that_add_up(untrained_checkpoint, 
         assert column in episodes, column
     terms = episodes[[c for c in episodes if c.startswith("reward/")]].sum(axis=1)
     np.testing.assert_allclose(terms, episodes["return"])  # reward_scale 1: the terms are the return
+    info = yaml.safe_load(info_path.read_text())
+    assert info["seeds"] == "7..8" and info["env_config"]["penalty"] == "drs"  # recorded, comparable
     summary = pd.read_csv(summary_path)
     assert list(summary["terrain"]) == ["rough", "flat"]
     np.testing.assert_allclose(summary["success_rate"] + summary["failure_rate"], 1.0)

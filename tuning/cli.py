@@ -54,6 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, default=1000, help="first terrain seed (seeds S .. S+N-1)")
     evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
     evaluate.add_argument("--out", type=pathlib.Path, help="default: evaluation_<checkpoint> beside it")
+    table = commands.add_parser("table", help="table 4.1, 4.2 or 4.3 from evaluation directories")
+    table.add_argument("results", type=pathlib.Path, nargs="+", help="directories written by drs evaluate")
+    table.add_argument("--table", choices=["4.1", "4.2", "4.3"], default="4.3")
+    table.add_argument("--format", choices=["markdown", "latex", "csv"], default="markdown")
+    table.add_argument("--paper", action="store_true", help="add the thesis's numbers and the differences")
     return parser
 
 
@@ -143,6 +148,21 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _table(args: argparse.Namespace) -> int:
+    from analysis import tables
+    from tuning.experiment import ConfigError
+
+    for directory in args.results:
+        if not (directory / "summary.csv").is_file() or not (directory / "evaluation.yaml").is_file():
+            raise ConfigError(f"{directory}: not a drs evaluate directory (summary.csv, evaluation.yaml)")
+    try:
+        frame = tables.build_table(args.results, args.table, paper=args.paper)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    print(tables.render(frame, args.format), end="")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from tuning.experiment import ConfigError
@@ -158,6 +178,8 @@ def main(argv: list[str] | None = None) -> int:
             return _report_files(args)
         if args.command == "evaluate":
             return _evaluate(args)
+        if args.command == "table":
+            return _table(args)
         from tuning import runner
 
         results = runner.resume(args.run_dir)
