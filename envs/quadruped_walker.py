@@ -211,7 +211,10 @@ class QuadrupedWalker(gym.Env):
         self._q, self._qd = self._read_joints()
         self._previous_shaping = 0.0
         foot_contact = self.foot_contacts
-        return self._observe(foot_contact), {"distance": 0.0, "foot_contacts": foot_contact}
+        return self._observe(foot_contact, np.array(self._body.velocity)), {
+            "distance": 0.0,
+            "foot_contacts": foot_contact,
+        }
 
     @property
     def start_x(self) -> float:
@@ -389,7 +392,7 @@ class QuadrupedWalker(gym.Env):
             "joint_positions": q,
             "torques": torques,  # (PD_TICKS, 8): the 100 Hz torque commands of this step
         }
-        observation = self._observe(foot_contact)
+        observation = self._observe(foot_contact, velocity)
         return observation, unscaled * self.reward_config.scale, terminated, truncated, info
 
     # --- Observation -------------------------------------------------------------------
@@ -402,13 +405,13 @@ class QuadrupedWalker(gym.Env):
         directions = self._lidar_directions_local @ rotation
         return origins, directions, cast_rays(self.terrain, origins, directions, C.LIDAR_RANGE)
 
-    def _observe(self, foot_contact: np.ndarray) -> np.ndarray:
+    def _observe(self, foot_contact: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         lidar = self.lidar_rays()[2] / C.LIDAR_RANGE
         angle = (self._body.angle + math.pi) % (2 * math.pi) - math.pi
         obs = np.empty(OBS_SIZE)
         obs[OBS_BODY_ANGLE] = angle / math.pi
         obs[OBS_BODY_ANGULAR_VELOCITY] = self._body.angular_velocity / C.ANGULAR_VELOCITY_SCALE
-        obs[OBS_BODY_VELOCITY] = np.array(self._body.velocity) / C.LINEAR_VELOCITY_SCALE
+        obs[OBS_BODY_VELOCITY] = velocity / C.LINEAR_VELOCITY_SCALE
         obs[OBS_JOINT_ANGLES] = 2.0 * (self._q - JOINT_LOW) / JOINT_SPAN - 1.0
         obs[OBS_JOINT_VELOCITIES] = self._qd / JOINT_SPEED_LIMIT
         obs[OBS_FOOT_CONTACTS] = foot_contact
