@@ -19,7 +19,7 @@ train: $(BIN)/.installed
 	$(BIN)/drs run experiments/thesis.yaml --only $(EXPERIMENT)
 
 demo: $(BIN)/.installed
-	$(BIN)/python -m envs.demo --out demo/trot.gif
+	$(BIN)/drs render open-loop --terrain flat --max-steps 250 --every 2 --out demo/trot.gif
 
 # pytest exits 5 when it collects no tests; that is not a failure here.
 test: $(BIN)/.installed

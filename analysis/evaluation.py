@@ -8,10 +8,8 @@ Writes episodes.csv (one row per episode) and summary.csv (per terrain: success,
 and falling rates with 95 % Wilson intervals).
 """
 
-import functools
 import math
 import pathlib
-import pickle
 import sys
 import time
 from typing import Any
@@ -19,8 +17,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.episode import checkpoint_env_config, checkpoint_policy, run_episode, validate_checkpoint
 from envs.constants import LEG_NAMES
-from envs.quadruped_walker import QuadrupedWalker
 
 CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
 TROT_SYNCHRONY = 0.6  # share of steps with diagonal pairs in step and the pairs opposed
@@ -56,75 +54,28 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [seed + index for index in range(episodes)]
 
 
-def _module_path(checkpoint: pathlib.Path) -> pathlib.Path:
-    return checkpoint / "learner_group" / "learner" / "rl_module" / "default_policy"
-
-
-def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
-    """The env_config the checkpoint's algorithm was built with."""
-    with open(checkpoint / "class_and_ctor_args.pkl", "rb") as handle:
-        args, kwargs = pickle.load(handle)["ctor_args_and_kwargs"]
-    config = args[0] if args else kwargs["config"]
-    return dict(config["env_config"] if isinstance(config, dict) else config.env_config)
-
-
-def validate_checkpoint(checkpoint: pathlib.Path) -> None:
-    if not (checkpoint / "class_and_ctor_args.pkl").is_file() or not _module_path(checkpoint).is_dir():
-        raise FileNotFoundError(
-            f"{checkpoint}: not an RLlib checkpoint (no learner_group/.../default_policy)"
-        )
-
-
-@functools.lru_cache(maxsize=4)
-def _load_module(checkpoint: str):
-    """The policy network, loaded once per process and checkpoint."""
-    import torch
-    from ray.rllib.core.rl_module.rl_module import RLModule
-
-    torch.set_num_threads(1)
-    return RLModule.from_checkpoint(str(_module_path(pathlib.Path(checkpoint))))
-
-
 def run_episodes(checkpoint: str, env_config: dict, jobs: list[tuple[str, int]]) -> list[dict]:
     """Run (terrain, seed) episodes with the checkpoint's mean action; one row each."""
-    import torch
-
-    module = _load_module(checkpoint)
+    policy = checkpoint_policy(checkpoint)
     rows = []
     for terrain, seed in jobs:
-        env = QuadrupedWalker(**{**env_config, "terrain": terrain})
-        obs, _ = env.reset(seed=seed)
-        velocities, contacts, terms, episode_return, info = [], [], {}, 0.0, {}
-        for _ in range(env.max_episode_steps):
-            with torch.no_grad():
-                inputs = module.forward_inference({"obs": torch.as_tensor(obs[None])})["action_dist_inputs"]
-            action = inputs[0, : env.action_space.shape[0]].numpy()  # the Gaussian's mean
-            obs, reward, terminated, truncated, info = env.step(action)
-            episode_return += reward
-            velocities.append(info["x_velocity"])
-            contacts.append(info["foot_contacts"])
-            for name, value in info["reward_terms"].items():
-                terms[name] = terms.get(name, 0.0) + value
-            if terminated or truncated:
-                break
-        mean_vx = float(np.mean(velocities))
+        episode = run_episode(policy, env_config, terrain, seed)
+        info, contacts = episode.final_info, episode.stacked("foot_contacts")
+        mean_vx = float(np.mean(episode.x_velocities))
         rows.append(
             {
                 "terrain": terrain,
                 "seed": seed,
-                "return": episode_return,
+                "return": float(np.sum(episode.rewards)),
                 "success": bool(info["success"]),
                 "fallen": bool(info["fallen"]),
                 "distance": float(info["distance"]),
-                "steps": len(velocities),
+                "steps": episode.steps,
                 "mean_x_velocity": mean_vx,
-                "std_x_velocity": float(np.std(velocities)),
-                "gait": gait_label(np.array(contacts), mean_vx),
-                **{
-                    f"contact_share/{LEG_NAMES[leg]}": float(np.mean(np.array(contacts)[:, leg]))
-                    for leg in range(4)
-                },
-                **{f"reward/{name}": value for name, value in terms.items()},
+                "std_x_velocity": float(np.std(episode.x_velocities)),
+                "gait": gait_label(contacts, mean_vx),
+                **{f"contact_share/{LEG_NAMES[leg]}": float(np.mean(contacts[:, leg])) for leg in range(4)},
+                **{f"reward/{name}": value for name, value in episode.reward_terms.items()},
             }
         )
     return rows

@@ -343,8 +343,10 @@ class QuadrupedWalker(gym.Env):
         previous_qd = self._qd
         q, qd = self._q, self._qd
         torques = np.empty((C.PD_TICKS, C.NUM_JOINTS))
+        errors = np.empty((C.PD_TICKS, C.NUM_JOINTS))
         for tick in range(C.PD_TICKS):
-            torque = np.minimum(np.maximum(KP * (targets - q) - KD * qd, -C.TORQUE_LIMIT), C.TORQUE_LIMIT)
+            errors[tick] = error = targets - q
+            torque = np.minimum(np.maximum(KP * error - KD * qd, -C.TORQUE_LIMIT), C.TORQUE_LIMIT)
             self._apply_torques(torque)
             for _ in range(C.PHYSICS_SUBSTEPS):
                 self._space.step(PHYSICS_DT)
@@ -391,6 +393,7 @@ class QuadrupedWalker(gym.Env):
             "joint_targets": targets,
             "joint_positions": q,
             "torques": torques,  # (PD_TICKS, 8): the 100 Hz torque commands of this step
+            "pd_errors": errors,  # (PD_TICKS, 8): target - angle that each PD tick acted on
         }
         observation = self._observe(foot_contact, velocity)
         return observation, unscaled * self.reward_config.scale, terminated, truncated, info

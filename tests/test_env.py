@@ -126,6 +126,20 @@ def test_pd_torques_are_exposed_and_clipped():
     assert np.all(np.abs(torques) <= C.TORQUE_LIMIT)
 
 
+def test_pd_errors_are_the_errors_the_controller_acted_on():
+    env = QuadrupedWalker()
+    env.reset(seed=0)
+    start_angles = env.joint_state[0].copy()
+    small = np.full(8, 0.05, dtype=np.float32)
+    _, _, _, _, info = env.step(small)
+    errors, targets = info["pd_errors"], info["joint_targets"]
+    assert errors.shape == (C.PD_TICKS, C.NUM_JOINTS)
+    np.testing.assert_allclose(errors[0], targets - start_angles)
+    _, _, _, _, info = env.step(small)
+    # Later ticks see the angles the previous tick left; a held target's error shrinks.
+    assert np.abs(info["pd_errors"][-1]).mean() < np.abs(errors[0]).mean()
+
+
 def _rollout(seed: int, steps: int = 120) -> tuple[np.ndarray, np.ndarray]:
     env = QuadrupedWalker()
     obs, _ = env.reset(seed=seed)

@@ -4,6 +4,11 @@ drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage
 drs resume DIR
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
+drs pbt-report RUN_DIR [--out DIR]
+drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--workers N]
+drs table EVALUATION_DIR... [--table 4.1|4.2|4.3] [--format markdown|latex|csv] [--paper]
+drs plot training|test|episode|velocity-reward|pd-response ... [--out DIR]
+drs render CHECKPOINT|open-loop [--terrain rough|flat] [--seed S] [--out FILE.mp4|.gif]
 """
 
 import argparse
@@ -59,7 +64,39 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--table", choices=["4.1", "4.2", "4.3"], default="4.3")
     table.add_argument("--format", choices=["markdown", "latex", "csv"], default="markdown")
     table.add_argument("--paper", action="store_true", help="add the thesis's numbers and the differences")
+    _add_plot(commands)
+    render = commands.add_parser("render", help="record one episode to MP4 or GIF with an overlay")
+    _add_episode_source(render)
+    render.add_argument("--out", type=pathlib.Path, default=pathlib.Path("episode.mp4"), help="FILE.mp4|.gif")
+    render.add_argument("--every", type=int, default=1, help="keep one frame in N (smaller GIFs)")
     return parser
+
+
+def _add_episode_source(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("source", help='a checkpoint directory, or "open-loop" for the untrained trot')
+    parser.add_argument("--terrain", choices=["rough", "flat"], default="rough")
+    parser.add_argument("--seed", type=int, default=0, help="terrain seed")
+    parser.add_argument("--max-steps", type=int, help="cut the episode after N policy steps")
+
+
+def _add_plot(commands) -> None:
+    plot = commands.add_parser("plot", help="the thesis's figures, PNG and PDF")
+    kinds = plot.add_subparsers(dest="figure", required=True)
+    figures_dir = pathlib.Path("figures")
+    training = kinds.add_parser("training", help="figures 4.1 / 4.16a-b: return and entropy")
+    training.add_argument("source", type=pathlib.Path, help="run directory or learning_curve.csv")
+    training.add_argument("--window", type=int, default=20, help="smoothing window, iterations")
+    test = kinds.add_parser("test", help="figures 4.2 / 4.16: test outcomes of a drs evaluate directory")
+    test.add_argument("source", type=pathlib.Path, help="directory with episodes.csv")
+    episode = kinds.add_parser("episode", help="figures 4.7-4.8, 3.7-3.8: joints, torques, PD errors")
+    _add_episode_source(episode)
+    reward = kinds.add_parser("velocity-reward", help="figure 4.9: the velocity reward and its zeros")
+    reward.add_argument("--target", type=float, default=4.0, help="target x-velocity, m/s")
+    response = kinds.add_parser("pd-response", help="figure 3.6: PD response per control frequency")
+    response.add_argument("--frequencies", type=float, nargs="+", default=[25, 50, 100, 200], metavar="HZ")
+    for parser in (training, test, episode, reward, response):
+        default = "the source directory" if parser in (training, test) else figures_dir
+        parser.add_argument("--out", type=pathlib.Path, help=f"output directory (default: {default})")
 
 
 def _resolved_entries(args: argparse.Namespace) -> dict[str, dict]:
@@ -163,6 +200,70 @@ def _table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot(args: argparse.Namespace) -> int:
+    from analysis import figures
+    from tuning.experiment import ConfigError
+
+    out = args.out or pathlib.Path("figures")
+    if args.figure in ("training", "test") and not args.source.exists():
+        raise ConfigError(f"{args.source}: no such file or directory")
+    try:
+        if args.figure == "training":
+            curves = figures.read_training_curves(args.source)
+            run_dir = args.source.parent if args.source.is_file() else args.source
+            figure = figures.training_figure(curves, run_dir.resolve().name, args.window)
+            paths = figures.save(figure, args.out or run_dir, "training")
+        elif args.figure == "test":
+            directory = args.source if args.source.is_dir() else args.source.parent
+            episodes = figures.pd.read_csv(directory / "episodes.csv")
+            figure = figures.evaluation_figure(episodes, str(directory))
+            paths = figures.save(figure, args.out or directory, "test")
+        elif args.figure == "episode":
+            paths = _plot_episode(args, out)
+        elif args.figure == "velocity-reward":
+            paths = figures.save(figures.velocity_reward_figure(args.target), out, "velocity_reward")
+        else:
+            if min(args.frequencies) < 1:
+                raise ConfigError("--frequencies must be at least 1 Hz")
+            paths = figures.save(figures.pd_response_figure(args.frequencies), out, "pd_response")
+    except (FileNotFoundError, ValueError, KeyError) as error:
+        raise ConfigError(str(error)) from None
+    print("drs: wrote " + ", ".join(map(str, paths)))
+    return 0
+
+
+def _plot_episode(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.Path]:
+    from analysis import figures
+    from analysis.episode import load_policy, run_episode
+
+    policy, env_config = load_policy(args.source)
+    episode = run_episode(policy, env_config, args.terrain, args.seed, max_steps=args.max_steps)
+    name = "open-loop" if args.source == "open-loop" else pathlib.Path(args.source).name
+    title = f"{name}, {args.terrain} seed {args.seed} ({episode.steps} steps)"
+    paths = figures.save(figures.joints_figure(episode, title), out, "joints_25hz")
+    paths += figures.save(figures.torques_figure(episode, title), out, "torques_100hz")
+    paths += figures.save(figures.pd_error_figure(episode, title), out, "pd_error")
+    return paths
+
+
+def _render(args: argparse.Namespace) -> int:
+    from analysis.video import render
+    from tuning.experiment import ConfigError
+
+    if args.every < 1 or (args.max_steps is not None and args.max_steps < 1):
+        raise ConfigError("--every and --max-steps must be positive")
+    try:
+        episode = render(args.source, args.out, args.terrain, args.seed, args.every, args.max_steps)
+    except (FileNotFoundError, ValueError) as error:
+        raise ConfigError(str(error)) from None
+    info = episode.final_info
+    print(
+        f"drs: wrote {args.out}: {episode.steps} steps, distance {info['distance']:.1f} m, "
+        f"return {sum(episode.rewards):.1f}, fallen {info['fallen']}, success {info['success']}"
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from tuning.experiment import ConfigError
@@ -180,6 +281,10 @@ def main(argv: list[str] | None = None) -> int:
             return _evaluate(args)
         if args.command == "table":
             return _table(args)
+        if args.command == "plot":
+            return _plot(args)
+        if args.command == "render":
+            return _render(args)
         from tuning import runner
 
         results = runner.resume(args.run_dir)

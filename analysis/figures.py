@@ -1,0 +1,322 @@
+"""The thesis's figures, regenerated with matplotlib (each as PNG and PDF).
+
+drs plot training RUN_DIR|learning_curve.csv   figures 4.1, 4.16a-b: return and entropy
+drs plot test EVALUATION_DIR                   figures 4.2, 4.16: test outcomes
+drs plot episode CHECKPOINT|open-loop          figures 4.7-4.8 (and 4.11-4.12, 4.18-4.19),
+                                               3.7-3.8: joints, torques, PD errors
+drs plot velocity-reward                       figure 4.9: the velocity reward's shape
+drs plot pd-response                           figure 3.6: PD control frequency
+"""
+
+import pathlib
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from analysis.episode import Episode
+from envs import constants as C
+from envs.rewards import velocity_reward
+
+RAW, SMOOTH, BAND, THRESHOLD = "lightskyblue", "navy", "gold", "green"  # figure 4.1's colours
+THRESHOLD_LINE = {"color": THRESHOLD, "linestyle": ":", "linewidth": 2, "label": "success threshold"}
+SUCCESS, FALLING, OTHER_FAILURE, BATCH = "tab:green", "tab:red", "silver", "gold"
+TERRAIN_COLOURS = {"rough": "tab:brown", "flat": "tab:blue"}
+JOINT_NAMES = ("hip", "knee")
+BATCH_EPISODES = 10  # figure 4.16: each bar is the success rate of 10 test episodes
+START_PHASE_STEPS = 50  # figure 3.8: the start phase is the first 50 policy steps
+PD_TEST_FREQUENCY, PD_TEST_AMPLITUDE = 0.5, 0.3  # Hz, rad: the sinusoid of the PD test
+PLANT_DT = 1e-4  # s, integration step of the mass-spring-damper of figure 3.6
+PLOT_HZ = 250  # figure 3.6 is "plotted in 250 Hz"
+
+
+def save(figure: plt.Figure, out_dir: pathlib.Path, name: str) -> list[pathlib.Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [out_dir / f"{name}.png", out_dir / f"{name}.pdf"]
+    figure.tight_layout()
+    for path in paths:
+        figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return paths
+
+
+def smooth(values: pd.Series, window: int) -> pd.Series:
+    """Centred moving average; the ends use the points available."""
+    return values.rolling(window, center=True, min_periods=1).mean()
+
+
+# --- Training curves (figures 4.1, 4.16a-b) ---------------------------------------------
+def training_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.Figure:
+    """(a) raw and smoothed mean return, the min-max band, the success threshold;
+    (b) the policy entropy. `curves` is `drs curve`'s table (one row per iteration)."""
+    figure, (returns, entropy) = plt.subplots(1, 2, figsize=(12, 4.2))
+    iterations = curves.index
+    if {"episode_return_min", "episode_return_max"} <= set(curves):
+        returns.fill_between(
+            iterations,
+            curves["episode_return_min"],
+            curves["episode_return_max"],
+            color=BAND,
+            alpha=0.35,
+            linewidth=0,
+            label="min-max",
+        )
+    returns.plot(iterations, curves["episode_return_mean"], color=RAW, linewidth=1, label="mean (raw)")
+    returns.plot(
+        iterations,
+        smooth(curves["episode_return_mean"], window),
+        color=SMOOTH,
+        linewidth=2,
+        label=f"mean (smoothed, {window} iterations)",
+    )
+    returns.axhline(
+        C.SUCCESS_THRESHOLD, color=THRESHOLD, linestyle=":", linewidth=2, label="success threshold"
+    )
+    returns.set(title="(a) episode return", xlabel="training iteration", ylabel="return")
+    returns.legend(fontsize=8, loc="lower right")
+    if "entropy" in curves:
+        entropy.plot(iterations, curves["entropy"], color=RAW, linewidth=1, label="raw")
+        entropy.plot(
+            iterations, smooth(curves["entropy"], window), color=SMOOTH, linewidth=2, label="smoothed"
+        )
+        entropy.legend(fontsize=8)
+    entropy.set(title="(b) policy entropy", xlabel="training iteration", ylabel="entropy")
+    for axis in (returns, entropy):
+        axis.grid(alpha=0.3)
+    figure.suptitle(title)
+    return figure
+
+
+def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
+    """A run directory (TensorBoard event files) or the CSV `drs curve` wrote."""
+    from analysis.learning_curve import read_curves
+
+    if source.is_file():
+        return pd.read_csv(source, index_col="training_iteration")
+    return read_curves(source)
+
+
+# --- Test results (figures 4.2, 4.16) ---------------------------------------------------
+def evaluation_figure(episodes: pd.DataFrame, title: str) -> plt.Figure:
+    """(a) success / falling / other failure per terrain with 95 % Wilson intervals,
+    (b) the return histogram with the success threshold, (c) the success rate of each
+    batch of 10 episodes."""
+    from analysis.evaluation import summarize
+
+    summary = summarize(episodes)
+    terrains = list(summary["terrain"])
+    figure, (bars, histogram, batches) = plt.subplots(1, 3, figsize=(15, 4.2))
+    x = np.arange(len(terrains))
+    success, falling = summary["success_rate"].to_numpy(), summary["falling_rate"].to_numpy()
+    other = 1.0 - success - falling
+    bars.bar(x, success, color=SUCCESS, label="success")
+    bars.bar(x, falling, bottom=success, color=FALLING, label="fell")
+    bars.bar(x, other, bottom=success + falling, color=OTHER_FAILURE, label="failed, did not fall")
+    for rate, low, high, offset, colour in (
+        (success, summary["success_low"], summary["success_high"], -0.12, "black"),
+        (falling, summary["falling_low"], summary["falling_high"], 0.12, "darkred"),
+    ):
+        base = np.zeros_like(rate) if rate is success else success
+        spread = np.maximum(0.0, [rate - low, high - rate])  # rounding at p = 0 or 1
+        bars.errorbar(x + offset, base + rate, yerr=spread, fmt="none", ecolor=colour, capsize=4)
+    for position, row in zip(x, summary.itertuples()):
+        bars.text(position, 1.02, f"{row.success_rate:.0%} / {row.falling_rate:.0%}", ha="center", fontsize=9)
+    bars.set_xticks(x, [f"{t}\n({n} episodes)" for t, n in zip(terrains, summary["episodes"])])
+    bars.set(title="(a) success / falling (95 % Wilson)", ylabel="rate", ylim=(0, 1.12))
+    bars.legend(fontsize=8, loc="center right")
+
+    edges = np.histogram_bin_edges(np.append(episodes["return"], C.SUCCESS_THRESHOLD), bins=25)
+    for terrain in terrains:
+        returns = episodes.loc[episodes["terrain"] == terrain, "return"]
+        histogram.hist(
+            returns,
+            bins=edges,
+            alpha=0.55,
+            color=TERRAIN_COLOURS.get(terrain),
+            label=f"{terrain}: min {returns.min():.0f}, mean {returns.mean():.1f}, max {returns.max():.0f}",
+        )
+    histogram.axvline(
+        C.SUCCESS_THRESHOLD, color=THRESHOLD, linestyle=":", linewidth=2, label="success threshold"
+    )
+    histogram.set(title="(b) test returns", xlabel="episode return", ylabel="episodes")
+    histogram.legend(fontsize=7)
+
+    width = 0.8 / len(terrains)
+    for index, terrain in enumerate(terrains):
+        group = episodes[episodes["terrain"] == terrain].reset_index(drop=True)
+        rates = group["success"].astype(float).groupby(group.index // BATCH_EPISODES).mean()
+        batches.bar(
+            rates.index + 1 + (index - (len(terrains) - 1) / 2) * width,
+            rates,
+            width=width,
+            color=BATCH if index == 0 else TERRAIN_COLOURS.get(terrain),
+            edgecolor="black",
+            linewidth=0.5,
+            label=f"{terrain} (overall {group['success'].mean():.0%})",
+        )
+    batches.set(
+        title=f"(c) success rate per batch of {BATCH_EPISODES}",
+        xlabel=f"batch ({BATCH_EPISODES} consecutive terrain seeds each)",
+        ylabel="success rate",
+        ylim=(0, 1.05),
+    )
+    batches.legend(fontsize=8)
+    for axis in (bars, histogram, batches):
+        axis.grid(alpha=0.3, axis="y")
+    figure.suptitle(title)
+    return figure
+
+
+# --- One episode (figures 4.7-4.8, 3.7-3.8) ---------------------------------------------
+def _joint_grid(title: str) -> tuple[plt.Figure, np.ndarray]:
+    figure, axes = plt.subplots(2, C.NUM_LEGS, figsize=(15, 5.5), sharex=True)
+    for leg, name in enumerate(C.LEG_NAMES):
+        for row, joint in enumerate(JOINT_NAMES):
+            axes[row, leg].set_title(f"leg {leg} ({name}) {joint}", fontsize=9)
+            axes[row, leg].grid(alpha=0.3)
+    for axis in axes[-1]:
+        axis.set_xlabel("time (s)")
+    figure.suptitle(title)
+    return figure, axes
+
+
+def joints_figure(episode: Episode, title: str) -> plt.Figure:
+    """The 25 Hz joint targets (the policy's commands) and the joint angles reached."""
+    figure, axes = _joint_grid(f"{title}: joint trajectories at {C.POLICY_HZ} Hz")
+    time = np.arange(1, episode.steps + 1) * C.POLICY_DT
+    targets, angles = episode.stacked("joint_targets"), episode.stacked("joint_positions")
+    for joint in range(C.NUM_JOINTS):
+        axis = axes[joint % 2, joint // 2]
+        axis.step(time, targets[:, joint], where="post", color=RAW, linewidth=1.2, label="target")
+        axis.plot(time, angles[:, joint], color=SMOOTH, linewidth=1, label="angle")
+    axes[0, 0].set_ylabel("hip (rad)")
+    axes[1, 0].set_ylabel("knee (rad)")
+    axes[0, 0].legend(fontsize=8)
+    return figure
+
+
+def torques_figure(episode: Episode, title: str) -> plt.Figure:
+    """The PD controller's 100 Hz torque commands."""
+    figure, axes = _joint_grid(f"{title}: torque commands at {C.PD_HZ} Hz")
+    torques = episode.stacked("torques")
+    time = np.arange(len(torques)) * C.PD_DT
+    for joint in range(C.NUM_JOINTS):
+        axes[joint % 2, joint // 2].plot(time, torques[:, joint], color=SMOOTH, linewidth=0.7)
+        axes[joint % 2, joint // 2].set_ylim(-1.1 * C.TORQUE_LIMIT, 1.1 * C.TORQUE_LIMIT)
+    axes[0, 0].set_ylabel("hip torque (N m)")
+    axes[1, 0].set_ylabel("knee torque (N m)")
+    return figure
+
+
+def pd_error_figure(episode: Episode, title: str) -> plt.Figure:
+    """Histograms of |target - angle| at every PD tick, all joints: the start phase (the
+    first 50 policy steps) and after it, as figure 3.8."""
+    errors = np.abs(episode.stacked("pd_errors"))
+    split = START_PHASE_STEPS * C.PD_TICKS
+    figure, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for axis, part, label in (
+        (axes[0], errors[:split], f"start phase (steps 1-{START_PHASE_STEPS})"),
+        (axes[1], errors[split:], f"after {START_PHASE_STEPS} steps"),
+    ):
+        if part.size:
+            axis.hist(part.ravel(), bins=40, color=SMOOTH)
+            axis.axvline(0.05, color=FALLING, linestyle="--", label="0.05 rad")
+            axis.legend(title=f"max {part.max():.2f} rad, {np.mean(part < 0.05):.0%} < 0.05", fontsize=8)
+        axis.set(title=label, xlabel="|PD error| (rad)", ylabel="PD ticks x joints")
+        axis.set_yscale("log")
+    figure.suptitle(f"{title}: PD error histograms")
+    return figure
+
+
+# --- The velocity reward (figure 4.9) ---------------------------------------------------
+def velocity_reward_zeros(target: float) -> tuple[float, float]:
+    """Where c1 (c2 - c3 (v - v*)^2) = 0: v* -+ sqrt(c2 / c3)."""
+    half_width = np.sqrt(C.VELOCITY_C2 / C.VELOCITY_C3)
+    return target - half_width, target + half_width
+
+
+def velocity_reward_figure(target: float = C.TARGET_VELOCITY) -> plt.Figure:
+    velocities = np.linspace(0.0, 2 * target, 400)
+    rewards = [velocity_reward(v, target) for v in velocities]
+    low, high = velocity_reward_zeros(target)
+    figure, axis = plt.subplots(figsize=(7, 4))
+    axis.plot(velocities, rewards, color=SMOOTH, linewidth=2, label="velocity reward")
+    axis.axhline(0.0, color="black", linewidth=0.8)
+    axis.axvline(target, color=THRESHOLD, linestyle=":", label=f"$v^*$ = {target:g} m/s")
+    axis.fill_between(velocities, rewards, 0, where=np.array(rewards) > 0, color=SUCCESS, alpha=0.2)
+    for zero, name in ((low, "lower"), (high, "upper")):
+        axis.plot(zero, 0.0, "o", color=FALLING)
+        axis.annotate(f"$v^*_{{{name}}}$ = {zero:.3f}", (zero, 0.0), (zero, -2.0), ha="center", fontsize=9)
+    axis.set(title="velocity reward shape (eq. 4.5)", xlabel="$v_x$ (m/s)", ylabel="reward per step")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8)
+    return figure
+
+
+# --- PD control frequency (figure 3.6) --------------------------------------------------
+def leg_inertia() -> float:
+    """Moment of inertia of one straight leg about its hip, kg m^2 (two uniform boxes)."""
+    length = C.UPPER_LEG_PX[1] * C.SCALE
+    upper = C.LEG_DENSITY * C.UPPER_LEG_PX[0] * C.UPPER_LEG_PX[1] * C.SCALE**2
+    lower = C.LEG_DENSITY * C.LOWER_LEG_PX[0] * C.LOWER_LEG_PX[1] * C.SCALE**2
+    return upper * length**2 / 3 + lower * (length**2 / 12 + (1.5 * length) ** 2)
+
+
+def pd_response(
+    control_hz: float,
+    duration: float = 4.0,
+    frequency: float = PD_TEST_FREQUENCY,
+    amplitude: float = PD_TEST_AMPLITUDE,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A hip (leg inertia, Kp, Kd, torque and speed limits of the environment) following a
+    sinusoid sampled at 25 Hz, its PD torque updated at `control_hz` and held in between.
+    Returns time, the continuous sinusoid and the joint angle, at 250 Hz."""
+    inertia = leg_inertia()
+    steps = round(duration / PLANT_DT)
+    policy_every = round(1 / (C.POLICY_HZ * PLANT_DT))
+    control_every = round(1 / (control_hz * PLANT_DT))
+    plot_every = round(1 / (PLOT_HZ * PLANT_DT))
+    angle = speed = torque = target = 0.0
+    angles = []
+    for step in range(steps):
+        if step % policy_every == 0:
+            target = amplitude * np.sin(2 * np.pi * frequency * step * PLANT_DT)
+        if step % control_every == 0:
+            torque = np.clip(C.KP_HIP * (target - angle) - C.KD_HIP * speed, -C.TORQUE_LIMIT, C.TORQUE_LIMIT)
+        speed = np.clip(speed + torque / inertia * PLANT_DT, -C.HIP_SPEED_LIMIT, C.HIP_SPEED_LIMIT)
+        angle += speed * PLANT_DT
+        if step % plot_every == 0:
+            angles.append(angle)
+    time = np.arange(len(angles)) / PLOT_HZ
+    return time, amplitude * np.sin(2 * np.pi * frequency * time), np.array(angles)
+
+
+def pd_response_figure(frequencies: Sequence[float] = (25, 50, 100, 200)) -> plt.Figure:
+    figure, (full, zoom) = plt.subplots(1, 2, figsize=(13, 4.2), gridspec_kw={"width_ratios": (2, 1)})
+    time = reference = None
+    for control_hz in frequencies:
+        time, reference, angles = pd_response(control_hz)
+        rms = np.sqrt(np.mean((angles - reference) ** 2))
+        for axis in (full, zoom):
+            axis.plot(
+                time, angles, linewidth=1.2, label=f"$f_{{PD}}$ = {control_hz:g} Hz (RMS error {rms:.3f} rad)"
+            )
+    crest = 1 / (4 * PD_TEST_FREQUENCY) + 1 / PD_TEST_FREQUENCY  # the second crest
+    for axis in (full, zoom):
+        axis.plot(time, reference, color="black", linestyle="--", linewidth=1, label="sinusoid")
+        axis.grid(alpha=0.3)
+        axis.set_xlabel("time (s)")
+    zoom.set_xlim(crest - 0.3, crest + 0.3)
+    zoom.set_ylim(PD_TEST_AMPLITUDE * 0.6, PD_TEST_AMPLITUDE * 1.5)
+    zoom.set_title("zoom: a crest")
+    full.set(
+        title=f"hip response to a {PD_TEST_FREQUENCY:g} Hz sinusoid sampled at {C.POLICY_HZ} Hz "
+        f"(plotted at {PLOT_HZ} Hz)",
+        ylabel="angle (rad)",
+    )
+    full.legend(fontsize=8, loc="lower left")
+    return figure

@@ -1,0 +1,170 @@
+"""`drs plot` and `drs render`: each figure from fixture data, the numbers behind them,
+and the videos' frames and overlay."""
+
+import pathlib
+
+import imageio.v2 as imageio
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis import figures
+from analysis.episode import OPEN_LOOP, load_policy, run_episode
+from envs import constants as C
+from envs.rewards import velocity_reward
+from tuning.cli import main
+
+EXP6 = pathlib.Path(__file__).parent.parent / "results" / "exp6"
+CHECKPOINT = EXP6 / "checkpoint_000013"
+
+
+def _assert_images(directory: pathlib.Path, names: list[str]) -> None:
+    """A PNG (decodable, not one flat colour) and a non-empty PDF for each name."""
+    for name in names:
+        png, pdf = directory / f"{name}.png", directory / f"{name}.pdf"
+        image = imageio.imread(png)
+        assert image.ndim == 3 and image.shape[0] > 200 and image.shape[1] > 300, name
+        assert len(np.unique(image.reshape(-1, image.shape[-1]), axis=0)) > 20, name
+        assert pdf.read_bytes().startswith(b"%PDF") and pdf.stat().st_size > 5000, name
+
+
+@pytest.fixture
+def learning_curve_csv(tmp_path) -> pathlib.Path:
+    """A learning curve in the layout `drs curve` writes."""
+    rng = np.random.default_rng(0)
+    iterations = np.arange(1, 61)
+    mean = np.linspace(-200, 250, 60) + rng.normal(0, 20, 60)
+    frame = pd.DataFrame(
+        {
+            "episode_return_mean": mean,
+            "episode_return_min": mean - 150,
+            "episode_return_max": mean + 60,
+            "entropy": np.linspace(11.5, 2.0, 60),
+        },
+        index=pd.Index(iterations, name="training_iteration"),
+    )
+    path = tmp_path / "run" / "learning_curve.csv"
+    path.parent.mkdir()
+    frame.to_csv(path)
+    return path
+
+
+def test_plot_training_from_curve_csv(learning_curve_csv, tmp_path, capsys):
+    assert main(["plot", "training", str(learning_curve_csv), "--out", str(tmp_path / "out")]) == 0
+    _assert_images(tmp_path / "out", ["training"])
+    assert "training.png" in capsys.readouterr().out
+
+
+def test_plot_training_defaults_to_the_run_directory(learning_curve_csv):
+    assert main(["plot", "training", str(learning_curve_csv)]) == 0
+    _assert_images(learning_curve_csv.parent, ["training"])
+
+
+def test_plot_test_from_the_committed_evaluation(tmp_path):
+    assert main(["plot", "test", str(EXP6 / "evaluation"), "--out", str(tmp_path)]) == 0
+    _assert_images(tmp_path, ["test"])
+
+
+def test_success_batches_in_the_test_figure_follow_the_episodes():
+    episodes = pd.DataFrame(
+        {
+            "terrain": ["rough"] * 20,
+            "seed": range(20),
+            "return": np.linspace(-100, 400, 20),
+            "success": [True] * 7 + [False] * 3 + [True] * 2 + [False] * 8,
+            "fallen": [False] * 10 + [True] * 10,
+            "distance": 50.0,
+            "mean_x_velocity": 3.0,
+            "gait": "trotting",
+        }
+    )
+    figure = figures.evaluation_figure(episodes, "synthetic")
+    batches = figure.axes[2]
+    assert [bar.get_height() for bar in batches.patches] == pytest.approx([0.7, 0.2])
+    stacked = figure.axes[0].patches  # success, fell, other failure
+    assert [bar.get_height() for bar in stacked] == pytest.approx([0.45, 0.5, 0.05])
+
+
+def test_plot_episode_of_the_open_loop_trot(tmp_path):
+    args = ["plot", "episode", OPEN_LOOP, "--terrain", "flat", "--max-steps", "80", "--out", str(tmp_path)]
+    assert main(args) == 0
+    _assert_images(tmp_path, ["joints_25hz", "torques_100hz", "pd_error"])
+
+
+def test_plot_episode_of_a_checkpoint(tmp_path):
+    args = ["plot", "episode", str(CHECKPOINT), "--seed", "3", "--max-steps", "60", "--out", str(tmp_path)]
+    assert main(args) == 0
+    _assert_images(tmp_path, ["joints_25hz", "torques_100hz", "pd_error"])
+
+
+def test_episode_record_has_25_hz_and_100_hz_rows():
+    policy, env_config = load_policy(OPEN_LOOP)
+    episode = run_episode(policy, env_config, "flat", seed=0, max_steps=30)
+    assert episode.steps == 30
+    assert episode.stacked("joint_targets").shape == (30, C.NUM_JOINTS)
+    assert episode.stacked("torques").shape == (30 * C.PD_TICKS, C.NUM_JOINTS)
+    assert episode.stacked("pd_errors").shape == (30 * C.PD_TICKS, C.NUM_JOINTS)
+    assert episode.distances[-1] == pytest.approx(episode.final_info["distance"])
+
+
+def test_velocity_reward_figure_marks_the_zero_crossings(tmp_path):
+    low, high = figures.velocity_reward_zeros(C.TARGET_VELOCITY)
+    assert (low, high) == pytest.approx((2.586, 5.414), abs=1e-3)
+    assert velocity_reward(low, C.TARGET_VELOCITY) == pytest.approx(0.0, abs=1e-12)
+    assert velocity_reward(high, C.TARGET_VELOCITY) == pytest.approx(0.0, abs=1e-12)
+    assert main(["plot", "velocity-reward", "--out", str(tmp_path)]) == 0
+    _assert_images(tmp_path, ["velocity_reward"])
+
+
+def test_pd_response_improves_with_control_frequency_then_levels_off(tmp_path):
+    """Figure 3.6's conclusion, on the environment's hip: 25 Hz control tracks a 25 Hz
+    sampled sinusoid worse than 100 Hz, and 200 Hz adds little over 100 Hz."""
+
+    def rms(control_hz: float) -> float:
+        _, reference, angles = figures.pd_response(control_hz)
+        return float(np.sqrt(np.mean((angles - reference) ** 2)))
+
+    at_25, at_100, at_200 = rms(25), rms(100), rms(200)
+    assert at_25 > 1.3 * at_100
+    assert abs(at_200 - at_100) < 0.05 * at_100
+    time, _, _ = figures.pd_response(100, duration=1.0)
+    assert len(time) == figures.PLOT_HZ
+    assert main(["plot", "pd-response", "--frequencies", "25", "100", "--out", str(tmp_path)]) == 0
+    _assert_images(tmp_path, ["pd_response"])
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["plot", "test", "no/such/dir"], "no such file"),
+        (["plot", "training", "no/such/run"], "no such file"),
+        (["plot", "pd-response", "--frequencies", "0"], "at least 1 Hz"),
+        (["render", "no/such/checkpoint", "--out", "x.mp4"], "not an RLlib checkpoint"),
+        (["render", OPEN_LOOP, "--out", "x.avi"], ".mp4 or .gif"),
+        (["render", OPEN_LOOP, "--every", "0"], "positive"),
+    ],
+)
+def test_bad_plot_and_render_input_is_one_line_and_exit_2(args, message, capsys):
+    assert main(args) == 2
+    error = capsys.readouterr().err
+    assert message in error and error.count("\n") == 1
+
+
+def test_render_mp4_has_one_frame_per_step_and_the_overlay(tmp_path):
+    out = tmp_path / "episode.mp4"
+    assert main(["render", OPEN_LOOP, "--terrain", "flat", "--max-steps", "40", "--out", str(out)]) == 0
+    reader = imageio.get_reader(out)
+    frames = [frame for frame in reader]
+    assert reader.get_meta_data()["fps"] == C.POLICY_HZ
+    assert len(frames) == 41  # the reset frame and one per step
+    plain = run_episode(*load_policy(OPEN_LOOP), "flat", seed=0, render=True, max_steps=40).frames
+    corner = (slice(8, 60), slice(8, 180))
+    # The text panel differs from the bare render in the top-left corner, not elsewhere.
+    assert np.abs(frames[20][corner].astype(int) - plain[20][corner]).mean() > 10
+    assert np.abs(frames[20][200:].astype(int) - plain[20][200:]).mean() < 3  # video compression only
+
+
+def test_render_gif_keeps_one_frame_in_every(tmp_path):
+    out = tmp_path / "episode.gif"
+    assert main(["render", OPEN_LOOP, "--max-steps", "20", "--every", "4", "--out", str(out)]) == 0
+    assert len(imageio.mimread(out)) == 6  # frames 0, 4, ..., 20
