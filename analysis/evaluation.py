@@ -87,15 +87,17 @@ def evaluate(
     terrains: tuple[str, ...] = ("rough", "flat"),
     seed: int = 0,
     workers: int = 1,
+    address: str | None = None,
 ) -> pd.DataFrame:
-    """Episodes spread over `workers` Ray tasks (in-process when 1), progress on stderr."""
+    """Episodes spread over `workers` Ray tasks (in-process when 1 and no cluster
+    `address` is given), progress on stderr."""
     checkpoint = pathlib.Path(checkpoint).resolve()
     validate_checkpoint(checkpoint)
     env_config = checkpoint_env_config(checkpoint)
     jobs = [(terrain, s) for terrain in terrains for s in episode_seeds(seed, episodes)]
     rows: list[dict] = []
     start = time.monotonic()
-    if workers == 1:
+    if workers == 1 and address is None:
         for job in jobs:
             rows += run_episodes(str(checkpoint), env_config, [job])
             _progress(len(rows), len(jobs), start)
@@ -104,7 +106,7 @@ def evaluate(
 
         from tuning.runner import init_ray
 
-        init_ray(num_cpus=workers)
+        init_ray(address, num_cpus=workers)
         remote = ray.remote(num_cpus=1)(run_episodes)
         # One episode per task, so that the progress line moves and the workers stay busy.
         pending = [remote.remote(str(checkpoint), env_config, [job]) for job in jobs]

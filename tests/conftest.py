@@ -1,6 +1,7 @@
 """Shared fixtures: `drs` command-line runs in subprocesses."""
 
 import itertools
+import os
 import pathlib
 import subprocess
 import sys
@@ -14,7 +15,7 @@ class DrsProcess:
     """`python -m tuning.cli ARGS` with its output going to a file: a pipe that nobody reads
     while the run goes on fills up, and Tune's progress printing then blocks the run."""
 
-    def __init__(self, args: tuple[str, ...], log: pathlib.Path) -> None:
+    def __init__(self, args: tuple[str, ...], log: pathlib.Path, env: dict[str, str] | None = None) -> None:
         self.log = log
         self._output = log.open("w")
         self.process = subprocess.Popen(
@@ -22,6 +23,7 @@ class DrsProcess:
             cwd=REPO,
             stdout=self._output,
             stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
         )
 
     def running(self) -> bool:
@@ -39,12 +41,13 @@ class DrsProcess:
 
 @pytest.fixture
 def drs(tmp_path):
-    """Start `drs ARGS...`; every process still running at the end of the test is killed."""
+    """Start `drs ARGS...` (with extra environment variables `env`); every process still
+    running at the end of the test is killed."""
     started: list[DrsProcess] = []
     numbers = itertools.count()
 
-    def start(*args: str) -> DrsProcess:
-        process = DrsProcess(args, tmp_path / f"drs-{next(numbers)}.log")
+    def start(*args: str, env: dict[str, str] | None = None) -> DrsProcess:
+        process = DrsProcess(args, tmp_path / f"drs-{next(numbers)}.log", env)
         started.append(process)
         return process
 

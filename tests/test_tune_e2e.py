@@ -76,6 +76,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert 0.0 <= runners["falling_rate"] <= 1.0
     assert last["drs"]["torch_threads"] == 1  # pinned
     assert last["drs"]["learner_lr"] == 0.00005 and last["drs"]["learner_clip_param"] == 0.3
+    assert last["drs"]["num_nodes"] == 1 and last["drs"]["env_runner_nodes"] == last["drs"]["algorithm_node"]
     info = yaml.safe_load((run_dir / RUN_INFO_FILE).read_text())
     assert info["seed"] == 0 and info["packages"]["ray"] == "2.61.0"
     assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry

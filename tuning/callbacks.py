@@ -46,8 +46,9 @@ class ThesisMetrics(RLlibCallback):
 
     Also, in each training result, under `drs/`: torch_threads (the learner process's torch
     thread count, to show the pinning at work), learner_lr and learner_clip_param (what the
-    learner actually uses), and after a checkpoint restore the lr found in the restored
-    optimizer and the lr applied.
+    learner actually uses), after a checkpoint restore the lr found in the restored
+    optimizer and the lr applied, and where the trial runs on a cluster: the Ray node ids
+    of the algorithm (and its local learner) and of the env runners, and the node count.
 
     Why the last: restoring a checkpoint (PBT's exploit, `drs resume`) loads the donor's
     optimizer state, param groups included, so the first update after a PBT exploit would
@@ -57,6 +58,22 @@ class ThesisMetrics(RLlibCallback):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._restored: dict[str, float] | None = None
+        self._placement: dict[str, Any] = {}
+
+    def on_algorithm_init(self, *, algorithm: Any, **kwargs: Any) -> None:
+        import ray
+
+        runners = algorithm.env_runner_group
+        remote = runners.num_remote_env_runners() > 0
+        runner_nodes = runners.foreach_env_runner(
+            lambda runner: ray.get_runtime_context().get_node_id(), local_env_runner=not remote
+        )
+        algorithm_node = ray.get_runtime_context().get_node_id()
+        self._placement = {
+            "algorithm_node": algorithm_node,  # strings: in result.json, not in TensorBoard
+            "env_runner_nodes": ",".join(sorted(set(runner_nodes))),
+            "num_nodes": len({algorithm_node, *runner_nodes}),
+        }
 
     def on_checkpoint_loaded(self, *, algorithm: Any, **kwargs: Any) -> None:
         self._restored = _on_first_learner(algorithm, _apply_config_lr)
@@ -69,6 +86,7 @@ class ThesisMetrics(RLlibCallback):
             "torch_threads": torch.get_num_threads(),
             "learner_lr": learner["lr"],
             "learner_clip_param": learner["clip_param"],
+            **self._placement,
         }
         if self._restored is not None:
             extra.update(self._restored)

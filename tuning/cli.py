@@ -1,7 +1,7 @@
 """The `drs` command line.
 
-drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR]
-drs resume DIR
+drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR|URI] [--address ADDR]
+drs resume DIR|URI [--address ADDR]
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
 drs pbt-report RUN_DIR [--out DIR]
@@ -15,7 +15,7 @@ import argparse
 import pathlib
 import sys
 
-DEFAULT_STORAGE = pathlib.Path("runs")
+DEFAULT_STORAGE = "runs"
 
 
 def _add_selection(parser: argparse.ArgumentParser) -> None:
@@ -40,10 +40,14 @@ def build_parser() -> argparse.ArgumentParser:
     run = commands.add_parser("run", help="run experiments of a YAML file through Ray Tune")
     _add_selection(run)
     run.add_argument(
-        "--storage", type=pathlib.Path, default=DEFAULT_STORAGE, help="results directory (runs/)"
+        "--storage",
+        default=DEFAULT_STORAGE,
+        help="results directory (runs/); on a cluster a shared directory or a URI Tune accepts (s3://...)",
     )
+    _add_address(run)
     resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
-    resume.add_argument("run_dir", type=pathlib.Path, help="the run directory drs run printed")
+    resume.add_argument("run_dir", help="the run directory (or URI) drs run printed")
+    _add_address(resume)
     validate = commands.add_parser("validate", help="check an experiment file without running it")
     _add_selection(validate)
     curve = commands.add_parser("curve", help="learning curves of a run (TensorBoard data) to CSV and PNG")
@@ -58,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--terrain", nargs="+", choices=["rough", "flat"], default=["rough", "flat"])
     evaluate.add_argument("--seed", type=int, default=1000, help="first terrain seed (seeds S .. S+N-1)")
     evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
+    _add_address(evaluate)
     evaluate.add_argument("--out", type=pathlib.Path, help="default: evaluation_<checkpoint> beside it")
     table = commands.add_parser("table", help="table 4.1, 4.2 or 4.3 from evaluation directories")
     table.add_argument("results", type=pathlib.Path, nargs="+", help="directories written by drs evaluate")
@@ -70,6 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--out", type=pathlib.Path, default=pathlib.Path("episode.mp4"), help="FILE.mp4|.gif")
     render.add_argument("--every", type=int, default=1, help="keep one frame in N (smaller GIFs)")
     return parser
+
+
+def _add_address(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--address",
+        help="an existing Ray cluster (host:port, auto, ray://...); default: $RAY_ADDRESS, else a local Ray",
+    )
 
 
 def _add_episode_source(parser: argparse.ArgumentParser) -> None:
@@ -119,12 +131,12 @@ def _run(args: argparse.Namespace) -> int:
 
     status = 0
     for name, entry in _resolved_entries(args).items():
-        results, run_dir = runner.run_experiment(name, entry, args.storage)
+        results, run_dir = runner.run_experiment(name, entry, args.storage, args.address)
         status |= _report(name, results, run_dir)
     return status
 
 
-def _report(name: str, results, run_dir: pathlib.Path) -> int:
+def _report(name: str, results, run_dir: str) -> int:
     errors = results.errors
     for result in results:
         metrics = result.metrics or {}
@@ -178,6 +190,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         terrains=tuple(args.terrain),
         seed=args.seed,
         workers=args.workers,
+        address=args.address,
     )
     summary = evaluation.summarize(evaluation.pd.read_csv(paths[0]))
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
@@ -287,8 +300,8 @@ def main(argv: list[str] | None = None) -> int:
             return _render(args)
         from tuning import runner
 
-        results = runner.resume(args.run_dir)
-        return _report(args.run_dir.name, results, args.run_dir)
+        results = runner.resume(args.run_dir, args.address)
+        return _report(args.run_dir.rstrip("/").rsplit("/", 1)[-1], results, args.run_dir)
     except ConfigError as error:
         print(f"drs: error: {error}", file=sys.stderr)
         return 2

@@ -4,6 +4,7 @@ import datetime
 import os
 import pathlib
 import platform
+import socket
 import subprocess
 import sys
 from importlib import metadata
@@ -66,25 +67,72 @@ def build_stopper(stop: dict[str, Any]):
 
 
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
+    """Connect to the Ray cluster at `address` (or $RAY_ADDRESS, which ray.init reads when
+    `address` is None), or start a local one with `num_cpus`."""
     import ray
 
     if ray.is_initialized():
         return
     runtime_env = {"env_vars": {v: os.environ[v] for v in THREAD_VARIABLES}}
-    ray.init(
-        address=address,
-        num_cpus=num_cpus,
-        runtime_env=runtime_env,
-        include_dashboard=False,
-        log_to_driver=False,
-    )
+    target = address or os.environ.get("RAY_ADDRESS") or None
+    connecting = target is not None
+    if connecting:
+        check_reachable(target)
+    try:
+        ray.init(
+            address=address,
+            num_cpus=None if connecting else num_cpus,
+            runtime_env=runtime_env,
+            include_dashboard=None if connecting else False,
+            log_to_driver=False,
+        )
+    except ConnectionError as error:
+        raise ConfigError(f"cannot reach the Ray cluster at {target}: {error}") from None
 
 
-def unique_run_name(storage: pathlib.Path, name: str) -> str:
+def check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast on a host:port nobody listens on (ray.init retries for minutes)."""
+    if address in ("auto", "local") or "://" in address or ":" not in address:
+        return
+    host, _, port = address.rpartition(":")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except (OSError, ValueError) as error:
+        raise ConfigError(f"cannot reach the Ray cluster at {address}: {error}") from None
+
+
+def storage_location(storage: str | pathlib.Path) -> str:
+    """Where Tune writes: a URI Tune accepts (s3://, gs://, file://, ...) as given, or a
+    local (possibly shared) directory as an absolute path."""
+    storage = str(storage)
+    return storage if "://" in storage else str(pathlib.Path(storage).resolve())
+
+
+def _filesystem(location: str):
+    """The pyarrow filesystem and path of a storage location (Tune's own abstraction)."""
+    import pyarrow.fs
+
+    try:
+        return pyarrow.fs.FileSystem.from_uri(location)
+    except (pyarrow.ArrowInvalid, pyarrow.ArrowNotImplementedError) as error:
+        raise ConfigError(f"--storage {location}: {error}") from None
+
+
+def unique_run_name(storage: str, name: str) -> str:
     """`name`, or `name_<timestamp>` if a run of that name is already in storage."""
-    if not (storage / name).exists():
+    import pyarrow.fs
+
+    filesystem, path = _filesystem(storage)
+    if filesystem.get_file_info(f"{path}/{name}").type == pyarrow.fs.FileType.NotFound:
         return name
     return f"{name}_{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}"
+
+
+def write_run_info(run_dir: str, info: dict[str, Any]) -> None:
+    filesystem, path = _filesystem(run_dir)
+    filesystem.create_dir(path, recursive=True)
+    with filesystem.open_output_stream(f"{path}/{RUN_INFO_FILE}") as stream:
+        stream.write(yaml.safe_dump(info, sort_keys=False).encode())
 
 
 def run_info(entry: dict[str, Any], name: str) -> dict[str, Any]:
@@ -119,12 +167,14 @@ def run_info(entry: dict[str, Any], name: str) -> dict[str, Any]:
     }
 
 
-def run_experiment(name: str, entry: dict[str, Any], storage: pathlib.Path, address: str | None = None):
-    """Run one validated entry; returns Tune's ResultGrid and the run directory."""
+def run_experiment(
+    name: str, entry: dict[str, Any], storage: str | pathlib.Path, address: str | None = None
+) -> tuple[Any, str]:
+    """Run one validated entry on the local machine or the cluster at `address`; returns
+    Tune's ResultGrid and the run directory (a path or URI)."""
     from ray import tune
 
-    storage = storage.resolve()
-    storage.mkdir(parents=True, exist_ok=True)
+    storage = storage_location(storage)
     run_name = unique_run_name(storage, name)
     param_space, scheduler, num_samples = build_ppo_config(entry), None, entry.get("num_samples", 1)
     if "scheduler" in entry:
@@ -154,31 +204,30 @@ def run_experiment(name: str, entry: dict[str, Any], storage: pathlib.Path, addr
         ),
         run_config=tune.RunConfig(
             name=run_name,
-            storage_path=str(storage),
+            storage_path=storage,
             stop=build_stopper(entry.get("stop", {})),
             checkpoint_config=tune.CheckpointConfig(**checkpoints),
             failure_config=tune.FailureConfig(max_failures=entry.get("max_failures", 0)),
             verbose=1,
         ),
     )
-    run_dir = storage / run_name
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / RUN_INFO_FILE).write_text(yaml.safe_dump(run_info(entry, run_name), sort_keys=False))
+    run_dir = f"{storage.rstrip('/')}/{run_name}"
+    write_run_info(run_dir, run_info(entry, run_name))
     print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
     return tuner.fit(), run_dir
 
 
-def resume(run_dir: pathlib.Path, address: str | None = None):
-    """Continue an interrupted run from its last checkpoint."""
+def resume(run_dir: str | pathlib.Path, address: str | None = None):
+    """Continue an interrupted run (a path or URI) from its last checkpoint."""
     from ray import tune
 
-    run_dir = run_dir.resolve()
-    if not run_dir.is_dir():
+    run_dir = storage_location(run_dir)
+    if "://" not in run_dir and not pathlib.Path(run_dir).is_dir():
         raise ConfigError(f"{run_dir}: no such run directory")
-    if not tune.Tuner.can_restore(str(run_dir)):
+    if not tune.Tuner.can_restore(run_dir):
         raise ConfigError(f"{run_dir}: not a Tune run directory (no experiment state to resume)")
     init_ray(address)
     register_env()
     print(f"drs: resuming {run_dir}", flush=True)
-    tuner = tune.Tuner.restore(str(run_dir), trainable="PPO", resume_unfinished=True, resume_errored=True)
+    tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
     return tuner.fit()

@@ -1,0 +1,99 @@
+"""`drs run` on a real two-node Ray cluster on loopback: the env runners land on the
+second node, and the test stops only the processes it started."""
+
+import json
+import pathlib
+
+import pytest
+import yaml
+
+from tests.test_tune_e2e import TINY
+from tuning.runner import RUN_INFO_FILE
+
+WORKER_RESOURCE = "rollout_node"  # a custom resource only the second node has
+
+
+@pytest.fixture
+def two_node_cluster():
+    """A head node (1 CPU) and a worker node (1 CPU + WORKER_RESOURCE), separate raylets."""
+    from ray.cluster_utils import Cluster
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1}, enable_token_auth=False)
+    worker = cluster.add_node(num_cpus=1, resources={WORKER_RESOURCE: 1})
+    cluster.wait_for_nodes()
+    processes = [
+        info.process
+        for node in cluster.list_all_nodes()
+        for infos in node.all_processes.values()
+        for info in infos
+    ]
+    yield cluster, worker
+    cluster.shutdown()
+    for process in processes:  # every raylet, GCS, ... this fixture started has exited
+        process.wait(timeout=30)
+
+
+def _cluster_run(drs, storage: str, address_args: list[str], env: dict[str, str] | None = None):
+    return drs(
+        "run",
+        "experiments/thesis.yaml",
+        "--only",
+        "exp6",
+        "--stop-iters",
+        "1",
+        "--storage",
+        storage,
+        *address_args,
+        "--set",
+        f"custom_resources_per_env_runner={{{WORKER_RESOURCE}: 1}}",
+        *TINY,
+        env=env,
+    )
+
+
+def _placement(run_dir: pathlib.Path) -> dict:
+    (result_file,) = run_dir.glob("PPO_*/result.json")
+    return json.loads(result_file.read_text().splitlines()[-1])["drs"]
+
+
+def test_run_on_a_two_node_cluster_places_env_runners_on_the_worker(two_node_cluster, drs, tmp_path):
+    cluster, worker = two_node_cluster
+    head_id, worker_id = cluster.head_node.node_id, worker.node_id
+
+    status, output = _cluster_run(drs, str(tmp_path / "runs"), ["--address", cluster.address]).wait(300)
+    assert status == 0, output
+    placement = _placement(tmp_path / "runs" / "exp6")
+    assert placement["env_runner_nodes"] == worker_id
+    assert placement["algorithm_node"] == head_id and placement["num_nodes"] == 2
+
+    # The same through $RAY_ADDRESS, with the storage given as a URI.
+    uri = f"file://{tmp_path / 'uri_runs'}"
+    status, output = _cluster_run(drs, uri, [], env={"RAY_ADDRESS": cluster.address}).wait(300)
+    assert status == 0, output
+    assert f"drs resume {uri}/exp6" in output
+    run_dir = tmp_path / "uri_runs" / "exp6"
+    assert _placement(run_dir)["env_runner_nodes"] == worker_id
+    assert yaml.safe_load((run_dir / RUN_INFO_FILE).read_text())["name"] == "exp6"
+
+
+def test_unreachable_cluster_is_one_line_and_exit_2(drs, tmp_path):
+    status, output = drs(
+        "run",
+        "experiments/thesis.yaml",
+        "--only",
+        "exp6",
+        "--address",
+        "127.0.0.1:1",
+        "--storage",
+        str(tmp_path),
+    ).wait(120)
+    assert status == 2, output
+    assert "cannot reach the Ray cluster at 127.0.0.1:1" in output
+
+
+def test_storage_uri_with_an_unknown_scheme_is_one_line_and_exit_2(drs):
+    status, output = drs(
+        "run", "experiments/thesis.yaml", "--only", "exp6", "--storage", "nosuch://bucket/runs"
+    ).wait(120)
+    assert status == 2, output
+    assert output.startswith("drs: error: --storage nosuch://bucket/runs") and output.count("\n") == 1
