@@ -29,12 +29,17 @@ x-ppo-config: &ppo_config  # appendix A.1, RLlib's new API stack names
   num_epochs: 20
   train_batch_size: 4000
   rollout_fragment_length: 200
-  num_env_runners: 1  # fits 2 cores: the learner plus one sampling process
-  num_envs_per_env_runner: 1
+  # Sampling (benchmarks/train_speed.py, BENCHMARKS.md): 2 env runners x 5 envs each, 2000
+  # steps per round, two rounds per batch. Sampling and learning alternate, so each runner
+  # reserves half a CPU: the trial fits 2 cores. On a cluster: num_cpus_per_env_runner=1.
+  num_env_runners: 2
+  num_envs_per_env_runner: 5
+  num_cpus_per_env_runner: 0.5
   seed: 0
 
 x-experiment: &experiment
   run: PPO
+  learner: lean  # RLlib's PPO loss with less per-minibatch overhead (tuning/learner.py); or rllib
   env: QuadrupedWalker-v0
   stop:
     training_iteration: 1000  # N_train (section 4.5: converged after ~1000 iterations)

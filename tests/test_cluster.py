@@ -7,7 +7,7 @@ import pathlib
 import pytest
 import yaml
 
-from tests.test_tune_e2e import TINY
+from tests.test_tune_e2e import tiny_exp6
 from tuning.runner import RUN_INFO_FILE
 
 WORKER_RESOURCE = "rollout_node"  # a custom resource only the second node has
@@ -15,11 +15,12 @@ WORKER_RESOURCE = "rollout_node"  # a custom resource only the second node has
 
 @pytest.fixture
 def two_node_cluster():
-    """A head node (1 CPU) and a worker node (1 CPU + WORKER_RESOURCE), separate raylets."""
+    """A head node (1 CPU) and a worker node (1 CPU, 2 WORKER_RESOURCE), separate raylets:
+    the algorithm takes the head's CPU, the 2 env runners half a CPU each on the worker."""
     from ray.cluster_utils import Cluster
 
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1}, enable_token_auth=False)
-    worker = cluster.add_node(num_cpus=1, resources={WORKER_RESOURCE: 1})
+    worker = cluster.add_node(num_cpus=1, resources={WORKER_RESOURCE: 2})
     cluster.wait_for_nodes()
     processes = [
         info.process
@@ -34,21 +35,8 @@ def two_node_cluster():
 
 
 def _cluster_run(drs, storage: str, address_args: list[str], env: dict[str, str] | None = None):
-    return drs(
-        "run",
-        "experiments/thesis.yaml",
-        "--only",
-        "exp6",
-        "--stop-iters",
-        "1",
-        "--storage",
-        storage,
-        *address_args,
-        "--set",
-        f"custom_resources_per_env_runner={{{WORKER_RESOURCE}: 1}}",
-        *TINY,
-        env=env,
-    )
+    pin_runners = ["--set", f"custom_resources_per_env_runner={{{WORKER_RESOURCE}: 1}}"]
+    return tiny_exp6(drs, storage, 1, *address_args, *pin_runners, env=env)
 
 
 def _placement(run_dir: pathlib.Path) -> dict:

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tuning import cli, experiment
+from tuning.learner import LeanPPOTorchLearner
 from tuning.runner import build_ppo_config, build_stopper
 from tuning.stoppers import EntropyConvergenceStopper, entropy_has_converged
 
@@ -91,6 +92,7 @@ def test_every_experiment_builds_exactly_the_appendix_a_config(name):
     assert config.model_config["fcnet_hiddens"] == [256, 256]
     assert config.model_config["fcnet_activation"] == "tanh"
     assert config.enable_rl_module_and_learner  # the new API stack
+    assert config.learner_class is LeanPPOTorchLearner  # same PPO loss, less overhead
     for key, value in TABLE_4_3[name].items():
         assert config.env_config[key] == value, (name, key)
     assert config.env_config["terrain"] == "rough"  # trained on rough terrain (section 4.3.2)
@@ -195,6 +197,7 @@ def _drs_error(capsys, *argv: str) -> str:
         (["checkpoint_config.checkpoint_freq=1"], "did you mean 'checkpoint_frequency'?"),
         (["_model_config.fcnet_hidden=[8]"], "did you mean 'fcnet_hiddens'?"),
         (["run=APPO"], "run must be 'PPO'"),
+        (["learner=fast"], "learner must be one of ('lean', 'rllib')"),
         (["env=QuadrupedWalker-v9"], "unknown env 'QuadrupedWalker-v9' (did you mean 'QuadrupedWalker-v0'?)"),
         (["callbacks=x"], "'callbacks' is set by drs"),
         (["lr"], "--set 'lr': expected KEY=VALUE"),

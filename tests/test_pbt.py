@@ -39,6 +39,8 @@ TINY_SWEEP = [
     "--set",
     "train_batch_size=200",
     "--set",
+    "num_envs_per_env_runner=1",
+    "--set",
     "_model_config.fcnet_hiddens=[32, 32]",
     "--set",
     "scheduler.hyperparam_mutations.num_epochs={choice: [1, 2]}",
@@ -56,7 +58,8 @@ def test_pbt_file_is_the_drs_task_with_reward_scale_5_and_fits_two_cores():
     )
     assert env_config["reward_scale"] == 5.0
     assert set(entry["scheduler"]["hyperparam_mutations"]) >= REQUIRED_MUTATIONS
-    cpus_per_trial = entry["config"]["num_env_runners"] + 1
+    config = entry["config"]
+    cpus_per_trial = config["num_env_runners"] * config["num_cpus_per_env_runner"] + 1
     assert entry["max_concurrent_trials"] * cpus_per_trial <= 2
     scheduler = build_scheduler(entry["scheduler"])
     assert scheduler._perturbation_interval == 10 and scheduler._quantile_fraction == 0.25

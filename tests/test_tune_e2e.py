@@ -17,6 +17,10 @@ TINY = [
     "--set",
     "num_epochs=1",
     "--set",
+    "num_envs_per_env_runner=1",
+    "--set",
+    "rollout_fragment_length=100",  # 2 env runners x 100 steps
+    "--set",
     "_model_config.fcnet_hiddens=[32, 32]",
     "--set",
     "checkpoint_config.checkpoint_frequency=1",
@@ -34,7 +38,8 @@ def _iterations(trial: pathlib.Path) -> list[int]:
     ]
 
 
-def _tiny_exp6(drs, storage: pathlib.Path, iterations: int):
+def tiny_exp6(drs, storage: pathlib.Path | str, iterations: int, *extra: str, env: dict | None = None):
+    """`drs run` of exp6 on a tiny budget (TINY), with extra command-line arguments."""
     return drs(
         "run",
         "experiments/thesis.yaml",
@@ -45,11 +50,13 @@ def _tiny_exp6(drs, storage: pathlib.Path, iterations: int):
         "--storage",
         str(storage),
         *TINY,
+        *extra,
+        env=env,
     )
 
 
 def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
-    status, output = _tiny_exp6(drs, tmp_path, 2).wait(300)
+    status, output = tiny_exp6(drs, tmp_path, 2).wait(300)
     assert status == 0, output
     run_dir = tmp_path / "exp6"
     trial = _trial_dir(run_dir)
@@ -90,7 +97,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
 
 
 def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
-    process = _tiny_exp6(drs, tmp_path, 30)
+    process = tiny_exp6(drs, tmp_path, 30)
     run_dir = tmp_path / "exp6"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and process.running():

@@ -29,8 +29,10 @@ ENTRY_KEYS = (
     "max_failures",
     "max_concurrent_trials",
     "scheduler",
+    "learner",
     "description",
 )
+LEARNERS = ("lean", "rllib")  # tuning/learner.py: LeanPPOTorchLearner, or RLlib's PPOTorchLearner
 STOP_KEYS = ("training_iteration", "entropy_convergence", "num_env_steps_sampled_lifetime", "time_total_s")
 CHECKPOINT_KEYS = (
     "checkpoint_frequency",
@@ -48,6 +50,14 @@ RENAMED_CONFIG_KEYS = {
     "model_config": "_model_config",
     "num_envs_per_worker": "num_envs_per_env_runner",
 }
+# Resource amounts whose RLlib default is a whole number but which Ray lets be fractions.
+FRACTIONAL_KEYS = (
+    "num_cpus_per_env_runner",
+    "num_gpus_per_env_runner",
+    "num_cpus_per_learner",
+    "num_gpus_per_learner",
+    "num_cpus_for_main_process",
+)
 # Set by the runner itself; a file must not override them.
 RESERVED_CONFIG_KEYS = ("callbacks", "env")
 
@@ -197,6 +207,8 @@ def validate(name: str, entry: dict) -> None:
     _check_keys(entry, ENTRY_KEYS, where)
     if entry.get("run", "PPO") != "PPO":
         raise ConfigError(f"{where}: run must be 'PPO', got {entry['run']!r}")
+    if entry.get("learner", "lean") not in LEARNERS:
+        raise ConfigError(f"{where}: learner must be one of {LEARNERS}, got {entry['learner']!r}")
     _validate_env_id(entry.get("env", ENV_ID), where)
     _validate_stop(entry.get("stop", {}), f"{where}: stop")
     checkpoints = entry.get("checkpoint_config", {})
@@ -284,7 +296,7 @@ def _validate_config(config: dict, where: str) -> None:
         default = defaults[key]
         if isinstance(default, bool):
             _require_type(value, bool, f"{where}.{key}")
-        elif isinstance(default, float):
+        elif isinstance(default, float) or key in FRACTIONAL_KEYS:
             _require_type(value, (int, float), f"{where}.{key}")
         elif isinstance(default, int) and value is not None:
             _require_type(value, int, f"{where}.{key}")

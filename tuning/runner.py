@@ -41,12 +41,17 @@ def build_ppo_config(entry: dict[str, Any]):
 
     config = dict(entry.get("config", {}))
     env_config = config.pop("env_config", {})
-    return (
+    ppo = (
         PPOConfig()
         .environment(entry.get("env", ENV_ID), env_config=env_config)
         .update_from_dict(config)
         .callbacks(ThesisMetrics)
     )
+    if entry.get("learner", "lean") == "lean":
+        from tuning.learner import LeanPPOTorchLearner
+
+        ppo = ppo.learners(learner_class=LeanPPOTorchLearner)
+    return ppo
 
 
 def build_stopper(stop: dict[str, Any]):
