@@ -6,8 +6,10 @@ minibatch 20, 20 epochs), split into sampling and learner time, for:
   lean      ... with tuning/learner.py's LeanPPOTorchLearner
   lean-1rv  ... and 5 vectorised envs in its one env runner
   lean-2r   ... and 2 env runners (both cores sample while the learner waits)
-  lean-2rv  ... and 2 env runners x 5 vectorised envs each
-(rollout_fragment_length stays appendix A's 200: 2 x 5 x 200 = 2000 steps per round.)
+  lean-2rv  ... and 2 env runners x 5 vectorised envs each (experiments/thesis.yaml's default)
+  rllib-2rv RLlib's learner with that sampling
+The first five sample one stream (1 env runner, 1 env) as appendix A's layout did;
+rollout_fragment_length stays appendix A's 200 (2 x 5 x 200 = 2000 steps per round).
 
 Each variant: one warm-up iteration, then --iterations timed ones (median). Run on an
 otherwise idle machine; compare the ratios, which this one run measures together.
@@ -23,13 +25,16 @@ import time
 from tuning import experiment
 from tuning.runner import build_ppo_config, register_env  # pins OMP/MKL threads to 1
 
+# Sampling layouts: appendix A's single stream, and experiments/thesis.yaml's default.
+ONE_STREAM = ["num_env_runners=1", "num_envs_per_env_runner=1", "num_cpus_per_env_runner=1"]
 VARIANTS = {
-    "stock": {"env": "BipedalWalker-v3", "learner": "rllib", "overrides": []},
-    "rllib": {"learner": "rllib", "overrides": []},
-    "lean": {"learner": "lean", "overrides": []},
-    "lean-1rv": {"learner": "lean", "overrides": ["num_envs_per_env_runner=5"]},
-    "lean-2r": {"learner": "lean", "overrides": ["num_env_runners=2"]},
-    "lean-2rv": {"learner": "lean", "overrides": ["num_env_runners=2", "num_envs_per_env_runner=5"]},
+    "stock": {"env": "BipedalWalker-v3", "learner": "rllib", "overrides": ONE_STREAM},
+    "rllib": {"learner": "rllib", "overrides": ONE_STREAM},
+    "lean": {"learner": "lean", "overrides": ONE_STREAM},
+    "lean-1rv": {"learner": "lean", "overrides": [*ONE_STREAM, "num_envs_per_env_runner=5"]},
+    "lean-2r": {"learner": "lean", "overrides": [*ONE_STREAM, "num_env_runners=2"]},
+    "lean-2rv": {"learner": "lean", "overrides": []},  # the default: 2 runners x 5 envs
+    "rllib-2rv": {"learner": "rllib", "overrides": []},
 }
 OBS_SIZE, ACTION_SIZE, HIDDEN, MINIBATCH, UPDATES = 44, 8, 256, 20, 4000
 
