@@ -54,6 +54,16 @@ def test_run_on_a_two_node_cluster_places_env_runners_on_the_worker(two_node_clu
     assert placement["env_runner_nodes"] == worker_id
     assert placement["algorithm_node"] == head_id and placement["num_nodes"] == 2
 
+    # Its checkpoint evaluated by Ray tasks on the cluster.
+    (checkpoint,) = (tmp_path / "runs" / "exp6").glob("PPO_*/checkpoint_000000")
+    evaluation = tmp_path / "evaluation"
+    status, output = drs(
+        "evaluate", str(checkpoint), "--episodes", "2", "--terrain", "flat", "--workers", "2",
+        "--address", cluster.address, "--out", str(evaluation),
+    ).wait(300)  # fmt: skip
+    assert status == 0, output
+    assert len((evaluation / "episodes.csv").read_text().splitlines()) == 3  # header + 2 episodes
+
     # The same through $RAY_ADDRESS, with the storage given as a URI.
     uri = f"file://{tmp_path / 'uri_runs'}"
     status, output = _cluster_run(drs, uri, [], env={"RAY_ADDRESS": cluster.address}).wait(300)
