@@ -1,0 +1,14 @@
+checkpoint: /work/main/results/exp6_lean/checkpoint_000024
+env_config:
+  reward: velocity
+  velocity_dims: x
+  target_velocity: 4.0
+  lidar: new
+  penalty: drs
+  terrain: rough
+terrains:
+- rough
+- flat
+episodes_per_terrain: 100
+seeds: 1000..1099
+policy: deterministic (the Gaussian's mean)
