@@ -16,6 +16,7 @@ import pathlib
 import sys
 
 DEFAULT_STORAGE = "runs"
+DEFAULT_FIGURES = pathlib.Path("figures")  # drs plot's output for figures without a source directory
 
 
 def _add_selection(parser: argparse.ArgumentParser) -> None:
@@ -94,7 +95,6 @@ def _add_episode_source(parser: argparse.ArgumentParser) -> None:
 def _add_plot(commands) -> None:
     plot = commands.add_parser("plot", help="the thesis's figures, PNG and PDF")
     kinds = plot.add_subparsers(dest="figure", required=True)
-    figures_dir = pathlib.Path("figures")
     training = kinds.add_parser("training", help="figures 4.1 / 4.16a-b: return and entropy")
     training.add_argument("source", type=pathlib.Path, help="run directory or learning_curve.csv")
     training.add_argument("--window", type=int, default=20, help="smoothing window, iterations")
@@ -107,7 +107,7 @@ def _add_plot(commands) -> None:
     response = kinds.add_parser("pd-response", help="figure 3.6: PD response per control frequency")
     response.add_argument("--frequencies", type=float, nargs="+", default=[25, 50, 100, 200], metavar="HZ")
     for parser in (training, test, episode, reward, response):
-        default = "the source directory" if parser in (training, test) else figures_dir
+        default = "the source directory" if parser in (training, test) else DEFAULT_FIGURES
         parser.add_argument("--out", type=pathlib.Path, help=f"output directory (default: {default})")
 
 
@@ -192,7 +192,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         workers=args.workers,
         address=args.address,
     )
-    summary = evaluation.summarize(evaluation.pd.read_csv(paths[0]))
+    summary = evaluation.pd.read_csv(paths[1])  # summary.csv, as written
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     print("drs: wrote " + ", ".join(map(str, paths)))
     return 0
@@ -217,7 +217,7 @@ def _plot(args: argparse.Namespace) -> int:
     from analysis import figures
     from tuning.experiment import ConfigError
 
-    out = args.out or pathlib.Path("figures")
+    out = args.out or DEFAULT_FIGURES
     if args.figure in ("training", "test") and not args.source.exists():
         raise ConfigError(f"{args.source}: no such file or directory")
     try:
