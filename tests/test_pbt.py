@@ -12,6 +12,7 @@ import yaml
 from analysis.pbt_report import first_result_after, mutated_keys, read_exploits, read_trials, trial_index
 from tuning import cli, experiment
 from tuning.pbt import KeepInsideSpaces, build_scheduler
+from tuning.synchronous_pbt import SynchronousPBT
 
 REPO = pathlib.Path(__file__).parent.parent
 PBT = REPO / "experiments" / "pbt.yaml"
@@ -186,12 +187,74 @@ def test_an_interrupted_sweep_resumes_and_keeps_exploiting(tmp_path, drs):
     process.wait(120)
     exploits_before = len(read_exploits(run_dir))
     resumed = drs("resume", str(run_dir))
-    # A hang guard, not a speed check: without ResumablePBT the restored synchronous sweep
+    # A hang guard, not a speed check: without SynchronousPBT the restored synchronous sweep
     # left its trials PAUSED (about 5 minutes until Tune gave up waiting); with it the
     # resume takes under a minute.
     status, output = resumed.wait(240)
     assert status == 0, output[-3000:]
     rows = _result_rows(run_dir)
-    assert all(trial_rows[-1]["training_iteration"] == 10 for trial_rows in rows.values())
+    last_iterations = {trial: trial_rows[-1]["training_iteration"] for trial, trial_rows in rows.items()}
+    assert set(last_iterations.values()) == {10}, (last_iterations, output[-3000:])
     assert len(read_exploits(run_dir)) > exploits_before  # PBT went on perturbing after the restore
     _assert_exploits_use_the_new_hyperparameters(run_dir)
+
+
+SAVE_SECONDS = 3.0
+
+
+def _slow_save_trainable():
+    from ray import tune
+
+    class SlowSave(tune.Trainable):
+        """Trial 0 steps at once and scores 0, trial 1 takes 0.5 s a step and scores 1, and a
+        save takes SAVE_SECONDS: trial 0 is still saving its pause at the sync point when
+        trial 1 arrives there and PBT exploits trial 0."""
+
+        def step(self) -> dict:
+            time.sleep(0.5 * self.config["index"])
+            return {"score": float(self.config["index"])}
+
+        def save_checkpoint(self, checkpoint_dir: str) -> None:
+            time.sleep(SAVE_SECONDS)
+            pathlib.Path(checkpoint_dir, "state.json").write_text(json.dumps(self.config))
+
+        def load_checkpoint(self, checkpoint_dir: str) -> None:
+            pass
+
+    return SlowSave
+
+
+def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
+    """Tune terminated such a trial at its next save that was not a pause, silently (ray
+    issue #57906): here at iteration 3. The interrupted-sweep test above met it about one
+    run in four."""
+    import ray
+    from ray import tune
+
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        scheduler = SynchronousPBT(
+            time_attr="training_iteration",
+            metric="score",
+            mode="max",
+            perturbation_interval=2,
+            quantile_fraction=0.5,
+            hyperparam_mutations={"lr": [0.1, 0.2]},
+            synch=True,
+        )
+        results = tune.Tuner(
+            _slow_save_trainable(),
+            param_space={"index": tune.grid_search([0, 1]), "lr": 0.1},
+            tune_config=tune.TuneConfig(scheduler=scheduler, reuse_actors=False),
+            run_config=tune.RunConfig(
+                storage_path=str(tmp_path),
+                stop={"training_iteration": 4},
+                # The exploited trial restarts at 2; its checkpoint at 3 ended it.
+                checkpoint_config=tune.CheckpointConfig(checkpoint_frequency=3),
+                verbose=0,
+            ),
+        ).fit()
+    finally:
+        ray.shutdown()
+    assert scheduler._num_perturbations >= 1
+    assert sorted(result.metrics["training_iteration"] for result in results) == [4, 4]

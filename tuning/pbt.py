@@ -121,9 +121,9 @@ def build_scheduler(block: dict):
     if "perturbation_factors" in options:
         options["perturbation_factors"] = tuple(options["perturbation_factors"])
     mutations = block["hyperparam_mutations"]
-    from tuning.resumable_pbt import ResumablePBT
+    from tuning.synchronous_pbt import SynchronousPBT
 
-    return ResumablePBT(
+    return SynchronousPBT(
         hyperparam_mutations={k: search_space(v) for k, v in mutations.items()},
         custom_explore_fn=KeepInsideSpaces(mutations),
         **options,
