@@ -16,6 +16,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pymunk
+import pymunk.batch
 from gymnasium import spaces
 
 from envs import constants as C
@@ -30,6 +31,7 @@ for _leg in range(C.NUM_LEGS):
     _upper, _lower = 1 + 2 * _leg, 2 + 2 * _leg
     JOINT_MATRIX[2 * _leg, [_upper, 0]] = (1.0, -1.0)
     JOINT_MATRIX[2 * _leg + 1, [_upper, _lower]] = (1.0, -1.0)
+JOINT_MATRIX_T = np.ascontiguousarray(JOINT_MATRIX.T)  # (angles, velocities) @ this: per joint
 # Sign of a joint angle in pymunk's (child - parent) convention: +1 hip, -1 knee.
 JOINT_SIGN = np.array([1.0, -1.0] * C.NUM_LEGS)
 JOINT_LOW = np.array([C.HIP_RANGE[0], C.KNEE_RANGE[0]] * C.NUM_LEGS)
@@ -57,13 +59,17 @@ OBS_SIZE = 44
 
 COLLISION_GROUND, COLLISION_BODY, COLLISION_UPPER_LEG, COLLISION_FOOT = 1, 2, 3, 10  # feet: 10 + leg
 ROBOT_GROUP = 1  # shapes in one group never collide: no self-collision
+NUM_LINKS = 1 + C.NUM_JOINTS
+# One batch read per PD tick gets every link's angle and angular velocity: reading the 18
+# values one property at a time cost twice as much. pymunk lists the dynamic bodies in the
+# order they were added (body, then upper and lower leg of legs 0..3), the static body last.
+LINK_FIELDS = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.ANGULAR_VELOCITY
+assert pymunk.batch.get_body_layout(LINK_FIELDS).float_stride == 2
 # Motor setters called directly: pymunk's objects route attribute assignment through a
 # Python __setattr__, which doubles the cost of the 8 writes per PD tick.
 SET_RATE = pymunk.SimpleMotor.rate.fset
 SET_MAX_FORCE = pymunk.Constraint.max_force.fset
 SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
-GET_ANGLE = pymunk.Body.angle.fget
-GET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fget
 SET_FRICTION = pymunk.Shape.friction.fset
 SET_COLLISION_TYPE = pymunk.Shape.collision_type.fset
 # Ground shapes exist at least this far ahead of the body (m): past the reach of the legs
@@ -205,6 +211,7 @@ class QuadrupedWalker(gym.Env):
             )
         self._space.on_collision(COLLISION_BODY, COLLISION_GROUND, begin=self._body_begin)
 
+        self._link_buffer = pymunk.batch.Buffer()
         self._steps = 0
         self._episode_return = 0.0
         self._torque_positive = [None] * C.NUM_JOINTS  # every motor's rate gets set
@@ -303,12 +310,13 @@ class QuadrupedWalker(gym.Env):
     # --- Control -----------------------------------------------------------------------
     def _read_joints(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint angles and velocities, with algorithm 2's velocity clip applied."""
-        bodies = self._bodies
-        q = JOINT_MATRIX @ np.array([GET_ANGLE(b) for b in bodies])
-        link_w = [GET_ANGULAR_VELOCITY(b) for b in bodies]
-        qd = JOINT_MATRIX @ np.array(link_w)
+        buffer = self._link_buffer
+        buffer.clear()
+        pymunk.batch.get_space_bodies(self._space, LINK_FIELDS, buffer)
+        links = np.frombuffer(buffer.float_buf(), dtype=np.float64, count=2 * NUM_LINKS)
+        q, qd = links.reshape(NUM_LINKS, 2).T @ JOINT_MATRIX_T
         if (np.abs(qd) > JOINT_SPEED_LIMIT).any():
-            qd = self._clip_joint_velocities(qd, link_w[0])
+            qd = self._clip_joint_velocities(qd, float(links[1]))
         return q, qd
 
     def _apply_torques(self, torque: np.ndarray) -> None:

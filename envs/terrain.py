@@ -44,7 +44,7 @@ class Terrain:
     obstacles: tuple[Obstacle, ...]
     segments: np.ndarray  # (m, 4) x1, y1, x2, y2 of every edge a ray can hit, by min x
     segments_xmin_list: list[float]  # sorted min x of each segment, for windowing
-    segment_columns: np.ndarray  # (4, m) x1, y1, x2 - x1, y2 - y1, for cast_rays
+    segment_columns: np.ndarray  # (5, m) for cast_rays: x1, y1, and with e = end - start, ey, -ex, p1 x e
 
     def ground_height(self, x: float | np.ndarray) -> float | np.ndarray:
         """Height of the ground surface (pit floors included, stump tops not) at x."""
@@ -129,9 +129,8 @@ def generate_terrain(
     xmin = np.minimum(all_segments[:, 0], all_segments[:, 2])
     order = np.argsort(xmin, kind="stable")
     segments_sorted = all_segments[order]
-    columns = np.ascontiguousarray(
-        np.stack([*segments_sorted[:, :2].T, *(segments_sorted[:, 2:] - segments_sorted[:, :2]).T])
-    )
+    (px, py), (ex, ey) = segments_sorted[:, :2].T, (segments_sorted[:, 2:] - segments_sorted[:, :2]).T
+    columns = np.ascontiguousarray(np.stack([px, py, ey, -ex, px * ey - py * ex]))
     return Terrain(kind, surface_array, tuple(built), segments_sorted, xmin[order].tolist(), columns)
 
 
@@ -167,17 +166,18 @@ def _ground_profile(kind: str, flat: np.ndarray, slope_noise: np.ndarray) -> np.
 def cast_rays(terrain: Terrain, origins: np.ndarray, directions: np.ndarray, max_range: float) -> np.ndarray:
     """Distance along each ray (origins, unit directions: (k, 2)) to the first segment hit,
     max_range where nothing is hit. Only segments within the rays' x-extent are tested."""
-    ox, oy = origins[:, :1], origins[:, 1:]
-    dx, dy = directions[:, :1], directions[:, 1:]
-    x_low, x_high = float(ox.min()), float(ox.max())
-    lo = bisect.bisect_left(terrain.segments_xmin_list, x_low - max_range - MAX_SEGMENT_WIDTH)
-    hi = bisect.bisect_right(terrain.segments_xmin_list, x_high + max_range)
-    px, py, ex, ey = terrain.segment_columns[:, lo:hi]
-    wx, wy = px - ox, py - oy
-    denom = dx * ey - dy * ex
+    ray_x = np.concatenate([origins[:, 0], origins[:, 0] + max_range * directions[:, 0]])
+    lo = bisect.bisect_left(terrain.segments_xmin_list, float(ray_x.min()) - MAX_SEGMENT_WIDTH)
+    hi = bisect.bisect_right(terrain.segments_xmin_list, float(ray_x.max()))
+    columns = terrain.segment_columns[:, lo:hi]
+    points, normals, point_cross_edge = columns[0:2], columns[2:4], columns[4]
+    # Ray o + t d meets segment p + u e where t = (p - o) x e / (d x e), u = (p - o) x d / (d x e);
+    # a x e = a @ (ey, -ex), and (p - o) x d = p @ (dy, -dx) - o @ (dy, -dx).
+    denom = directions @ normals
     denom[denom == 0.0] = 1e-300  # parallel: pushes the hit beyond range
     inverse = 1.0 / denom
-    t = (wx * ey - wy * ex) * inverse
-    u = (wx * dy - wy * dx) * inverse
+    t = (point_cross_edge - origins @ normals) * inverse
+    ray_normals = directions[:, ::-1] * (1.0, -1.0)
+    u = (ray_normals @ points - np.einsum("ij,ij->i", origins, ray_normals)[:, None]) * inverse
     t[(u < 0.0) | (u > 1.0) | (t < 0.0)] = max_range
     return np.minimum(t.min(axis=1, initial=max_range), max_range)

@@ -95,6 +95,28 @@ def test_limits_hold_and_state_stays_finite(policy):
     assert worst_speed <= 1.0 + 1e-9  # algorithm 2's clip is exact at every PD tick
 
 
+@pytest.mark.parametrize("hold_body", [False, True])
+def test_joint_state_matches_the_link_bodies(hold_body):
+    """The env reads all links in one pymunk batch call; here each body is read on its own."""
+    env = QuadrupedWalker()
+    env.reset(seed=3, options={"hold_body": hold_body})
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        env.step(rng.uniform(-1, 1, 8))
+        body = env.body
+        angles, velocities = [], []
+        for upper_shape, lower_shape in env.leg_shapes:
+            upper, lower = upper_shape.body, lower_shape.body
+            angles += [upper.angle - body.angle, upper.angle - lower.angle]
+            velocities += [
+                upper.angular_velocity - body.angular_velocity,
+                upper.angular_velocity - lower.angular_velocity,
+            ]
+        q, qd = env.joint_state
+        np.testing.assert_allclose(q, angles, atol=1e-12)
+        np.testing.assert_allclose(qd, np.clip(velocities, -JOINT_SPEED_LIMIT, JOINT_SPEED_LIMIT), atol=1e-9)
+
+
 def test_pd_tracks_a_sinusoid_with_the_body_held():
     """Section 3.4 / figure 3.8: after 50 steps the joint error is mostly under 0.05 rad.
     Target: a 0.5 Hz, 0.3 rad sinusoid around each joint's mid-range, sampled at 25 Hz;

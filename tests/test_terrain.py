@@ -84,6 +84,38 @@ def test_vertical_ray_parallel_to_a_pit_wall_is_handled():
     assert distance == pytest.approx(1.0 + C.PIT_DEPTH)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rays_agree_with_pymunk_segment_queries_along_the_course(seed):
+    """cast_rays tests only the segments in the rays' x-extent; pymunk, an independent
+    implementation, tests every segment."""
+    import pymunk
+
+    terrain = _terrain(seed)
+    space = pymunk.Space()
+    space.add(
+        *(pymunk.Segment(space.static_body, (x1, y1), (x2, y2), 0.0) for x1, y1, x2, y2 in terrain.segments)
+    )
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(1.0, terrain.surface[-1, 0] - 1.0, 400)
+    origins = np.stack([x, terrain.ground_height(x) + rng.uniform(0.2, 3.0, 400)], axis=1)
+    angles = rng.uniform(-np.pi, np.pi, 400)
+    directions = np.stack([np.sin(angles), -np.cos(angles)], axis=1)
+    distances = np.concatenate(
+        [
+            cast_rays(terrain, o, d, C.LIDAR_RANGE)
+            for o, d in zip(np.split(origins, 20), np.split(directions, 20))
+        ]
+    )
+    expected = []
+    for origin, direction in zip(origins, directions):
+        hit = space.segment_query_first(
+            tuple(origin), tuple(origin + C.LIDAR_RANGE * direction), 0.0, pymunk.ShapeFilter()
+        )
+        expected.append(C.LIDAR_RANGE if hit is None else hit.alpha * C.LIDAR_RANGE)
+    assert (np.array(expected) < C.LIDAR_RANGE).mean() > 0.3  # rays in every direction: about 40 % hit
+    np.testing.assert_allclose(distances, expected, atol=1e-6)
+
+
 def test_lidar_presets_match_section_4_3_4():
     old, new = np.degrees(lidar_angles("old")), np.degrees(lidar_angles("new"))
     assert (old[0], old[9], old[10], old[19]) == pytest.approx((0, 58, -20, 58))
