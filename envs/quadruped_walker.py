@@ -18,6 +18,7 @@ import numpy as np
 import pymunk
 import pymunk.batch
 from gymnasium import spaces
+from pymunk._chipmunk_cffi import lib as chipmunk
 
 from envs import constants as C
 from envs.rewards import RewardConfig, StepMeasurements, reward_terms, robot_shaping, term_names
@@ -65,11 +66,14 @@ NUM_LINKS = 1 + C.NUM_JOINTS
 # order they were added (body, then upper and lower leg of legs 0..3), the static body last.
 LINK_FIELDS = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.ANGULAR_VELOCITY
 assert pymunk.batch.get_body_layout(LINK_FIELDS).float_stride == 2
-# Motor setters called directly: pymunk's objects route attribute assignment through a
-# Python __setattr__, which doubles the cost of the 8 writes per PD tick.
-SET_RATE = pymunk.SimpleMotor.rate.fset
-SET_MAX_FORCE = pymunk.Constraint.max_force.fset
-SET_ANGULAR_VELOCITY = pymunk.Body.angular_velocity.fset
+# The PD ticks call Chipmunk (pymunk's C library) directly on the objects' handles: the
+# Python layers around each call (pymunk's __setattr__, property and Space.step, whose
+# deferred add/remove and post-step callbacks this env does not use) cost as much as the
+# calls themselves, 8 writes and 2 steps per tick. pymunk is pinned in pyproject.toml.
+SET_RATE = chipmunk.cpSimpleMotorSetRate
+SET_MAX_FORCE = chipmunk.cpConstraintSetMaxForce
+SET_ANGULAR_VELOCITY = chipmunk.cpBodySetAngularVelocity
+STEP_SPACE = chipmunk.cpSpaceStep
 SET_FRICTION = pymunk.Shape.friction.fset
 SET_COLLISION_TYPE = pymunk.Shape.collision_type.fset
 # Ground shapes exist at least this far ahead of the body (m): past the reach of the legs
@@ -254,21 +258,21 @@ class QuadrupedWalker(gym.Env):
         hull.filter = pymunk.ShapeFilter(group=ROBOT_GROUP)
         self._space.add(body, hull)
         self._body, self._hull = body, hull
-        self._bodies: list[pymunk.Body] = [body]
+        bodies = [body]
         self._leg_shapes: list[tuple[pymunk.Shape, pymunk.Shape]] = []
-        self._motors: list[pymunk.SimpleMotor] = []
+        self._motor_handles: list[Any] = []  # Chipmunk's cpConstraint pointers, joint order
         for leg, (hx, hy) in enumerate(HIP_ANCHORS):
             hip = (x + hx, y + hy)
             upper, upper_shape = self._leg_segment(hip, UPPER_SIZE, COLLISION_UPPER_LEG)
             knee = (hip[0], hip[1] - UPPER_SIZE[1])
             lower, lower_shape = self._leg_segment(knee, LOWER_SIZE, COLLISION_FOOT + leg)
-            self._bodies += [upper, lower]
+            bodies += [upper, lower]
             self._leg_shapes.append((upper_shape, lower_shape))
             hip_motor = pymunk.SimpleMotor(body, upper, 0.0)
             knee_motor = pymunk.SimpleMotor(upper, lower, 0.0)
             for motor in (hip_motor, knee_motor):
                 motor.max_force = 0.0
-            self._motors += [hip_motor, knee_motor]
+            self._motor_handles += [hip_motor._constraint, knee_motor._constraint]
             self._space.add(
                 pymunk.PivotJoint(body, upper, hip),
                 pymunk.RotaryLimitJoint(body, upper, *C.HIP_RANGE),
@@ -278,6 +282,7 @@ class QuadrupedWalker(gym.Env):
                 hip_motor,
                 knee_motor,
             )
+        self._link_handles = [link._body for link in bodies]  # Chipmunk's cpBody pointers
 
     def _leg_segment(
         self, top: tuple[float, float], size: tuple[float, float], collision_type: int
@@ -323,25 +328,27 @@ class QuadrupedWalker(gym.Env):
         """Algorithm 2 with pymunk's solver: each joint motor drives its joint towards the
         velocity limit in the torque's direction with at most |torque|, so the joint gets
         the torque unless that would push it past the limit, which the motor then holds."""
-        positive = (torque >= 0.0).tolist()
-        if positive != self._torque_positive:
-            for j, (now, before) in enumerate(zip(positive, self._torque_positive)):
-                if now != before:
-                    SET_RATE(self._motors[j], MOTOR_RATE[now][j])
-            self._torque_positive = positive
-        for motor, magnitude in zip(self._motors, np.abs(torque).tolist()):
-            SET_MAX_FORCE(motor, magnitude)
+        directions = self._torque_positive
+        for joint, (motor, value) in enumerate(zip(self._motor_handles, torque.tolist())):
+            positive = value >= 0.0
+            if positive is not directions[joint]:
+                SET_RATE(motor, MOTOR_RATE[positive][joint])
+                directions[joint] = positive
+            SET_MAX_FORCE(motor, abs(value))
 
     def _clip_joint_velocities(self, qd: np.ndarray, body_angular_velocity: float) -> np.ndarray:
         """The clip of algorithm 2 on the simulated joints, after each PD tick: a joint
         faster than its limit (pushed by a collision, or by the joint it hangs from) is
         set back to the limit by changing its child link's angular velocity."""
-        clipped = np.clip(qd, -JOINT_SPEED_LIMIT, JOINT_SPEED_LIMIT)
+        clipped = np.minimum(np.maximum(qd, -JOINT_SPEED_LIMIT), JOINT_SPEED_LIMIT)
         upper_w = body_angular_velocity + clipped[0::2]  # hip: upper - body
         lower_w = upper_w - clipped[1::2]  # knee: upper - lower
-        for leg in ((clipped != qd).reshape(C.NUM_LEGS, 2).any(axis=1)).nonzero()[0].tolist():
-            SET_ANGULAR_VELOCITY(self._bodies[1 + 2 * leg], upper_w[leg])
-            SET_ANGULAR_VELOCITY(self._bodies[2 + 2 * leg], lower_w[leg])
+        legs_clipped = (clipped != qd).reshape(C.NUM_LEGS, 2).any(axis=1).tolist()
+        links = self._link_handles
+        for leg, (upper, lower) in enumerate(zip(upper_w.tolist(), lower_w.tolist())):
+            if legs_clipped[leg]:
+                SET_ANGULAR_VELOCITY(links[1 + 2 * leg], upper)
+                SET_ANGULAR_VELOCITY(links[2 + 2 * leg], lower)
         return clipped
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -350,6 +357,7 @@ class QuadrupedWalker(gym.Env):
         targets = action_to_targets(np.asarray(action, dtype=np.float64))
         previous_qd = self._qd
         q, qd = self._q, self._qd
+        space = self._space._space  # Chipmunk's cpSpace pointer
         torques = np.empty((C.PD_TICKS, C.NUM_JOINTS))
         errors = np.empty((C.PD_TICKS, C.NUM_JOINTS))
         for tick in range(C.PD_TICKS):
@@ -357,7 +365,7 @@ class QuadrupedWalker(gym.Env):
             torque = np.minimum(np.maximum(KP * error - KD * qd, -C.TORQUE_LIMIT), C.TORQUE_LIMIT)
             self._apply_torques(torque)
             for _ in range(C.PHYSICS_SUBSTEPS):
-                self._space.step(PHYSICS_DT)
+                STEP_SPACE(space, PHYSICS_DT)
             torques[tick] = torque
             q, qd = self._read_joints()
         self._q, self._qd = q, qd

@@ -92,12 +92,13 @@ def velocity_reward(velocity: np.ndarray | float, target: float, dims: str = "x"
 
 def torque_penalty(m: StepMeasurements, k1: np.ndarray) -> float:
     """-||k1 o tau||_1 (printed with a "+" in eq. 4.5: a typo, it is a penalty)."""
-    return -float(np.sum(np.abs(k1 * m.joint_torque)))
+    return -float(k1 @ np.abs(m.joint_torque))  # k1 >= 0
 
 
 def joint_acceleration_penalty(m: StepMeasurements, k2: np.ndarray) -> float:
     """-||k2 o qddot||_2^2, qddot in rad/s^2 over the policy step."""
-    return -float(np.sum((k2 * m.joint_acceleration) ** 2))
+    weighted = k2 * m.joint_acceleration
+    return -float(weighted @ weighted)
 
 
 def reward_terms(config: RewardConfig, m: StepMeasurements, previous_shaping: float) -> dict[str, float]:
