@@ -1,13 +1,15 @@
 """Steps per second of QuadrupedWalker-v0 and BipedalWalker-v3 under random actions,
 measured in the same run, alternating rounds, and their ratio (the issue's target: >= 1.0).
 
-    python benchmarks/env_speed.py [--steps 5000] [--rounds 5]
+    python benchmarks/env_speed.py [--steps 5000] [--rounds 5] [--breakdown]
 
 Both envs are made with gymnasium.make (same wrappers), stepped with uniform random
-actions, and reset whenever an episode ends, as a rollout worker would.
+actions, and reset whenever an episode ends, as a rollout worker would. --breakdown then
+times the parts of a quadruped step (timers around each call, so slightly inflated).
 """
 
 import argparse
+import collections
 import platform
 import statistics
 import time
@@ -16,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers QuadrupedWalker-v0)
+from envs import quadruped_walker
 
 
 def steps_per_second(env: gym.Env, actions: np.ndarray) -> tuple[float, float]:
@@ -32,12 +35,57 @@ def steps_per_second(env: gym.Env, actions: np.ndarray) -> tuple[float, float]:
     return len(actions) / elapsed, len(actions) / max(episodes, 1)
 
 
+def breakdown(steps: int) -> dict[str, float]:
+    """Microseconds per env step spent in each timed part of QuadrupedWalker, the rest of
+    step() (PD arithmetic, reward, info) as the remainder."""
+    spent: collections.Counter = collections.Counter()
+
+    def timed(function, part):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            result = function(*args, **kwargs)
+            spent[part] += time.perf_counter() - start
+            return result
+
+        return wrapper
+
+    walker, module = quadruped_walker.QuadrupedWalker, quadruped_walker
+    parts = {
+        (module, "STEP_SPACE"): "Chipmunk steps (8)",
+        (walker, "_read_joints"): "joint reads + velocity clip (4)",
+        (walker, "_apply_torques"): "motor writes (4)",
+        (walker, "_observe"): "observation incl. LIDAR",
+        (walker, "reset"): "resets",
+    }
+    originals = {key: getattr(*key) for key in parts}
+    try:
+        for (owner, name), part in parts.items():
+            setattr(owner, name, timed(originals[owner, name], part))
+        env = walker()
+        env.reset(seed=0)
+        actions = np.random.default_rng(0).uniform(-1, 1, (steps, 8))
+        start = time.perf_counter()
+        for action in actions:
+            _, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                env.reset()
+        total = time.perf_counter() - start
+    finally:
+        for (owner, name), original in originals.items():
+            setattr(owner, name, original)
+    micros = {part: spent[part] / steps * 1e6 for part in parts.values()}
+    micros["rest of step: PD arithmetic, reward, info"] = total / steps * 1e6 - sum(micros.values())
+    micros["total"] = total / steps * 1e6
+    return micros
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--steps", type=int, default=5000, help="steps per round")
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--breakdown", action="store_true", help="also time the parts of a step")
     args = parser.parse_args()
 
     rng = np.random.default_rng(0)
@@ -66,6 +114,11 @@ def main() -> None:
     ratios = [q / b for q, b in zip(rates["QuadrupedWalker-v0"], rates["BipedalWalker-v3"])]
     spread = f"per round {min(ratios):.2f}-{max(ratios):.2f}"
     print(f"  ratio QuadrupedWalker / BipedalWalker: {statistics.median(ratios):.2f} ({spread})")
+    if args.breakdown:
+        bipedal_micros = 1e6 / statistics.median(rates["BipedalWalker-v3"])
+        print(f"QuadrupedWalker-v0 step, us (BipedalWalker-v3's whole step: {bipedal_micros:.0f} us):")
+        for part, micros in breakdown(args.steps).items():
+            print(f"  {part:42s} {micros:6.0f}")
 
 
 if __name__ == "__main__":

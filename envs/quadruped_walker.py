@@ -38,6 +38,7 @@ JOINT_SIGN = np.array([1.0, -1.0] * C.NUM_LEGS)
 JOINT_LOW = np.array([C.HIP_RANGE[0], C.KNEE_RANGE[0]] * C.NUM_LEGS)
 JOINT_HIGH = np.array([C.HIP_RANGE[1], C.KNEE_RANGE[1]] * C.NUM_LEGS)
 JOINT_SPAN = JOINT_HIGH - JOINT_LOW
+JOINT_HALF_SPAN = 0.5 * JOINT_SPAN
 JOINT_SPEED_LIMIT = np.array([C.HIP_SPEED_LIMIT, C.KNEE_SPEED_LIMIT] * C.NUM_LEGS)
 KP = np.array([C.KP_HIP, C.KP_KNEE] * C.NUM_LEGS)
 KD = np.array([C.KD_HIP, C.KD_KNEE] * C.NUM_LEGS)
@@ -102,7 +103,7 @@ LIDAR_ORIGINS_LOCAL = np.repeat(  # one row per ray: 10 front, then 10 rear
 
 def action_to_targets(action: np.ndarray) -> np.ndarray:
     """Actions in [-1, 1] map linearly onto each joint's range (rad)."""
-    return JOINT_LOW + (np.clip(action, -1.0, 1.0) + 1.0) * (0.5 * JOINT_SPAN)
+    return JOINT_LOW + (np.minimum(np.maximum(action, -1.0), 1.0) + 1.0) * JOINT_HALF_SPAN
 
 
 def targets_to_action(targets: np.ndarray) -> np.ndarray:
@@ -383,7 +384,7 @@ class QuadrupedWalker(gym.Env):
             x=distance,
             body_angle=self._body.angle,
             velocity=velocity,
-            joint_torque=np.abs(torques).mean(axis=0),
+            joint_torque=np.add.reduce(np.abs(torques), axis=0) / C.PD_TICKS,  # mean over ticks
             joint_acceleration=(qd - previous_qd) * C.POLICY_HZ,
             foot_contact=foot_contact,
         )

@@ -151,16 +151,16 @@ def _resolve_obstacle_kinds(requested: list[str] | None, random_kinds: np.ndarra
 def _ground_profile(kind: str, flat: np.ndarray, slope_noise: np.ndarray) -> np.ndarray:
     """BipedalWalker's ground: a damped random walk of the slope pulled back to the mean
     height; held level on the start pad and around obstacles, level everywhere if flat."""
-    ys = np.empty(TERRAIN_LENGTH + 1)
+    ys = []
     y, slope = TERRAIN_HEIGHT, 0.0
-    for i in range(TERRAIN_LENGTH + 1):
-        if kind == "rough" and not flat[i]:
-            slope = 0.8 * slope + 0.01 * np.sign(TERRAIN_HEIGHT - y) + slope_noise[i]
+    for is_flat, noise in zip(flat.tolist(), slope_noise.tolist()):  # Python floats: 4x faster
+        if kind == "rough" and not is_flat:
+            slope = 0.8 * slope + 0.01 * ((y < TERRAIN_HEIGHT) - (y > TERRAIN_HEIGHT)) + noise  # sign(H - y)
             y += slope
         else:
             slope = 0.0
-        ys[i] = y
-    return ys
+        ys.append(y)
+    return np.array(ys)
 
 
 def cast_rays(terrain: Terrain, origins: np.ndarray, directions: np.ndarray, max_range: float) -> np.ndarray:
