@@ -67,10 +67,10 @@ NUM_LINKS = 1 + C.NUM_JOINTS
 # order they were added (body, then upper and lower leg of legs 0..3), the static body last.
 LINK_FIELDS = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.ANGULAR_VELOCITY
 assert pymunk.batch.get_body_layout(LINK_FIELDS).float_stride == 2
-# The PD ticks call Chipmunk (pymunk's C library) directly on the objects' handles: the
-# Python layers around each call (pymunk's __setattr__, property and Space.step, whose
-# deferred add/remove and post-step callbacks this env does not use) cost as much as the
-# calls themselves, 8 writes and 2 steps per tick. pymunk is pinned in pyproject.toml.
+# The PD ticks call Chipmunk (pymunk's C library) directly on the objects' handles, 8
+# writes and 2 steps per tick: a pymunk property adds a Python call to each write, and
+# Space.step ~1.5 us to each ~16 us step for deferred add/remove and post-step callbacks
+# that this env does not use. pymunk is pinned in pyproject.toml.
 SET_RATE = chipmunk.cpSimpleMotorSetRate
 SET_MAX_FORCE = chipmunk.cpConstraintSetMaxForce
 SET_ANGULAR_VELOCITY = chipmunk.cpBodySetAngularVelocity
