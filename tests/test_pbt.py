@@ -202,26 +202,48 @@ def test_an_interrupted_sweep_resumes_and_keeps_exploiting(tmp_path, drs):
 SAVE_SECONDS = 3.0
 
 
-def _slow_save_trainable():
+def _slow_save_trainable(timeline: pathlib.Path):
     from ray import tune
 
     class SlowSave(tune.Trainable):
         """Trial 0 steps at once and scores 0, trial 1 takes 0.5 s a step and scores 1, and a
         save takes SAVE_SECONDS: trial 0 is still saving its pause at the sync point when
-        trial 1 arrives there and PBT exploits trial 0."""
+        trial 1 arrives there and PBT exploits trial 0. Events go to `timeline`."""
+
+        def _log(self, event: str) -> None:
+            with timeline.open("a") as log:
+                log.write(f"{self.trial_id} {event} {self.iteration} {time.time()}\n")
 
         def step(self) -> dict:
             time.sleep(0.5 * self.config["index"])
+            self._log("result")
             return {"score": float(self.config["index"])}
 
         def save_checkpoint(self, checkpoint_dir: str) -> None:
+            self._log("save-start")
             time.sleep(SAVE_SECONDS)
             pathlib.Path(checkpoint_dir, "state.json").write_text(json.dumps(self.config))
+            self._log("save-end")
 
         def load_checkpoint(self, checkpoint_dir: str) -> None:
             pass
 
     return SlowSave
+
+
+def _first_sync_overlaps_a_save(timeline: pathlib.Path) -> bool:
+    """Whether one trial reported iteration 2 while the other's first save was running."""
+    events = [line.split() for line in timeline.read_text().splitlines()]
+    for trial, event, iteration, start in events:
+        if event != "save-start" or iteration != "2":
+            continue
+        end = next(
+            float(t) for tr, e, _, t in events if tr == trial and e == "save-end" and float(t) > float(start)
+        )
+        arrivals = [float(t) for tr, e, it, t in events if tr != trial and e == "result" and it == "1"]
+        if any(float(start) < arrival < end for arrival in arrivals):  # iteration was 1 before step 2
+            return True
+    return False
 
 
 def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
@@ -230,6 +252,8 @@ def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
     run in four."""
     import ray
     from ray import tune
+
+    timeline = tmp_path / "timeline.txt"
 
     ray.init(num_cpus=2, include_dashboard=False)
     try:
@@ -243,7 +267,7 @@ def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
             synch=True,
         )
         results = tune.Tuner(
-            _slow_save_trainable(),
+            _slow_save_trainable(timeline),
             param_space={"index": tune.grid_search([0, 1]), "lr": 0.1},
             tune_config=tune.TuneConfig(scheduler=scheduler, reuse_actors=False),
             run_config=tune.RunConfig(
@@ -256,5 +280,7 @@ def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
         ).fit()
     finally:
         ray.shutdown()
+    if not _first_sync_overlaps_a_save(timeline):
+        pytest.skip("the actors started too far apart: no exploit during a save to test")
     assert scheduler._num_perturbations >= 1
     assert sorted(result.metrics["training_iteration"] for result in results) == [4, 4]
