@@ -178,6 +178,7 @@ class QuadrupedWalker(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(C.NUM_JOINTS,), dtype=np.float32)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
         self.terrain: Terrain | None = None
+        self._link_buffer = pymunk.batch.Buffer()  # reused by every PD tick's batch read
         self._renderer = None
 
     # --- World construction ------------------------------------------------------------
@@ -216,7 +217,6 @@ class QuadrupedWalker(gym.Env):
             )
         self._space.on_collision(COLLISION_BODY, COLLISION_GROUND, begin=self._body_begin)
 
-        self._link_buffer = pymunk.batch.Buffer()
         self._steps = 0
         self._episode_return = 0.0
         self._torque_positive = [None] * C.NUM_JOINTS  # every motor's rate gets set
