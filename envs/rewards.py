@@ -15,6 +15,10 @@ REWARD_KINDS = ("baseline", "velocity")
 VELOCITY_DIMS = ("xy", "x")  # tracked velocity: [v_x, v_y] vs [v_x*, 0], or v_x alone
 PENALTY_KINDS = ("static", "drs")
 DRS_COEFFICIENT_ORDERS = ("text", "table")
+# What q-double-dot of eq. 4.5 is measured in (docs/fidelity.md): the change of joint
+# velocity per second (rad/s^2) or per policy step (rad/s per 40 ms step, 25x smaller,
+# so the squared term is 625x smaller).
+ACCELERATION_UNITS = ("per_second", "per_step")
 
 
 @dataclass(slots=True)
@@ -36,6 +40,7 @@ class RewardConfig:
     velocity_dims: str = "x"
     penalty: str = "drs"
     drs_coefficients: str = "text"
+    acceleration_unit: str = "per_second"
     fall_penalty: float = C.FALL_PENALTY
     scale: float = 1.0  # multiplies the whole reward (section 4.4 tuned with 5)
 
@@ -45,6 +50,7 @@ class RewardConfig:
             ("velocity_dims", self.velocity_dims, VELOCITY_DIMS),
             ("penalty", self.penalty, PENALTY_KINDS),
             ("drs_coefficients", self.drs_coefficients, DRS_COEFFICIENT_ORDERS),
+            ("joint_acceleration_unit", self.acceleration_unit, ACCELERATION_UNITS),
         ):
             if value not in valid:
                 raise ValueError(f"{name} must be one of {valid}, got {value!r}")
@@ -95,9 +101,12 @@ def torque_penalty(m: StepMeasurements, k1: np.ndarray) -> float:
     return -float(k1 @ np.abs(m.joint_torque))  # k1 >= 0
 
 
-def joint_acceleration_penalty(m: StepMeasurements, k2: np.ndarray) -> float:
-    """-||k2 o qddot||_2^2, qddot in rad/s^2 over the policy step."""
+def joint_acceleration_penalty(m: StepMeasurements, k2: np.ndarray, unit: str = "per_second") -> float:
+    """-||k2 o qddot||_2^2, qddot over the policy step in rad/s^2 ("per_second") or as the
+    change of joint velocity over the step, rad/s ("per_step")."""
     weighted = k2 * m.joint_acceleration
+    if unit == "per_step":
+        weighted *= C.POLICY_DT
     return -float(weighted @ weighted)
 
 
@@ -113,7 +122,7 @@ def reward_terms(config: RewardConfig, m: StepMeasurements, previous_shaping: fl
     return {
         "velocity": velocity_reward(m.velocity, config.target_velocity, config.velocity_dims),
         "torque": torque_penalty(m, k1),
-        "joint_acceleration": joint_acceleration_penalty(m, k2),
+        "joint_acceleration": joint_acceleration_penalty(m, k2, config.acceleration_unit),
     }
 
 

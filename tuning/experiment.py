@@ -30,9 +30,14 @@ ENTRY_KEYS = (
     "max_concurrent_trials",
     "scheduler",
     "learner",
+    "vf_clip",
+    "model_init",
     "description",
 )
 LEARNERS = ("lean", "rllib")  # tuning/learner.py: LeanPPOTorchLearner, or RLlib's PPOTorchLearner
+# Meaning of vf_clip_param (tuning/learner.py): the thesis's RLlib (ppo2) or Ray 2.x's clamp.
+VF_CLIP_MODES = ("ppo2", "ray")
+MODEL_INITS = ("normc", "torch")  # tuning/model.py: the thesis's RLlib's weights, or torch's
 STOP_KEYS = ("training_iteration", "entropy_convergence", "num_env_steps_sampled_lifetime", "time_total_s")
 CHECKPOINT_KEYS = (
     "checkpoint_frequency",
@@ -209,6 +214,9 @@ def validate(name: str, entry: dict) -> None:
         raise ConfigError(f"{where}: run must be 'PPO', got {entry['run']!r}")
     if entry.get("learner", "lean") not in LEARNERS:
         raise ConfigError(f"{where}: learner must be one of {LEARNERS}, got {entry['learner']!r}")
+    _validate_vf_clip(entry, where)
+    if entry.get("model_init", "torch") not in MODEL_INITS:
+        raise ConfigError(f"{where}: model_init must be one of {MODEL_INITS}, got {entry['model_init']!r}")
     _validate_env_id(entry.get("env", ENV_ID), where)
     _validate_stop(entry.get("stop", {}), f"{where}: stop")
     checkpoints = entry.get("checkpoint_config", {})
@@ -235,6 +243,17 @@ def validate(name: str, entry: dict) -> None:
     _validate_config(config, f"{where}: config")
     if entry.get("env", ENV_ID) == ENV_ID:
         validate_env_config(config.get("env_config", {}), f"{where}: config.env_config")
+
+
+def _validate_vf_clip(entry: dict, where: str) -> None:
+    mode = entry.get("vf_clip", "ray")
+    if mode not in VF_CLIP_MODES:
+        raise ConfigError(f"{where}: vf_clip must be one of {VF_CLIP_MODES}, got {mode!r}")
+    if mode == "ppo2" and entry.get("learner", "lean") != "lean":
+        raise ConfigError(f"{where}: vf_clip 'ppo2' needs learner 'lean' (RLlib's learner only clamps)")
+    clip = entry.get("config", {}).get("vf_clip_param", 10.0)
+    if isinstance(clip, (int, float)) and not isinstance(clip, bool) and not clip > 0:
+        raise ConfigError(f"{where}: config.vf_clip_param must be positive, got {clip}")
 
 
 def _require_type(value: Any, expected: type | tuple[type, ...], where: str) -> None:

@@ -48,9 +48,18 @@ def build_ppo_config(entry: dict[str, Any]):
         .callbacks(ThesisMetrics)
     )
     if entry.get("learner", "lean") == "lean":
-        from tuning.learner import LeanPPOTorchLearner
+        from tuning.learner import VF_CLIP_KEY, LeanPPOTorchLearner
 
-        ppo = ppo.learners(learner_class=LeanPPOTorchLearner)
+        ppo = ppo.learners(
+            learner_class=LeanPPOTorchLearner,
+            learner_config_dict={VF_CLIP_KEY: entry.get("vf_clip", "ray")},
+        )
+    if entry.get("model_init", "torch") == "normc":
+        from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+        from tuning.model import NormcPPOCatalog
+
+        ppo = ppo.rl_module(rl_module_spec=RLModuleSpec(catalog_class=NormcPPOCatalog))
     return ppo
 
 
