@@ -4,8 +4,9 @@ recorded set of terrain seeds, so that two checkpoints meet the same terrains.
 
     drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--workers N] [--out DIR]
 
-Writes episodes.csv (one row per episode) and summary.csv (per terrain: success, failure
-and falling rates with 95 % Wilson intervals).
+Writes episodes.csv (one row per episode) and summary.csv (per terrain: success, failure,
+falling and finished-without-falling rates with 95 % Wilson intervals, and the success
+rate the episodes would have at other return thresholds).
 """
 
 import math
@@ -23,6 +24,9 @@ from envs.constants import LEG_NAMES
 CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
 TROT_SYNCHRONY = 0.6  # share of steps with diagonal pairs in step and the pairs opposed
 Z_95 = 1.959963984540054
+# Return thresholds of summary.csv's success_at_<T> columns: what the policy does, beside
+# the thesis's one threshold (300, the success column).
+SUCCESS_THRESHOLDS = (0, 100, 200, 300)
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
@@ -69,6 +73,7 @@ def run_episodes(checkpoint: str, env_config: dict, jobs: list[tuple[str, int]])
                 "return": float(np.sum(episode.rewards)),
                 "success": bool(info["success"]),
                 "fallen": bool(info["fallen"]),
+                "finished": bool(info["finished"] and not info["fallen"]),  # the end, never fell
                 "distance": float(info["distance"]),
                 "steps": episode.steps,
                 "mean_x_velocity": mean_vx,
@@ -132,15 +137,25 @@ def _progress(done: int, total: int, start: float) -> None:
 
 
 def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
-    """Per terrain: success, failure (= 1 - success) and falling (part of failure) rates,
-    with 95 % Wilson intervals, and the most common gait."""
+    """Per terrain: success, failure (= 1 - success), falling (part of failure) and
+    finished-without-falling rates with 95 % Wilson intervals, success at the return
+    thresholds of SUCCESS_THRESHOLDS, and the most common gait."""
     rows = []
     for terrain, group in episodes.groupby("terrain", sort=False, observed=True):
         n, successes, falls = len(group), int(group["success"].sum()), int(group["fallen"].sum())
+        finished = group["finished"].astype(bool)
         row = {"terrain": terrain, "episodes": n}
-        for name, count in (("success", successes), ("failure", n - successes), ("falling", falls)):
+        counts = (
+            ("success", successes),
+            ("failure", n - successes),
+            ("falling", falls),
+            ("finished", int(finished.sum())),
+        )
+        for name, count in counts:
             low, high = wilson_interval(count, n)
             row.update({f"{name}_rate": count / n, f"{name}_low": low, f"{name}_high": high})
+        for threshold in SUCCESS_THRESHOLDS:
+            row[f"success_at_{threshold}"] = float((finished & (group["return"] > threshold)).mean())
         row.update(
             mean_return=float(group["return"].mean()),
             mean_distance=float(group["distance"].mean()),

@@ -21,8 +21,17 @@ CURVE_TAGS = {
     "distance": "env_runners/distance",
     "entropy": "learners/default_policy/entropy",
     "mean_kl_loss": "learners/default_policy/mean_kl_loss",
+    "mean_kl_loss_last_epoch": "learners/default_policy/mean_kl_loss_last_epoch",
+    "curr_kl_coeff": "learners/default_policy/curr_kl_coeff",
+    "vf_loss_unclipped": "learners/default_policy/vf_loss_unclipped",
+    "vf_explained_var": "learners/default_policy/vf_explained_var",  # RLlib's: the last minibatch
+    "vf_explained_var_batch": "learners/default_policy/vf_explained_var_batch",  # the whole batch
+    "vf_clipped_fraction": "learners/default_policy/vf_clipped_fraction",
+    "entropy_slope": "drs/entropy_slope",
+    "entropy_converged_at": "drs/entropy_converged_at",
     "time_this_iter_s": "time_this_iter_s",
 }
+REWARD_TERM_PREFIX = "env_runners/reward/"  # each term's sum per episode, as reward/<term>
 PANELS = (
     ("episode_return_mean", "mean episode return"),
     ("distance", "distance (m)"),
@@ -30,6 +39,8 @@ PANELS = (
     ("falling_rate", "falling rate"),
     ("success_rate", "success rate"),
     ("entropy", "policy entropy"),
+    ("vf_explained_var_batch", "critic: explained variance (batch)"),
+    ("vf_clipped_fraction", "critic: share of samples clipped"),
 )
 
 
@@ -45,7 +56,12 @@ def read_curves(run_dir: pathlib.Path) -> pd.DataFrame:
         accumulator = EventAccumulator(str(event_file), size_guidance={"scalars": 0})
         accumulator.Reload()
         available = set(accumulator.Tags()["scalars"])
-        for column, tag in CURVE_TAGS.items():
+        terms = {
+            "reward/" + tag.removeprefix(TAG_PREFIX + REWARD_TERM_PREFIX): tag.removeprefix(TAG_PREFIX)
+            for tag in available
+            if tag.startswith(TAG_PREFIX + REWARD_TERM_PREFIX)
+        }
+        for column, tag in {**CURVE_TAGS, **terms}.items():
             if TAG_PREFIX + tag in available:
                 for event in accumulator.Scalars(TAG_PREFIX + tag):
                     columns.setdefault(column, {})[event.step] = event.value
@@ -60,7 +76,7 @@ def plot_curves(frame: pd.DataFrame, title: str, path: pathlib.Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axes = plt.subplots(2, 3, figsize=(13, 6.5), sharex=True)
+    figure, axes = plt.subplots(2, 4, figsize=(17, 6.5), sharex=True)
     for axis, (column, label) in zip(axes.flat, PANELS):
         if column in frame:
             axis.plot(frame.index, frame[column], color="tab:blue", linewidth=1)

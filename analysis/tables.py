@@ -15,6 +15,9 @@ PAPER_TABLES = pathlib.Path(__file__).parent / "thesis_tables.csv"
 THESIS_EXPERIMENTS = pathlib.Path(__file__).parent.parent / "experiments" / "thesis.yaml"
 MATCHED_KEYS = ("reward", "lidar", "target_velocity", "velocity_dims", "penalty")
 RATE_COLUMNS = ("rough_success", "rough_falling", "flat_success", "flat_falling")
+# Measured beside the thesis's columns (the thesis does not report it): reached the end
+# without falling, whatever the return; success additionally needs return > threshold.
+FINISHED_COLUMNS = ("rough_finished", "flat_finished")
 TABLES = {
     "4.1": ("exp1", "exp2", "exp3"),
     "4.2": ("exp2", "exp4"),
@@ -50,6 +53,8 @@ def measured_row(results_dir: pathlib.Path) -> tuple[str, dict]:
         if terrain in summary.index:
             row[f"{terrain}_success"] = float(summary.loc[terrain, "success_rate"])
             row[f"{terrain}_falling"] = float(summary.loc[terrain, "falling_rate"])
+            if "finished_rate" in summary.columns:  # not in evaluations made before it existed
+                row[f"{terrain}_finished"] = float(summary.loc[terrain, "finished_rate"])
             row[f"{terrain}_episodes"] = int(summary.loc[terrain, "episodes"])
     gaits = [summary.loc[t, "gait"] for t in ("rough", "flat") if t in summary.index]
     row["gait"] = gaits[0] if gaits else None
@@ -79,6 +84,8 @@ def build_table(results_dirs: list[pathlib.Path], table: str = "4.3", paper: boo
                     if value is None or pd.isna(thesis.loc[name, column])
                     else (value - thesis.loc[name, column])
                 )
+        for column in FINISHED_COLUMNS:
+            row[column] = measured[name].get(column)
         rows.append(row)
     if not rows:
         raise ValueError(f"none of the results belongs to table {table} ({', '.join(TABLES[table])})")

@@ -6,7 +6,8 @@ minibatch 20, 20 epochs), split into sampling and learner time, for:
   lean      ... with tuning/learner.py's LeanPPOTorchLearner
   lean-1rv  ... and 5 vectorised envs in its one env runner
   lean-2r   ... and 2 env runners (both cores sample while the learner waits)
-  lean-2rv  ... and 2 env runners x 5 vectorised envs each (experiments/thesis.yaml's default)
+  lean-2rv  ... and 2 env runners x 5 vectorised envs each (experiments/thesis.yaml's layout)
+  lean-compiled-2rv ... with the minibatch forward torch.compile'd (compile_update)
   rllib-2rv RLlib's learner with that sampling
 The first five sample one stream (1 env runner, 1 env) as appendix A's layout did;
 rollout_fragment_length stays appendix A's 200 (2 x 5 x 200 = 2000 steps per round).
@@ -33,7 +34,8 @@ VARIANTS = {
     "lean": {"learner": "lean", "overrides": ONE_STREAM},
     "lean-1rv": {"learner": "lean", "overrides": [*ONE_STREAM, "num_envs_per_env_runner=5"]},
     "lean-2r": {"learner": "lean", "overrides": [*ONE_STREAM, "num_env_runners=2"]},
-    "lean-2rv": {"learner": "lean", "overrides": []},  # the default: 2 runners x 5 envs
+    "lean-2rv": {"learner": "lean", "overrides": ["learner_config_dict.compile_update=false"]},
+    "lean-compiled-2rv": {"learner": "lean", "overrides": ["learner_config_dict.compile_update=true"]},
     "rllib-2rv": {"learner": "rllib", "overrides": []},
 }
 OBS_SIZE, ACTION_SIZE, HIDDEN, MINIBATCH, UPDATES = 44, 8, 256, 20, 4000
@@ -41,7 +43,10 @@ OBS_SIZE, ACTION_SIZE, HIDDEN, MINIBATCH, UPDATES = 44, 8, 256, 20, 4000
 
 def build(variant: dict):
     entry = experiment.load_file("experiments/thesis.yaml")["exp6"]
-    entry = experiment.apply_overrides(entry, [f"learner={variant['learner']}", *variant["overrides"]])
+    vf_clip = "ppo2" if variant["learner"] == "lean" else "ray"  # RLlib's learner only clamps
+    entry = experiment.apply_overrides(
+        entry, [f"learner={variant['learner']}", f"vf_clip={vf_clip}", *variant["overrides"]]
+    )
     if "env" not in variant:
         return build_ppo_config(entry).build_algo()
     # stock: a Gymnasium env with its defaults, RLlib's own callbacks

@@ -44,8 +44,11 @@ x-experiment: &experiment
   model_init: normc  # initial weights as the thesis's RLlib drew them (tuning/model.py); or torch
   env: QuadrupedWalker-v0
   stop:
-    training_iteration: 1000  # N_train (section 4.5: converged after ~1000 iterations)
-    entropy_convergence: {window: 500, threshold: 0.025}  # algorithm 4, appendix A.2
+    training_iteration: 1000  # N_train: what ends a thesis experiment (sections 4.2.2.1, 4.5)
+    # entropy_converged: true  # opt-in: also stop when algorithm 4 fires (it fires at 500
+    #                            for any entropy falling slower than 0.025/iteration)
+  entropy_convergence: {window: 500, threshold: 0.025}  # algorithm 4, appendix A.2: reported as
+  #                                                      drs/entropy_converged_at every iteration
   checkpoint_config:
     checkpoint_frequency: 10
     checkpoint_at_end: true

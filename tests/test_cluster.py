@@ -7,7 +7,7 @@ import pathlib
 import pytest
 import yaml
 
-from tests.test_tune_e2e import tiny_exp6
+from tests.test_tune_e2e import NO_COMPILE, tiny_exp6
 from tuning.runner import RUN_INFO_FILE
 
 WORKER_RESOURCE = "rollout_node"  # a custom resource only the second node has
@@ -36,7 +36,7 @@ def two_node_cluster():
 
 def _cluster_run(drs, storage: str, address_args: list[str], env: dict[str, str] | None = None):
     pin_runners = ["--set", f"custom_resources_per_env_runner={{{WORKER_RESOURCE}: 1}}"]
-    return tiny_exp6(drs, storage, 1, *address_args, *pin_runners, env=env)
+    return tiny_exp6(drs, storage, 1, *address_args, *pin_runners, *NO_COMPILE, env=env)
 
 
 def _placement(run_dir: pathlib.Path) -> dict:

@@ -74,6 +74,7 @@ def test_evaluation_writes_episodes_and_rates_that_add_up(untrained_checkpoint, 
         "reward/torque",
         "reward/joint_acceleration",
         "reward/fall",
+        "finished",
     ):
         assert column in episodes, column
     terms = episodes[[c for c in episodes if c.startswith("reward/")]].sum(axis=1)
@@ -86,6 +87,27 @@ def test_evaluation_writes_episodes_and_rates_that_add_up(untrained_checkpoint, 
     assert (summary["falling_rate"] <= summary["failure_rate"]).all()
     assert (summary["success_low"] <= summary["success_rate"]).all()
     assert (summary["success_rate"] <= summary["success_high"]).all()
+    assert (summary["success_rate"] <= summary["finished_rate"]).all()
+    assert list(summary.filter(like="success_at_").columns) == [f"success_at_{t}" for t in (0, 100, 200, 300)]
+
+
+def test_summary_counts_finished_episodes_and_success_at_each_threshold():
+    episodes = pd.DataFrame(
+        {
+            "terrain": ["rough"] * 5,
+            "return": [350.0, 250.0, 150.0, -50.0, 400.0],
+            "finished": [True, True, True, True, False],  # the last one fell (high return)
+            "success": [True, False, False, False, False],
+            "fallen": [False, False, False, False, True],
+            "gait": ["trotting"] * 5,
+            "distance": [84.0] * 4 + [30.0],
+            "mean_x_velocity": [3.0] * 5,
+        }
+    )
+    row = summarize(episodes).iloc[0]
+    assert row["finished_rate"] == pytest.approx(0.8)
+    assert [row[f"success_at_{t}"] for t in (0, 100, 200, 300)] == pytest.approx([0.6, 0.6, 0.4, 0.2])
+    assert row["success_rate"] == pytest.approx(0.2)  # the env's own threshold (300)
 
 
 def test_same_seeds_same_results_in_process_and_on_ray_workers(untrained_checkpoint):

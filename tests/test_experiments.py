@@ -3,6 +3,7 @@ gets one clear line and a non-zero exit; the entropy stopper of algorithm 4."""
 
 import pathlib
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from tuning import cli, experiment
 from tuning.learner import LeanPPOTorchLearner
 from tuning.runner import build_ppo_config, build_stopper
-from tuning.stoppers import EntropyConvergenceStopper, entropy_has_converged
+from tuning.stoppers import NOT_CONVERGED, EntropyConvergence, entropy_has_converged
 
 THESIS = pathlib.Path(__file__).parent.parent / "experiments" / "thesis.yaml"
 
@@ -107,12 +108,28 @@ def test_experiments_differ_from_the_shared_base_only_in_env_config():
         assert {k: v for k, v in entry["config"].items() if k != "env_config"} == reference_config
 
 
-def test_stop_block_builds_max_iterations_and_entropy_convergence():
-    stopper = build_stopper(
-        {"training_iteration": 3, "entropy_convergence": {"window": 5, "threshold": 0.025}}
-    )
-    flat = {"learners": {"default_policy": {"entropy": 2.0}}}
-    assert [stopper("t", {**flat, "training_iteration": i}) for i in (1, 2, 3)] == [False, False, True]
+def test_stop_block_builds_max_iterations_and_opt_in_entropy_convergence():
+    stopper = build_stopper({"training_iteration": 3})
+    converged = {"drs": {"entropy_converged_at": 1}}
+    assert [stopper("t", {**converged, "training_iteration": i}) for i in (1, 2, 3)] == [False, False, True]
+    opted_in = build_stopper({"training_iteration": 3, "entropy_converged": True})
+    assert opted_in("t", {**converged, "training_iteration": 1})
+    assert not opted_in("t", {"drs": {"entropy_converged_at": NOT_CONVERGED}, "training_iteration": 1})
+
+
+def test_thesis_runs_end_at_n_train_not_at_algorithm_4():
+    entry = experiment.load_file(THESIS)["exp6"]
+    assert entry["stop"] == {"training_iteration": 1000}
+    assert entry["entropy_convergence"] == {"window": 500, "threshold": 0.025}
+    config = build_ppo_config(entry)
+    assert config.learner_config_dict["entropy_convergence"] == {"window": 500, "threshold": 0.025}
+
+
+def test_the_old_stop_entropy_convergence_key_says_where_it_went():
+    entry = experiment.load_file(THESIS)["exp6"]
+    entry["stop"]["entropy_convergence"] = {"window": 500, "threshold": 0.025}
+    with pytest.raises(experiment.ConfigError, match=r"stop.entropy_converged: true"):
+        experiment.validate("exp6", entry)
 
 
 # --- Algorithm 4 -----------------------------------------------------------------------
@@ -131,18 +148,38 @@ def test_entropy_convergence_uses_the_slope_of_the_last_window():
     assert entropy_has_converged(slow, window=500, threshold=0.025)
 
 
-def test_entropy_stopper_reads_nested_results_per_trial_and_pickles():
-    stopper = EntropyConvergenceStopper(window=10, threshold=0.025)
-    decisions = []
-    for i in range(30):
-        entropy = 5.0 - 0.1 * i if i < 15 else 3.5
-        decisions.append(stopper("a", {"learners": {"default_policy": {"entropy": entropy}}}))
-    first = decisions.index(True)
-    assert 15 <= first <= 24  # not while falling at 0.1 per iteration; once on the plateau
-    assert not stopper("b", {"learners": {"default_policy": {"entropy": 1.0}}})  # own history
-    assert not stopper("a", {"env_runners": {}})  # results without a learner update
-    restored = pickle.loads(pickle.dumps(stopper))
-    assert restored("a", {"learners": {"default_policy": {"entropy": 3.5}}})
+def entropies_falling_then_flat(iterations: int = 30) -> list[float]:
+    return [5.0 - 0.1 * i if i < 15 else 3.5 for i in range(iterations)]
+
+
+def test_entropy_monitor_reports_the_first_iteration_it_fires_and_keeps_it():
+    monitor = EntropyConvergence(window=10, threshold=0.025)
+    reports = [monitor.update(i + 1, e) for i, e in enumerate(entropies_falling_then_flat())]
+    first = reports[-1]["entropy_converged_at"]
+    assert 16 <= first <= 25  # not while falling at 0.1 per iteration; once on the plateau
+    assert all(r["entropy_converged_at"] == NOT_CONVERGED for r in reports[: first - 1])
+    assert all(r["entropy_converged_at"] == first for r in reports[first - 1 :])
+    assert np.isnan(reports[0]["entropy_slope"]) and abs(reports[-1]["entropy_slope"]) < 0.025
+    assert pickle.loads(pickle.dumps(monitor)).converged_at == first
+
+
+def test_entropy_monitor_replayed_from_history_continues_as_if_never_interrupted():
+    history = list(enumerate(entropies_falling_then_flat(), start=1))
+    straight = EntropyConvergence(window=10, threshold=0.025)
+    expected = [straight.update(i, e) for i, e in history]
+    resumed = EntropyConvergence(window=10, threshold=0.025)
+    resumed.replay(history[:12])  # a checkpoint at iteration 12
+    assert [resumed.update(i, e) for i, e in history[12:]] == expected[12:]
+
+
+@pytest.mark.parametrize(
+    ("convergence", "message"), [({"window": 1}, "at least 2"), ({"threshold": 0}, "(0, 1)")]
+)
+def test_bad_entropy_convergence_parameters_are_rejected(convergence, message):
+    entry = experiment.load_file(THESIS)["exp6"]
+    entry["entropy_convergence"] = convergence
+    with pytest.raises(experiment.ConfigError, match=re.escape(message)):
+        experiment.validate("exp6", entry)
 
 
 # --- Overrides -------------------------------------------------------------------------
@@ -198,6 +235,12 @@ def _drs_error(capsys, *argv: str) -> str:
         (["_model_config.fcnet_hidden=[8]"], "did you mean 'fcnet_hiddens'?"),
         (["run=APPO"], "run must be 'PPO'"),
         (["learner=fast"], "learner must be one of ('lean', 'rllib')"),
+        (["vf_clip=huber"], "vf_clip must be one of ('ppo2', 'ray')"),
+        (["learner=rllib"], "vf_clip 'ppo2' needs learner 'lean'"),
+        (["vf_clip_param=-1"], "vf_clip_param must be positive, got -1"),
+        (["model_init=xavier"], "model_init must be one of ('normc', 'torch')"),
+        (["env_config.joint_acceleration_unit=rad/s"], "joint_acceleration_unit must be one of"),
+        (["stop.entropy_converged=yes please"], "entropy_converged: expected bool"),
         (["env=QuadrupedWalker-v9"], "unknown env 'QuadrupedWalker-v9' (did you mean 'QuadrupedWalker-v0'?)"),
         (["callbacks=x"], "'callbacks' is set by drs"),
         (["lr"], "--set 'lr': expected KEY=VALUE"),

@@ -1,13 +1,17 @@
-"""The lean PPO learner learns what RLlib's PPO learner learns: with a fixed seed the first
-iteration samples the same batch, reports the same losses, and ends with the same
-weights up to floating-point rounding; NaN gradients are handled as RLlib handles them."""
+"""The lean PPO learner: with Ray 2.x's value clamp (`vf_clip: ray`) it learns what RLlib's
+PPO learner learns (with a fixed seed the first iteration samples the same batch, reports
+the same losses, and ends with the same weights up to floating-point rounding); with the
+thesis's PPO2 value clip (`vf_clip: ppo2`) the critic keeps a gradient at any error size,
+but moves at most vf_clip_param from the sampled value; NaN gradients are handled as
+RLlib handles them; `model_init: normc` starts from RLlib 2021's weights."""
 
 import numpy as np
 import pytest
 import torch
 
 from tuning import experiment
-from tuning.learner import LeanPPOTorchLearner, _all_finite
+from tuning.learner import LeanPPOTorchLearner, _all_finite, value_loss
+from tuning.model import normc_
 from tuning.runner import build_ppo_config, register_env
 
 SMALL = [
@@ -21,11 +25,19 @@ SMALL = [
 LOSSES = ("policy_loss", "vf_loss", "entropy", "mean_kl_loss", "total_loss")
 
 
-def _first_iteration(learner: str) -> tuple[dict, dict, dict]:
+def _first_iteration(
+    learner: str, vf_clip: str = "ray", compile_update: bool = False
+) -> tuple[dict, dict, dict]:
     import ray
 
     entry = experiment.apply_overrides(
-        experiment.load_file("experiments/thesis.yaml")["exp6"], [*SMALL, f"learner={learner}"]
+        experiment.load_file("experiments/thesis.yaml")["exp6"],
+        [
+            *SMALL,
+            f"learner={learner}",
+            f"vf_clip={vf_clip}",
+            f"learner_config_dict.compile_update={str(compile_update).lower()}",
+        ],
     )
     register_env()
     algorithm = build_ppo_config(entry).build_algo()
@@ -36,6 +48,10 @@ def _first_iteration(learner: str) -> tuple[dict, dict, dict]:
     assert type(algorithm.learner_group._learner).__name__ == (
         "LeanPPOTorchLearner" if learner == "lean" else "PPOTorchLearner"
     )
+    if learner == "lean":  # the update ran the learner's own minibatch loop
+        loss = algorithm.learner_group._learner._minibatch_loss
+        assert loss is not None
+        result["compiled"] = getattr(loss, "compiled", None) is not None
     algorithm.stop()
     ray.shutdown()
     return result, before, after
@@ -93,3 +109,112 @@ def test_nan_gradients_are_zeroed_as_rllib_does():
     assert not np.isnan(learner._params[first].grad.numpy()).any()
     algorithm.stop()
     ray.shutdown()
+
+
+# --- Value clipping --------------------------------------------------------------------
+def _value_gradient(mode: str, value: float, target: float, old_value: float, clip: float = 10.0) -> float:
+    values = torch.tensor([value], requires_grad=True)
+    loss, _, _ = value_loss(values, torch.tensor([target]), torch.tensor([old_value]), clip, mode)
+    loss.sum().backward()
+    return float(values.grad[0])
+
+
+def test_a_large_value_error_still_trains_the_critic_with_ppo2_not_with_rays_clamp():
+    # |target - V| = 100 > sqrt(10): Ray 2.x's clamp gives no gradient, PPO2 pulls V towards R.
+    assert _value_gradient("ray", value=0.0, target=-100.0, old_value=0.0) == 0.0
+    assert _value_gradient("ppo2", value=0.0, target=-100.0, old_value=0.0) == pytest.approx(200.0)
+
+
+def test_ppo2_bounds_the_move_from_the_sampled_value():
+    # V has moved 12 > vf_clip_param = 10 from V_old towards the target: no further pull.
+    assert _value_gradient("ppo2", value=-12.0, target=-100.0, old_value=0.0) == 0.0
+    # ... but within the bound, and when moving back, the squared error's gradient.
+    assert _value_gradient("ppo2", value=-8.0, target=-100.0, old_value=0.0) == pytest.approx(184.0)
+    assert _value_gradient("ppo2", value=12.0, target=-100.0, old_value=0.0) == pytest.approx(224.0)
+
+
+def test_value_loss_reports_which_samples_the_clip_cut():
+    values, targets, old = (
+        torch.tensor([0.0, -12.0, 1.0]),
+        torch.tensor([-100.0, -100.0, 0.0]),
+        torch.zeros(3),
+    )
+    _, squared, cut = value_loss(values, targets, old, 10.0, "ppo2")
+    assert cut.tolist() == [False, True, False]
+    torch.testing.assert_close(squared, (values - targets) ** 2)
+    _, _, cut = value_loss(values, targets, old, 10.0, "ray")
+    assert cut.tolist() == [True, True, False]
+
+
+def test_ppo2_iteration_reports_clipping_and_batch_explained_variance():
+    result, _, _ = _first_iteration("lean", vf_clip="ppo2")
+    learner = result["learners"]["default_policy"]
+    assert 0.0 <= learner["vf_clipped_fraction"] <= 1.0
+    assert -1e6 < learner["vf_explained_var_batch"] <= 1.0
+    assert np.isfinite(learner["mean_kl_loss_last_epoch"])
+    # Adapted from the last epoch's mean KL, as the thesis's RLlib did (initial coeff 1.0).
+    kl, coeff = learner["mean_kl_loss_last_epoch"], learner["curr_kl_coeff"]
+    assert coeff == (1.5 if kl > 0.02 else 0.5 if kl < 0.005 else 1.0)
+
+
+# --- Initial weights -------------------------------------------------------------------
+def test_normc_rows_have_the_requested_norm():
+    weight = normc_(torch.empty(16, 256), std=0.01)
+    torch.testing.assert_close(weight.norm(dim=1), torch.full((16,), 0.01))
+
+
+@pytest.mark.parametrize("model_init", ["normc", "torch"])
+def test_model_init_selects_rllib_2021_or_torch_weights(model_init):
+    from envs import QuadrupedWalker
+
+    entry = experiment.apply_overrides(
+        experiment.load_file("experiments/thesis.yaml")["exp6"], [f"model_init={model_init}"]
+    )
+    module = build_ppo_config(entry).get_multi_rl_module_spec(env=QuadrupedWalker()).build()["default_policy"]
+    weights = dict(module.named_parameters())
+    head_norms = weights["vf.net.mlp.0.weight"].norm(dim=1)
+    hidden_norms = weights["encoder.critic_encoder.net.mlp.0.weight"].norm(dim=1)
+    if model_init == "normc":
+        torch.testing.assert_close(head_norms, torch.full_like(head_norms, 0.01))
+        torch.testing.assert_close(hidden_norms, torch.full_like(hidden_norms, 1.0))
+        assert all(float(p.abs().max()) == 0.0 for n, p in weights.items() if n.endswith("bias"))
+    else:  # torch's default: U(-1/sqrt(fan_in), 1/sqrt(fan_in)), rows of norm ~0.58, biases too
+        assert float(hidden_norms.mean()) == pytest.approx(1 / np.sqrt(3), rel=0.1)
+        assert float(weights["vf.net.mlp.0.bias"].abs().max()) > 0.0
+
+
+# --- Compiled update -------------------------------------------------------------------
+def _assert_same_update(first: tuple, second: tuple, relative: float) -> None:
+    (result_a, before_a, after_a), (result_b, before_b, after_b) = first, second
+    for name in before_a:
+        torch.testing.assert_close(before_a[name], before_b[name], rtol=0, atol=0)
+    losses_a, losses_b = result_a["learners"]["default_policy"], result_b["learners"]["default_policy"]
+    for key in LOSSES:
+        assert losses_b[key] == pytest.approx(losses_a[key], rel=1e-4, abs=1e-6), key
+    moved = max(float((after_a[n] - before_a[n]).abs().max()) for n in after_a)
+    disagreement = max(float((after_b[n] - after_a[n]).abs().max()) for n in after_a)
+    assert disagreement <= relative * moved, (disagreement, moved)
+
+
+@pytest.fixture(scope="module")
+def eager_ppo2():
+    return _first_iteration("lean", vf_clip="ppo2", compile_update=False)
+
+
+def test_the_compiled_update_learns_what_the_eager_one_learns(eager_ppo2):
+    compiled = _first_iteration("lean", vf_clip="ppo2", compile_update=True)
+    assert compiled[0]["compiled"] and not eager_ppo2[0]["compiled"]
+    _assert_same_update(eager_ppo2, compiled, relative=1e-3)  # fused kernels round differently
+
+
+def test_without_a_working_compiler_the_update_runs_eagerly_with_the_same_results(eager_ppo2, monkeypatch):
+    def broken(function, **kwargs):
+        def fails(*args):
+            raise RuntimeError("no C++ compiler")
+
+        return fails
+
+    monkeypatch.setattr(torch, "compile", broken)
+    fallback = _first_iteration("lean", vf_clip="ppo2", compile_update=True)
+    assert not fallback[0]["compiled"]
+    _assert_same_update(eager_ppo2, fallback, relative=0.0)  # the eager code path, bit for bit

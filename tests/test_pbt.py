@@ -47,6 +47,8 @@ TINY_SWEEP = [
     "scheduler.hyperparam_mutations.num_epochs={choice: [1, 2]}",
     "--set",
     "scheduler.hyperparam_mutations.minibatch_size={choice: [50, 100]}",
+    "--set",
+    "learner_config_dict.compile_update=false",  # ~20 s per trial (tests/test_learner.py)
 ]
 
 

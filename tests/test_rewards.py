@@ -65,6 +65,30 @@ def test_new_reward_terms_by_hand():
     assert terms["joint_acceleration"] == pytest.approx(-8 * (C.STATIC_K2 * 50.0) ** 2)
 
 
+def test_joint_acceleration_per_step_is_the_change_of_joint_velocity_per_policy_step():
+    measurements = _measurements([True] * 4)  # qddot = 50 rad/s^2 = 2 rad/s per 40 ms step
+    per_second = reward_terms(RewardConfig(penalty="static"), measurements, 0.0)["joint_acceleration"]
+    per_step = reward_terms(RewardConfig(penalty="static", acceleration_unit="per_step"), measurements, 0.0)[
+        "joint_acceleration"
+    ]
+    assert per_step == pytest.approx(-8 * (C.STATIC_K2 * 50.0 * C.POLICY_DT) ** 2)
+    assert per_second / per_step == pytest.approx(C.POLICY_HZ**2)  # 625
+
+
+def test_the_env_takes_the_unit_and_rejects_an_unknown_one():
+    actions = np.random.default_rng(0).uniform(-1, 1, (20, 8))
+    terms = {}
+    for unit in ("per_second", "per_step"):
+        env = QuadrupedWalker(joint_acceleration_unit=unit)
+        env.reset(seed=3)
+        terms[unit] = [env.step(a)[4]["reward_terms"] for a in actions]
+    for second, step in zip(terms["per_second"], terms["per_step"]):
+        assert second["velocity"] == step["velocity"]  # same trajectory
+        assert second["joint_acceleration"] == pytest.approx(step["joint_acceleration"] * 625)
+    with pytest.raises(ValueError, match="joint_acceleration_unit"):
+        QuadrupedWalker(joint_acceleration_unit="rad/s")
+
+
 def test_baseline_terms_by_hand():
     config = RewardConfig(kind="baseline", target_velocity=2.0)
     previous = 0.2

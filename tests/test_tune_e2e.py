@@ -1,6 +1,7 @@
 """A real `drs run` through Ray Tune on a tiny budget, and `drs resume` after a kill."""
 
 import json
+import math
 import pathlib
 import signal
 import time
@@ -25,6 +26,9 @@ TINY = [
     "--set",
     "checkpoint_config.checkpoint_frequency=1",
 ]
+# The learner's torch.compile costs ~20 s per trial; the first test here runs it as a user
+# does (the default), the others switch it off.
+NO_COMPILE = ["--set", "learner_config_dict.compile_update=false"]
 
 
 def _trial_dir(run_dir: pathlib.Path) -> pathlib.Path:
@@ -77,8 +81,19 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
         "reward/fall",
     ):
         assert key in runners, key
-    for key in ("entropy", "mean_kl_loss", "policy_loss", "vf_loss"):
+    for key in (
+        "entropy",
+        "mean_kl_loss",
+        "policy_loss",
+        "vf_loss",
+        "vf_explained_var_batch",
+        "vf_clipped_fraction",
+        "mean_kl_loss_last_epoch",
+    ):
         assert key in learner, key
+    assert last["config"]["learner_config_dict"]["vf_clip"] == "ppo2"  # thesis.yaml's default
+    assert last["drs"]["learner_compiled"]  # the minibatch update ran torch.compile'd
+    assert last["drs"]["entropy_converged_at"] == -1  # algorithm 4 evaluated, window (500) not full
     assert last["num_env_steps_sampled_lifetime"] >= 400
     assert 0.0 <= runners["falling_rate"] <= 1.0
     assert last["drs"]["torch_threads"] == 1  # pinned
@@ -87,17 +102,28 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     info = yaml.safe_load((run_dir / RUN_INFO_FILE).read_text())
     assert info["seed"] == 0 and info["packages"]["ray"] == "2.61.0"
     assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry
+    (outcome,) = info["outcome"]["trials"].values()
+    assert outcome["iterations"] == 2 and outcome["entropy_converged_at"] == -1
     assert f"drs resume {run_dir}" in output
 
     status, curve_output = drs("curve", str(run_dir), "--out", str(tmp_path / "curve")).wait(120)
     assert status == 0, curve_output
     rows = (tmp_path / "curve" / "learning_curve.csv").read_text().splitlines()
     assert rows[0].startswith("training_iteration,") and len(rows) == 3  # header + 2 iterations
+    for column in (
+        "vf_explained_var_batch",
+        "vf_clipped_fraction",
+        "entropy_converged_at",
+        "reward/velocity",
+    ):
+        assert column in rows[0].split(","), column
     assert (tmp_path / "curve" / "learning_curve.png").stat().st_size > 10_000
 
 
 def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
-    process = tiny_exp6(drs, tmp_path, 30)
+    # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
+    # right after the resume, because the window is rebuilt from the trial's history.
+    process = tiny_exp6(drs, tmp_path, 30, "--set", "entropy_convergence.window=3", *NO_COMPILE)
     run_dir = tmp_path / "exp6"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and process.running():
@@ -121,6 +147,8 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
     assert after[0] == last_checkpoint_iteration + 1, (before, after)  # not from zero
     assert after[-1] == 30
     assert after == list(range(after[0], 31))
+    first_resumed = json.loads((trial / "result.json").read_text().splitlines()[len(before)])
+    assert after[0] >= 3 and math.isfinite(first_resumed["drs"]["entropy_slope"])
 
 
 def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):

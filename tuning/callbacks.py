@@ -3,15 +3,44 @@
 Logged by the env runners as `env_runners/<name>`, averaged over the last
 METRICS_WINDOW episodes (RLlib's own window for episode_return_mean)."""
 
+import json
 from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
+from tuning.stoppers import EntropyConvergence, result_entropy
+
 METRICS_WINDOW = 100
+ENTROPY_CONVERGENCE_KEY = "entropy_convergence"  # algorithm 4's parameters, in learner_config_dict
+
+
+def _trial_entropy_history(algorithm: Any, up_to_iteration: int) -> list[tuple[int, float]]:
+    """(iteration, entropy) of the trial's results up to a restored iteration, read from
+    the trial's result.json (the last line of each iteration: a resumed trial may have
+    written iterations past its checkpoint before it was interrupted)."""
+    storage = getattr(algorithm, "_storage", None)
+    if storage is None:
+        return []
+    try:
+        with storage.storage_filesystem.open_input_stream(f"{storage.trial_fs_path}/result.json") as stream:
+            lines = stream.read().decode().splitlines()
+    except (OSError, FileNotFoundError):
+        return []
+    entropies: dict[int, float] = {}
+    for line in lines:
+        try:
+            result = json.loads(line)
+        except json.JSONDecodeError:  # a line cut by the interruption
+            continue
+        iteration, entropy = result.get("training_iteration"), result_entropy(result)
+        if iteration is not None and entropy is not None and iteration <= up_to_iteration:
+            entropies[iteration] = entropy
+    return sorted(entropies.items())
 
 
 def _learner_hyperparameters(learner: Any) -> dict[str, float]:
-    """The learning rate in the optimizers and the clip_param the loss reads."""
+    """The learning rate in the optimizers, the clip_param the loss reads, and whether the
+    minibatch update runs torch.compile'd (tuning/learner.py)."""
     module_id = next(iter(learner.module.keys()))
     lrs = {
         g["lr"]
@@ -21,6 +50,7 @@ def _learner_hyperparameters(learner: Any) -> dict[str, float]:
     return {
         "lr": float(next(iter(lrs))) if len(lrs) == 1 else float("nan"),
         "clip_param": float(learner.config.get_config_for_module(module_id).clip_param),
+        "compiled": getattr(getattr(learner, "_minibatch_loss", None), "compiled", None) is not None,
     }
 
 
@@ -44,9 +74,13 @@ class ThesisMetrics(RLlibCallback):
     """success_rate, falling_rate, distance, mean_x_velocity and reward/<term> (each reward
     term's sum over the episode, unscaled), logged by the env runners.
 
+    Algorithm 4 after every iteration (tuning/stoppers.py): drs/entropy_slope and
+    drs/entropy_converged_at, the first iteration at which it fired (-1 until then). After
+    a restore its window is rebuilt from the trial's result.json.
+
     Also, in each training result, under `drs/`: torch_threads (the learner process's torch
-    thread count, to show the pinning at work), learner_lr and learner_clip_param (what the
-    learner actually uses), after a checkpoint restore the lr found in the restored
+    thread count, to show the pinning at work), learner_lr, learner_clip_param and
+    learner_compiled (what the learner actually uses), after a checkpoint restore the lr found in the restored
     optimizer and the lr applied, and where the trial runs on a cluster: the Ray node ids
     of the algorithm (and its local learner) and of the env runners, and the node count.
 
@@ -59,9 +93,14 @@ class ThesisMetrics(RLlibCallback):
         super().__init__(*args, **kwargs)
         self._restored: dict[str, float] | None = None
         self._placement: dict[str, Any] = {}
+        self._convergence: EntropyConvergence | None = None
 
     def on_algorithm_init(self, *, algorithm: Any, **kwargs: Any) -> None:
         import ray
+
+        self._convergence = EntropyConvergence(
+            **algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {})
+        )
 
         runners = algorithm.env_runner_group
         remote = runners.num_remote_env_runners() > 0
@@ -77,6 +116,10 @@ class ThesisMetrics(RLlibCallback):
 
     def on_checkpoint_loaded(self, *, algorithm: Any, **kwargs: Any) -> None:
         self._restored = _on_first_learner(algorithm, _apply_config_lr)
+        self._convergence = EntropyConvergence(
+            **algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {})
+        )
+        self._convergence.replay(_trial_entropy_history(algorithm, algorithm.iteration))
 
     def on_train_result(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
         import torch
@@ -86,11 +129,15 @@ class ThesisMetrics(RLlibCallback):
             "torch_threads": torch.get_num_threads(),
             "learner_lr": learner["lr"],
             "learner_clip_param": learner["clip_param"],
+            "learner_compiled": learner["compiled"],
             **self._placement,
         }
         if self._restored is not None:
             extra.update(self._restored)
             self._restored = None
+        entropy = result_entropy(result)
+        if entropy is not None and self._convergence is not None:
+            extra.update(self._convergence.update(result["training_iteration"], entropy))
         result["drs"] = extra
 
     def on_episode_step(self, *, episode: Any, **kwargs: Any) -> None:

@@ -9,6 +9,7 @@ drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--wo
 drs table EVALUATION_DIR... [--table 4.1|4.2|4.3] [--format markdown|latex|csv] [--paper]
 drs plot training|test|episode|velocity-reward|pd-response ... [--out DIR]
 drs render CHECKPOINT|open-loop [--terrain rough|flat] [--seed S] [--out FILE.mp4|.gif]
+drs feasibility [CHECKPOINT|open-loop ...] [--episodes N] [--terrain rough|flat]
 """
 
 import argparse
@@ -75,6 +76,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_episode_source(render)
     render.add_argument("--out", type=pathlib.Path, default=pathlib.Path("episode.mp4"), help="FILE.mp4|.gif")
     render.add_argument("--every", type=int, default=1, help="keep one frame in N (smaller GIFs)")
+    feasibility = commands.add_parser(
+        "feasibility",
+        help="ideal return at constant speed per row and q-double-dot unit (measured penalties)",
+    )
+    feasibility.add_argument(
+        "sources", nargs="*", default=["open-loop"], help='gaits to measure: checkpoints or "open-loop"'
+    )
+    feasibility.add_argument("--episodes", type=int, default=5, help="episodes per gait (seeds 0..N-1)")
+    feasibility.add_argument("--terrain", choices=["rough", "flat"], default="flat")
     return parser
 
 
@@ -277,6 +287,19 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _feasibility(args: argparse.Namespace) -> int:
+    from analysis.feasibility import report
+    from tuning.experiment import ConfigError
+
+    if args.episodes < 1:
+        raise ConfigError("--episodes must be positive")
+    try:
+        print(report(args.sources, args.episodes, args.terrain), end="")
+    except FileNotFoundError as error:
+        raise ConfigError(str(error)) from None
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from tuning.experiment import ConfigError
@@ -298,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
             return _plot(args)
         if args.command == "render":
             return _render(args)
+        if args.command == "feasibility":
+            return _feasibility(args)
         from tuning import runner
 
         results = runner.resume(args.run_dir, args.address)

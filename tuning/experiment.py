@@ -32,13 +32,14 @@ ENTRY_KEYS = (
     "learner",
     "vf_clip",
     "model_init",
+    "entropy_convergence",
     "description",
 )
 LEARNERS = ("lean", "rllib")  # tuning/learner.py: LeanPPOTorchLearner, or RLlib's PPOTorchLearner
 # Meaning of vf_clip_param (tuning/learner.py): the thesis's RLlib (ppo2) or Ray 2.x's clamp.
 VF_CLIP_MODES = ("ppo2", "ray")
 MODEL_INITS = ("normc", "torch")  # tuning/model.py: the thesis's RLlib's weights, or torch's
-STOP_KEYS = ("training_iteration", "entropy_convergence", "num_env_steps_sampled_lifetime", "time_total_s")
+STOP_KEYS = ("training_iteration", "entropy_converged", "num_env_steps_sampled_lifetime", "time_total_s")
 CHECKPOINT_KEYS = (
     "checkpoint_frequency",
     "checkpoint_at_end",
@@ -219,6 +220,7 @@ def validate(name: str, entry: dict) -> None:
         raise ConfigError(f"{where}: model_init must be one of {MODEL_INITS}, got {entry['model_init']!r}")
     _validate_env_id(entry.get("env", ENV_ID), where)
     _validate_stop(entry.get("stop", {}), f"{where}: stop")
+    _validate_entropy_convergence(entry.get("entropy_convergence", {}), f"{where}: entropy_convergence")
     checkpoints = entry.get("checkpoint_config", {})
     _require_type(checkpoints, dict, f"{where}: checkpoint_config")
     _check_keys(checkpoints, CHECKPOINT_KEYS, f"{where}: checkpoint_config")
@@ -276,6 +278,11 @@ def _validate_env_id(env_id: Any, where: str) -> None:
 
 def _validate_stop(stop: Any, where: str) -> None:
     _require_type(stop, dict, where)
+    if "entropy_convergence" in stop:
+        raise ConfigError(
+            f"{where}: entropy_convergence moved out of stop: algorithm 4's parameters are the entry key "
+            "entropy_convergence (always evaluated, reported); stop on it with stop.entropy_converged: true"
+        )
     _check_keys(stop, STOP_KEYS, where)
     for key in ("training_iteration", "num_env_steps_sampled_lifetime"):
         if key in stop:
@@ -284,14 +291,23 @@ def _validate_stop(stop: Any, where: str) -> None:
                 raise ConfigError(f"{where}.{key}: must be positive, got {stop[key]}")
     if "time_total_s" in stop:
         _require_type(stop["time_total_s"], (int, float), f"{where}.time_total_s")
-    if "entropy_convergence" in stop:
-        convergence = stop["entropy_convergence"]
-        _require_type(convergence, dict, f"{where}.entropy_convergence")
-        _check_keys(convergence, ("window", "threshold"), f"{where}.entropy_convergence")
-        _require_type(convergence.get("window", 500), int, f"{where}.entropy_convergence.window")
-        _require_type(
-            convergence.get("threshold", 0.025), (int, float), f"{where}.entropy_convergence.threshold"
-        )
+    if "entropy_converged" in stop:
+        _require_type(stop["entropy_converged"], bool, f"{where}.entropy_converged")
+
+
+def _validate_entropy_convergence(convergence: Any, where: str) -> None:
+    """Algorithm 4's parameters (tuning/stoppers.py), evaluated every iteration."""
+    from tuning.stoppers import EntropyConvergence
+
+    _require_type(convergence, dict, where)
+    _check_keys(convergence, ("window", "threshold"), where)
+    for key, expected in (("window", int), ("threshold", (int, float))):
+        if key in convergence:
+            _require_type(convergence[key], expected, f"{where}.{key}")
+    try:
+        EntropyConvergence(**convergence)
+    except ValueError as error:
+        raise ConfigError(f"{where}: {error}") from None
 
 
 def _ppo_defaults() -> dict[str, Any]:

@@ -22,6 +22,14 @@ minibatch. This learner averages over the last epoch, as the thesis's RLlib did.
 iteration, so whatever RLlib does per minibatch beyond the arithmetic is paid 4000 times;
 benchmarks/train_speed.py, BENCHMARKS.md), without changing what is computed:
 
+- Its own minibatch loop (`MinibatchLoop`): RLlib slices and concatenates a SampleBatch,
+  builds distribution objects and logs metrics for every minibatch. Here the minibatches
+  are gathered once per iteration as tensors, in exactly the order RLlib's
+  MiniBatchCyclicIterator would draw them (same cycling, same `np.random` shuffles), and
+  each Adam step runs the same loss on the policy and value networks' layers directly,
+  `torch.compile`d (`learner_config_dict.compile_update`, default true; eager where
+  compiling is impossible). The
+  reported losses are the last minibatch's, as RLlib's window of 1 reports them.
 - RLlib checks every gradient tensor for NaN/inf twice per step, one `torch.isfinite`
   call and one Python bool per tensor. Here one fused check covers all tensors; only if it
   finds a non-finite value does RLlib's own per-tensor handling run.
@@ -35,8 +43,12 @@ Selected per experiment with `learner: lean` (the default) or `learner: rllib` (
 PPOTorchLearner unchanged, which only knows `vf_clip: ray`).
 """
 
+import logging
+import math
+from collections import deque
 from typing import Any
 
+import numpy as np
 import torch
 from ray.rllib.algorithms.ppo.ppo import (
     LEARNER_RESULTS_KL_KEY,
@@ -49,12 +61,19 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.learner.learner import ENTROPY_KEY, POLICY_LOSS_KEY, VF_LOSS_KEY
 from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
 from ray.rllib.evaluation.postprocessing import Postprocessing
+from ray.rllib.utils.minibatch_utils import MiniBatchCyclicIterator
 from ray.rllib.utils.torch_utils import explained_variance
 
 VF_CLIP_KEY = "vf_clip"  # in config.learner_config_dict
 VF_CLIPPED_FRACTION_KEY = "vf_clipped_fraction"  # share of samples whose value gradient is cut
 KL_LAST_EPOCH_KEY = "mean_kl_loss_last_epoch"
 VF_EXPLAINED_VAR_BATCH_KEY = "vf_explained_var_batch"
+# In config.learner_config_dict: torch.compile the minibatch forward and loss (the default;
+# about 20 s of compiling when a trial starts, eager where no compiler works).
+COMPILE_KEY = "compile_update"
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+logger = logging.getLogger(__name__)
 
 
 class KeepValuePredictions(GeneralAdvantageEstimation):
@@ -96,8 +115,109 @@ def value_loss(
     return torch.maximum(squared_error, clipped_error), squared_error, clipped_error > squared_error
 
 
+def ppo_loss(
+    dist_inputs: torch.Tensor,
+    values: torch.Tensor,
+    batch: dict[str, torch.Tensor],
+    *,
+    clip_param: float,
+    vf_clip_param: float,
+    vf_clip_mode: str,
+    vf_loss_coeff: float,
+    entropy_coeff: torch.Tensor | float,
+    kl_coeff: torch.Tensor | float | None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """RLlib's PPO loss (PPOTorchLearner.compute_loss_for_module) on plain tensors, with the
+    value loss of `vf_clip_mode`: a diagonal Gaussian whose inputs are [mean, log std]
+    (RLlib's TorchDiagGaussian), masked means over the rows of `batch["mask"]` (float 0/1).
+    `kl_coeff` None: no KL term (RLlib's use_kl_loss False). Returns the total loss and the
+    per-minibatch statistics RLlib logs, plus the share of samples the value clip cut."""
+    mask = batch["mask"]
+    valid = mask.sum()
+
+    def mean(data: torch.Tensor) -> torch.Tensor:
+        return torch.where(mask, data, 0.0).sum() / valid
+
+    mean_now, log_std_now = dist_inputs.chunk(2, dim=-1)
+    mean_then, log_std_then = batch["dist_inputs"].chunk(2, dim=-1)
+    std_now, std_then = log_std_now.exp(), log_std_then.exp()
+    log_std_now = std_now.log()  # as torch.distributions.Normal computes it from the scale
+    logp = (-((batch["actions"] - mean_now) ** 2) / (2 * std_now**2) - log_std_now - LOG_SQRT_2PI).sum(-1)
+    ratio = torch.exp(logp - batch["logp"])
+    advantages = batch["advantages"]
+    surrogate = torch.min(advantages * ratio, advantages * torch.clamp(ratio, 1 - clip_param, 1 + clip_param))
+    entropy = (0.5 + LOG_SQRT_2PI + log_std_now).sum(-1)
+    variance_ratio = (std_then / std_now) ** 2
+    kl = 0.5 * (variance_ratio + ((mean_then - mean_now) / std_now) ** 2 - 1 - variance_ratio.log()).sum(-1)
+    mean_kl = mean(kl)
+    vf_loss, vf_unclipped, vf_cut = value_loss(
+        values, batch["value_targets"], batch.get("vf_preds"), vf_clip_param, vf_clip_mode
+    )
+    total = mean(-surrogate + vf_loss_coeff * vf_loss - entropy_coeff * entropy)
+    if kl_coeff is not None:
+        total = total + kl_coeff * mean_kl
+    stats = {
+        POLICY_LOSS_KEY: -mean(surrogate),
+        VF_LOSS_KEY: mean(vf_loss),
+        LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY: mean(vf_unclipped),
+        ENTROPY_KEY: mean(entropy),
+        LEARNER_RESULTS_KL_KEY: mean_kl,
+        VF_CLIPPED_FRACTION_KEY: mean(vf_cut.float()),
+    }
+    return total, stats
+
+
+def cyclic_minibatch_indices(
+    rows: int, minibatch_size: int, num_minibatches: int, shuffle: bool
+) -> np.ndarray:
+    """Row indices (num_minibatches, minibatch_size) into the batch as it arrived, in the
+    order RLlib's MiniBatchCyclicIterator draws them: consecutive slices of the current
+    order; a slice that reaches the end continues at the start of a fresh
+    `np.random.permutation` of the current order (SampleBatch.shuffle). Same draws from
+    numpy's global generator, so the same minibatches."""
+    order = np.arange(rows)
+    start = 0
+    plan = np.empty((num_minibatches, minibatch_size), dtype=np.int64)
+    for index in range(num_minibatches):
+        parts, needed, position = [], minibatch_size, start
+        while position + needed >= rows:
+            parts.append(order[position:])
+            needed -= rows - position
+            position = 0
+            if shuffle:
+                order = order[np.random.permutation(rows)]
+        end = position + needed
+        if end > position:
+            parts.append(order[position:end])
+        plan[index] = np.concatenate(parts)
+        start = end
+    return plan
+
+
+def _loss_inputs(batch: Any) -> dict[str, Any]:
+    """ppo_loss's inputs from an RLlib train batch (the sampling-time distribution inputs,
+    actions and log-probabilities; GAE's advantages and targets; V_old; the loss mask)."""
+    advantages = batch[Postprocessing.ADVANTAGES]
+    mask = (
+        batch[Columns.LOSS_MASK]
+        if Columns.LOSS_MASK in batch
+        else torch.ones_like(advantages, dtype=torch.bool)
+    )
+    return {
+        "dist_inputs": batch[Columns.ACTION_DIST_INPUTS],
+        "actions": batch[Columns.ACTIONS],
+        "logp": batch[Columns.ACTION_LOGP],
+        "advantages": advantages,
+        "value_targets": batch[Postprocessing.VALUE_TARGETS],
+        "vf_preds": batch.get(Columns.VF_PREDS),
+        "mask": mask.bool(),
+    }
+
+
 class LeanPPOTorchLearner(PPOTorchLearner):
     _off_policyness_logged_at: int | None = None
+    _planned_minibatches: tuple[int, int, bool] | None = None  # size, count, shuffle
+    _minibatch_loss: Any = None  # forward and loss of one minibatch, possibly compiled
 
     @property
     def vf_clip_mode(self) -> str:
@@ -112,58 +232,140 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             )
 
     def compute_loss_for_module(self, *, module_id: str, config: Any, batch: dict, fwd_out: dict) -> Any:
-        """PPOTorchLearner's loss with the value loss of `vf_clip` (same terms, same metrics,
-        plus the clipped share and the KL averaged over the last epoch)."""
+        """RLlib's path (one call per minibatch; `_update_all_minibatches` is the fast one):
+        ppo_loss on RLlib's minibatch, the same metrics, the clipped share and the KL
+        averaged over about the last epoch (its window)."""
         module = self.module[module_id].unwrapped()
-        if Columns.LOSS_MASK in batch:
-            mask = batch[Columns.LOSS_MASK]
-            num_valid = torch.sum(mask)
-
-            def mean(data: torch.Tensor) -> torch.Tensor:
-                return torch.sum(data[mask]) / num_valid
-
-        else:
-            mean = torch.mean
-
-        current = module.get_train_action_dist_cls().from_logits(fwd_out[Columns.ACTION_DIST_INPUTS])
-        previous = module.get_exploration_action_dist_cls().from_logits(batch[Columns.ACTION_DIST_INPUTS])
-        ratio = torch.exp(current.logp(batch[Columns.ACTIONS]) - batch[Columns.ACTION_LOGP])
-        advantages = batch[Postprocessing.ADVANTAGES]
-        surrogate = torch.min(
-            advantages * ratio, advantages * torch.clamp(ratio, 1 - config.clip_param, 1 + config.clip_param)
-        )
-        mean_kl = mean(previous.kl(current)) if config.use_kl_loss else torch.tensor(0.0)
-        entropy = current.entropy()
-
         values = module.compute_values(batch, embeddings=fwd_out.get(Columns.EMBEDDINGS))
-        targets = batch[Postprocessing.VALUE_TARGETS]
-        vf_loss, vf_unclipped, vf_cut = value_loss(
-            values, targets, batch.get(Columns.VF_PREDS), config.vf_clip_param, self.vf_clip_mode
+        kl_coeff, entropy_coeff = self._coefficients(module_id, config)
+        total_loss, stats = ppo_loss(
+            fwd_out[Columns.ACTION_DIST_INPUTS],
+            values,
+            _loss_inputs(batch),
+            kl_coeff=kl_coeff,
+            entropy_coeff=entropy_coeff,
+            **self._loss_settings(config),
         )
-        entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
-        total_loss = mean(-surrogate + config.vf_loss_coeff * vf_loss - entropy_coeff * entropy)
-        if config.use_kl_loss:
-            total_loss += self.curr_kl_coeffs_per_module[module_id] * mean_kl
-
-        self.metrics.log_dict(
-            {
-                POLICY_LOSS_KEY: -mean(surrogate),
-                VF_LOSS_KEY: mean(vf_loss),
-                LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY: mean(vf_unclipped),
-                LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY: explained_variance(targets, values),
-                ENTROPY_KEY: mean(entropy),
-                LEARNER_RESULTS_KL_KEY: mean_kl,
-            },
-            key=module_id,
-            window=1,
-        )
-        minibatches_per_epoch = max(1, config.train_batch_size_per_learner // config.minibatch_size)
-        self.metrics.log_dict(
-            {VF_CLIPPED_FRACTION_KEY: mean(vf_cut.float()), KL_LAST_EPOCH_KEY: mean_kl.detach()},
-            key=module_id,
-            window=minibatches_per_epoch,
-        )
+        window = max(1, config.train_batch_size_per_learner // config.minibatch_size)
+        self._log_loss_stats(module_id, stats, batch[Postprocessing.VALUE_TARGETS], values, window)
         return total_loss
+
+    def _loss_settings(self, config: Any) -> dict[str, Any]:
+        return {
+            "clip_param": config.clip_param,
+            "vf_clip_param": config.vf_clip_param,
+            "vf_clip_mode": self.vf_clip_mode,
+            "vf_loss_coeff": config.vf_loss_coeff,
+        }
+
+    def _coefficients(self, module_id: str, config: Any) -> tuple[Any, Any]:
+        """The KL coefficient (None without the KL term) and the entropy coefficient now."""
+        kl_coeff = self.curr_kl_coeffs_per_module[module_id] if config.use_kl_loss else None
+        return kl_coeff, self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
+
+    def _log_loss_stats(self, module_id: str, stats: dict, targets: Any, values: Any, window: int) -> None:
+        """The last minibatch's losses (RLlib's window of 1), and over `window` minibatches
+        the clipped share and the KL that adapts the KL coefficient."""
+        clipped, kl = stats.pop(VF_CLIPPED_FRACTION_KEY), stats[LEARNER_RESULTS_KL_KEY]
+        stats[LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY] = explained_variance(targets, values)
+        self.metrics.log_dict(stats, key=module_id, window=1)
+        self.metrics.log_dict(
+            {VF_CLIPPED_FRACTION_KEY: clipped.detach(), KL_LAST_EPOCH_KEY: kl.detach()},
+            key=module_id,
+            window=window,
+        )
+
+    # --- The own minibatch loop ------------------------------------------------------
+    def _create_iterator_if_necessary(self, **kwargs: Any) -> Any:
+        """RLlib's minibatch iterator, or, where the own loop applies (one module, not
+        recurrent, PPO's default actor-critic module), the whole batch once: `_update`
+        then makes every minibatch step itself, in the iterator's order."""
+        iterator = super()._create_iterator_if_necessary(**kwargs)
+        if not isinstance(iterator, MiniBatchCyclicIterator) or not self._own_loop_applies(iterator._batch):
+            return iterator
+        self._planned_minibatches = (
+            iterator._minibatch_size,
+            iterator._num_total_minibatches,
+            iterator._shuffle_batch_per_epoch,
+        )
+        return [iterator._batch]
+
+    def _own_loop_applies(self, batch: Any) -> bool:
+        if self.config.num_learners > 1 or len(batch.policy_batches) != 1:
+            return False
+        module = self.module[next(iter(batch.policy_batches))].unwrapped()
+        encoder = getattr(module, "encoder", None)
+        return (
+            not module.is_stateful()
+            and hasattr(encoder, "actor_encoder")
+            and hasattr(encoder, "critic_encoder")
+            and hasattr(module, "pi")
+            and hasattr(module, "vf")
+        )
+
+    def _update(self, batch: dict) -> tuple:
+        if self._planned_minibatches is None:
+            return super()._update(batch)
+        plan, self._planned_minibatches = self._planned_minibatches, None
+        return self._update_all_minibatches(batch, *plan)
+
+    def _update_all_minibatches(self, batch: dict, minibatch_size: int, count: int, shuffle: bool) -> tuple:
+        """Every Adam step of one update on tensors gathered once, in RLlib's minibatch
+        order; the statistics RLlib would report (the last minibatch's; the clipped share
+        and the KL over the last epoch)."""
+        (module_id,) = batch
+        module_batch = batch[module_id]
+        module = self.module[module_id].unwrapped()
+        config = self.config.get_config_for_module(module_id)
+        self._compute_off_policyness(batch)
+        rows = len(module_batch)
+        plan = torch.from_numpy(cyclic_minibatch_indices(rows, minibatch_size, count, shuffle))
+        gathered = {
+            name: None if value is None else value[plan]
+            for name, value in {"obs": module_batch[Columns.OBS], **_loss_inputs(module_batch)}.items()
+        }
+        loss = self._minibatch_loss_for(module, config)
+        kl_coeff, entropy_coeff = self._coefficients(module_id, config)
+        window = max(1, min(count, -(-rows // minibatch_size)))  # about one epoch
+        recent: deque[torch.Tensor] = deque(maxlen=window)  # (clipped share, KL) per step
+        for index in range(count):
+            minibatch = {name: None if value is None else value[index] for name, value in gathered.items()}
+            total_loss, stats, values = loss(minibatch, kl_coeff, entropy_coeff)
+            for optimizer in self._optimizer_parameters:
+                optimizer.zero_grad(set_to_none=True)
+            total_loss.backward()
+            self.apply_gradients({pid: param.grad for pid, param in self._params.items()})
+            recent.append(
+                torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]).detach()
+            )
+        stats = {name: value.detach() for name, value in stats.items()}
+        stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = torch.stack(list(recent)).mean(dim=0)
+        self._log_loss_stats(module_id, stats, minibatch["value_targets"], values.detach(), window=1)
+        self.metrics.log_value((module_id, KL_LAST_EPOCH_KEY), last_epoch_kl, window=1)
+        return {}, {module_id: total_loss.detach()}, {}
+
+    def _minibatch_loss_for(self, module: Any, config: Any) -> Any:
+        """loss(minibatch, kl_coeff, entropy_coeff) -> (total loss, statistics, values):
+        forward_train's and compute_values's layers, called directly, and ppo_loss;
+        torch.compile'd unless `compile_update` is false (eager where compiling fails)."""
+        if self._minibatch_loss is not None:
+            return self._minibatch_loss
+        actor, critic = module.encoder.actor_encoder.net, module.encoder.critic_encoder.net
+        pi, vf = module.pi, module.vf
+        settings = self._loss_settings(config)
+
+        def loss(minibatch: dict, kl_coeff: Any, entropy_coeff: Any) -> tuple:
+            obs = minibatch["obs"]
+            dist_inputs, values = pi._forward(actor(obs)), vf._forward(critic(obs)).squeeze(-1)
+            total, stats = ppo_loss(
+                dist_inputs, values, minibatch, kl_coeff=kl_coeff, entropy_coeff=entropy_coeff, **settings
+            )
+            return total, stats, values
+
+        self._minibatch_loss = loss
+        if self.config.learner_config_dict.get(COMPILE_KEY, True):
+            self._minibatch_loss = _CompiledOrEager(loss)
+        return self._minibatch_loss
 
     def _update_module_kl_coeff(self, *, module_id: str, config: Any, kl_loss: float) -> None:
         if (module_id, KL_LAST_EPOCH_KEY) in self.metrics:
@@ -195,6 +397,23 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         for module_id, optimizer_names in self._module_optimizers.items():
             for optimizer_name in optimizer_names:
                 self.get_optimizer(module_id, optimizer_name).step()
+
+
+class _CompiledOrEager:
+    """torch.compile(function), or the function itself if compiling fails on its first
+    call (no working C++ compiler, an unsupported platform): same results, eager speed."""
+
+    def __init__(self, function: Any) -> None:
+        self.function, self.compiled = function, torch.compile(function, dynamic=False)
+
+    def __call__(self, *args: Any) -> Any:
+        if self.compiled is not None:
+            try:
+                return self.compiled(*args)
+            except Exception as error:  # inductor raises many kinds (BackendCompilerFailed, OSError, ...)
+                logger.warning("torch.compile of the minibatch update failed, running eagerly: %s", error)
+                self.compiled = None
+        return self.function(*args)
 
 
 def _all_finite(tensors: list[torch.Tensor]) -> bool:

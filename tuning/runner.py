@@ -21,9 +21,9 @@ for _variable in THREAD_VARIABLES:
     os.environ.setdefault(_variable, "1")
 
 from envs import ENV_ID, QuadrupedWalker  # noqa: E402
-from tuning.callbacks import ThesisMetrics  # noqa: E402
+from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics  # noqa: E402
 from tuning.experiment import ConfigError  # noqa: E402
-from tuning.stoppers import EntropyConvergenceStopper, ResultLimitStopper  # noqa: E402
+from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper  # noqa: E402
 
 RUN_INFO_FILE = "drs_run.yaml"
 RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
@@ -46,6 +46,7 @@ def build_ppo_config(entry: dict[str, Any]):
         .environment(entry.get("env", ENV_ID), env_config=env_config)
         .update_from_dict(config)
         .callbacks(ThesisMetrics)
+        .learners(learner_config_dict={ENTROPY_CONVERGENCE_KEY: entry.get("entropy_convergence", {})})
     )
     if entry.get("learner", "lean") == "lean":
         from tuning.learner import VF_CLIP_KEY, LeanPPOTorchLearner
@@ -73,8 +74,8 @@ def build_stopper(stop: dict[str, Any]):
     for key in ("training_iteration", "num_env_steps_sampled_lifetime", "time_total_s"):
         if key in stop:
             stoppers.append(ResultLimitStopper(key, stop[key]))
-    if "entropy_convergence" in stop:
-        stoppers.append(EntropyConvergenceStopper(**stop["entropy_convergence"]))
+    if stop.get("entropy_converged"):
+        stoppers.append(EntropyConvergedStopper())
     if not stoppers:
         raise ConfigError("stop: give at least training_iteration, so that the run ends")
     return stoppers[0] if len(stoppers) == 1 else CombinedStopper(*stoppers)
@@ -147,6 +148,24 @@ def write_run_info(run_dir: str, info: dict[str, Any]) -> None:
     filesystem.create_dir(path, recursive=True)
     with filesystem.open_output_stream(f"{path}/{RUN_INFO_FILE}") as stream:
         stream.write(yaml.safe_dump(info, sort_keys=False).encode())
+
+
+def record_outcome(run_dir: str, results: Any) -> None:
+    """Add each trial's outcome to the run record: iterations reached, the first iteration
+    at which algorithm 4 fired (-1: never), the last checkpoint. Rewritten after a resume."""
+    filesystem, path = _filesystem(run_dir)
+    with filesystem.open_input_stream(f"{path}/{RUN_INFO_FILE}") as stream:
+        info = yaml.safe_load(stream.read().decode())
+    trials = {}
+    for result in results:
+        metrics = result.metrics or {}
+        trials[pathlib.PurePosixPath(result.path).name] = {
+            "iterations": metrics.get("training_iteration", 0),
+            "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
+            "checkpoint": result.checkpoint.path if result.checkpoint else None,
+        }
+    info["outcome"] = {"recorded": datetime.datetime.now().isoformat(timespec="seconds"), "trials": trials}
+    write_run_info(run_dir, info)
 
 
 def run_info(entry: dict[str, Any], name: str) -> dict[str, Any]:
@@ -228,7 +247,9 @@ def run_experiment(
     run_dir = f"{storage.rstrip('/')}/{run_name}"
     write_run_info(run_dir, run_info(entry, run_name))
     print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
-    return tuner.fit(), run_dir
+    results = tuner.fit()
+    record_outcome(run_dir, results)
+    return results, run_dir
 
 
 def resume(run_dir: str | pathlib.Path, address: str | None = None):
@@ -244,4 +265,14 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None):
     register_env()
     print(f"drs: resuming {run_dir}", flush=True)
     tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
-    return tuner.fit()
+    results = tuner.fit()
+    if filesystem_has_run_info(run_dir):
+        record_outcome(run_dir, results)
+    return results
+
+
+def filesystem_has_run_info(run_dir: str) -> bool:
+    import pyarrow.fs
+
+    filesystem, path = _filesystem(run_dir)
+    return filesystem.get_file_info(f"{path}/{RUN_INFO_FILE}").type != pyarrow.fs.FileType.NotFound

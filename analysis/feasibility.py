@@ -1,0 +1,184 @@
+"""Which rows of tables 4.1-4.3 can reach the success threshold at all: the return of an
+ideal run at constant speed, under each reading of q-double-dot.
+
+    drs feasibility [POLICY ...] [--episodes 5] [--terrain flat]
+
+A run at constant speed v covers the 84 m course in N = 84 / (v * 40 ms) policy steps and
+collects, per step, the velocity reward at v (eq. 4.5: 1 - 0.5 (v - v*)^2; the baseline's
+progress reward is 130/30 per m whatever the speed) minus the step's penalties. The
+penalties depend on the gait, so they are measured on real gaits (the POLICY arguments:
+checkpoints or "open-loop"): the mean per-step torque and joint-acceleration penalty of
+each penalty kind (static, DRS) and q-double-dot unit (per second, per step). Start-up and
+speed variation only lower the return further, so a row whose ideal return is below the
+threshold cannot succeed.
+"""
+
+import pathlib
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from analysis.episode import Policy, load_policy
+from envs import constants as C
+from envs.quadruped_walker import QuadrupedWalker
+from envs.rewards import (
+    ACCELERATION_UNITS,
+    RewardConfig,
+    StepMeasurements,
+    baseline_torque,
+    joint_acceleration_penalty,
+    torque_penalty,
+    velocity_reward,
+)
+
+COURSE_LENGTH = C.FINISH_X - C.TERRAIN_STEP * C.TERRAIN_STARTPAD / 2  # m, start to finish
+SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)  # m/s
+# Each row's reward (experiments/thesis.yaml): kind, target v*, penalty. Experiments 1-4
+# also penalise v_y^2, taken as 0 here (an ideal run), so 2, 4 and 5 share a row.
+ROWS = {
+    "baseline": ("baseline", 2.0, "static"),
+    "exp1": ("velocity", 2.0, "static"),
+    "exp2, exp4, exp5": ("velocity", 4.0, "static"),
+    "exp3": ("velocity", 5.0, "static"),
+    "exp6": ("velocity", 4.0, "drs"),
+}
+
+
+@dataclass
+class Penalties:
+    """Mean per-step penalties (positive numbers) measured on one gait."""
+
+    gait: str
+    steps: int
+    mean_speed: float
+    baseline_torque: float
+    torque: dict[str, float]  # penalty kind -> per step
+    joint_acceleration: dict[tuple[str, str], float]  # (penalty kind, unit) -> per step
+
+    def velocity_row(self, penalty: str, unit: str) -> float:
+        return self.torque[penalty] + self.joint_acceleration[(penalty, unit)]
+
+
+def measure_penalties(
+    gait: str, policy: Policy, env_config: dict, seeds: list[int], terrain: str
+) -> Penalties:
+    """Run the policy and price every step under each penalty kind and q-double-dot unit."""
+    configs = {kind: RewardConfig(penalty=kind) for kind in ("static", "drs")}
+    sums = {"baseline": 0.0, **{kind: 0.0 for kind in configs}}
+    acceleration = {(kind, unit): 0.0 for kind in configs for unit in ACCELERATION_UNITS}
+    steps, speed_sum = 0, 0.0
+    for seed in seeds:
+        env = QuadrupedWalker(**{**env_config, "terrain": terrain})
+        observation, _ = env.reset(seed=seed)
+        previous_qd = env.joint_state[1]
+        for step in range(env.max_episode_steps):
+            observation, _, terminated, truncated, info = env.step(policy(observation, step))
+            if info["fallen"]:  # the fall step pays P_falling instead
+                break
+            qd = env.joint_state[1]
+            m = StepMeasurements(
+                x=info["distance"],
+                body_angle=0.0,
+                velocity=np.array([info["x_velocity"], 0.0]),
+                joint_torque=np.abs(info["torques"]).mean(axis=0),
+                joint_acceleration=(qd - previous_qd) * C.POLICY_HZ,
+                foot_contact=info["foot_contacts"],
+            )
+            previous_qd = qd
+            steps += 1
+            speed_sum += info["x_velocity"]
+            sums["baseline"] -= baseline_torque(m)
+            for kind, config in configs.items():
+                k1, k2 = config.penalty_coefficients(m.foot_contact)
+                sums[kind] -= torque_penalty(m, k1)
+                for unit in ACCELERATION_UNITS:
+                    acceleration[(kind, unit)] -= joint_acceleration_penalty(m, k2, unit)
+            if terminated or truncated:
+                break
+        env.close()
+    n = max(steps, 1)
+    return Penalties(
+        gait=gait,
+        steps=steps,
+        mean_speed=speed_sum / n,
+        baseline_torque=sums["baseline"] / n,
+        torque={kind: sums[kind] / n for kind in configs},
+        joint_acceleration={key: value / n for key, value in acceleration.items()},
+    )
+
+
+def ideal_return(row: str, speed: float, penalties: Penalties, unit: str) -> float:
+    """Return of a run at constant `speed` over the course; NaN if it cannot finish within
+    the time limit."""
+    kind, target, penalty = ROWS[row]
+    steps = int(np.ceil(COURSE_LENGTH / (speed * C.POLICY_DT)))
+    if steps > C.MAX_EPISODE_STEPS:
+        return float("nan")
+    if kind == "baseline":
+        progress = C.BASELINE_C1 * C.BASELINE_C3 * COURSE_LENGTH
+        return progress - steps * (penalties.baseline_torque + C.BASELINE_C5 * abs(speed - target))
+    return steps * (velocity_reward(speed, target) - penalties.velocity_row(penalty, unit))
+
+
+def feasibility_table(penalties: Penalties, speeds: tuple[float, ...] = SPEEDS) -> pd.DataFrame:
+    """Rows x (unit, speed): the ideal return with this gait's penalties."""
+    records = []
+    for unit in ACCELERATION_UNITS:
+        for row in ROWS:
+            records.append(
+                {
+                    "q_ddot": unit,
+                    "row": row,
+                    **{f"{v:g} m/s": ideal_return(row, v, penalties, unit) for v in speeds},
+                }
+            )
+    return pd.DataFrame(records)
+
+
+def penalties_table(measured: list[Penalties]) -> pd.DataFrame:
+    rows = []
+    for p in measured:
+        row = {
+            "gait": p.gait,
+            "steps": p.steps,
+            "mean speed (m/s)": p.mean_speed,
+            "baseline torque": p.baseline_torque,
+        }
+        for kind in ("static", "drs"):
+            row[f"{kind} torque"] = p.torque[kind]
+            for unit in ACCELERATION_UNITS:
+                row[f"{kind} q_ddot {unit}"] = p.joint_acceleration[(kind, unit)]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def report(sources: list[str], episodes: int, terrain: str, threshold: float = C.SUCCESS_THRESHOLD) -> str:
+    """Markdown: the measured penalties per gait, then per gait the ideal-return table
+    (values above the threshold in bold)."""
+    measured = []
+    for source in sources:
+        policy, env_config = load_policy(source)
+        name = source if source == "open-loop" else pathlib.Path(source).name
+        measured.append(measure_penalties(name, policy, env_config, list(range(episodes)), terrain))
+    lines = ["Mean penalty per step (positive = cost):", "", _markdown(penalties_table(measured), "{:.3f}")]
+    for p in measured:
+        table = feasibility_table(p)
+        lines += ["", f"Ideal return at constant speed, penalties of {p.gait} (threshold {threshold:g}):", ""]
+        lines.append(_markdown(table, "{:.0f}", bold_above=threshold))
+    return "\n".join(lines) + "\n"
+
+
+def _markdown(frame: pd.DataFrame, number: str, bold_above: float | None = None) -> str:
+    def cell(value) -> str:
+        if isinstance(value, float):
+            if np.isnan(value):
+                return "—"
+            text = number.format(value)
+            return f"**{text}**" if bold_above is not None and value > bold_above else text
+        return str(value)
+
+    header = "| " + " | ".join(frame.columns) + " |"
+    lines = [header, "|" + "---|" * len(frame.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join(lines)

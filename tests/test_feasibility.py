@@ -1,0 +1,63 @@
+"""The feasibility table: the ideal return of a constant-speed run per row and reading of
+q-double-dot, with penalties measured on a real gait."""
+
+import numpy as np
+import pytest
+
+from analysis.episode import open_loop_policy
+from analysis.feasibility import COURSE_LENGTH, Penalties, ideal_return, measure_penalties
+from envs import constants as C
+from tuning import cli
+
+
+def _penalties(torque: float, acceleration_per_second: float) -> Penalties:
+    return Penalties(
+        gait="synthetic",
+        steps=1000,
+        mean_speed=4.0,
+        baseline_torque=0.1,
+        torque={"static": torque, "drs": torque},
+        joint_acceleration={
+            (kind, unit): acceleration_per_second / (625 if unit == "per_step" else 1)
+            for kind in ("static", "drs")
+            for unit in ("per_second", "per_step")
+        },
+    )
+
+
+def test_the_course_takes_525_steps_at_4_m_per_s():
+    assert abs(COURSE_LENGTH - 84.0) < 1e-9
+    penalties = _penalties(torque=0.0, acceleration_per_second=0.0)
+    assert ideal_return("exp6", 4.0, penalties, "per_second") == pytest.approx(525.0)
+
+
+def test_the_reading_of_q_ddot_decides_whether_exp6_can_pass_300():
+    # Penalties of the size measured on this project's gaits (docs/fidelity.md).
+    penalties = _penalties(torque=0.15, acceleration_per_second=0.28)
+    assert ideal_return("exp6", 4.0, penalties, "per_second") == pytest.approx(525 * (1 - 0.43))  # 299
+    assert ideal_return("exp6", 4.0, penalties, "per_step") > 440
+    assert ideal_return("exp1", 2.0, penalties, "per_second") > 500  # twice the steps at v* = 2
+    assert np.isnan(ideal_return("exp1", 1.0, penalties, "per_step"))  # 2100 steps > the time limit
+    baseline = ideal_return("baseline", 2.0, penalties, "per_step")
+    assert baseline == pytest.approx(130 / 30 * 84.0 - 1050 * 0.1)
+
+
+def test_measured_penalties_of_the_open_loop_trot():
+    measured = measure_penalties("open-loop", open_loop_policy(), {}, [0], "flat")
+    assert measured.steps > 100 and 0.5 < measured.mean_speed < 2.0
+    for kind in ("static", "drs"):
+        assert measured.torque[kind] > 0
+        ratio = (
+            measured.joint_acceleration[(kind, "per_second")]
+            / measured.joint_acceleration[(kind, "per_step")]
+        )
+        assert ratio == pytest.approx(C.POLICY_HZ**2)
+
+
+def test_drs_feasibility_prints_both_readings_and_rejects_bad_input(capsys):
+    assert cli.main(["feasibility", "open-loop", "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| per_second | exp6 |" in out and "| per_step | exp6 |" in out
+    assert cli.main(["feasibility", "--episodes", "0"]) == 2
+    assert cli.main(["feasibility", "no/such/checkpoint"]) == 2
+    assert "not an RLlib checkpoint" in capsys.readouterr().err
