@@ -100,6 +100,35 @@ def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
     return read_curves(source)
 
 
+COMPARED = (
+    ("distance", "distance (m)"),
+    ("mean_x_velocity", "mean x-velocity (m/s)"),
+    ("episode_return_mean", "mean episode return"),
+    ("episode_len_mean", "episode length (steps)"),
+    ("entropy", "policy entropy"),
+    ("vf_explained_var_batch", "critic: explained variance (batch)"),
+)
+
+
+def comparison_figure(curves: dict[str, pd.DataFrame], window: int = 10) -> plt.Figure:
+    """Several runs' learning curves on common axes (smoothed over `window` iterations),
+    cut to the iterations all of them reached, so that they compare at equal budget."""
+    common = min(int(frame.index.max()) for frame in curves.values())
+    figure, axes = plt.subplots(2, 3, figsize=(15, 7), sharex=True)
+    for axis, (column, label) in zip(axes.flat, COMPARED):
+        for name, frame in curves.items():
+            if column in frame:
+                values = frame.loc[frame.index <= common, column]
+                axis.plot(values.index, smooth(values, window), linewidth=1.3, label=name)
+        axis.set_title(label, fontsize=10)
+        axis.grid(alpha=0.3)
+    for axis in axes[-1]:
+        axis.set_xlabel("training iteration")
+    axes[0, 0].legend(fontsize=8)
+    figure.suptitle(f"learning curves to iteration {common} (mean over {window} iterations)")
+    return figure
+
+
 # --- Test results (figures 4.2, 4.16) ---------------------------------------------------
 def evaluation_figure(episodes: pd.DataFrame, title: str) -> plt.Figure:
     """(a) success / falling / other failure per terrain with 95 % Wilson intervals,

@@ -108,6 +108,10 @@ def _add_plot(commands) -> None:
     training = kinds.add_parser("training", help="figures 4.1 / 4.16a-b: return and entropy")
     training.add_argument("source", type=pathlib.Path, help="run directory or learning_curve.csv")
     training.add_argument("--window", type=int, default=20, help="smoothing window, iterations")
+    compare = kinds.add_parser("compare", help="several runs' learning curves, to the iteration all reached")
+    compare.add_argument("sources", type=pathlib.Path, nargs="+", help="run directories, learning_curve.csv")
+    compare.add_argument("--labels", nargs="+", help="one name per source (default: the directory names)")
+    compare.add_argument("--window", type=int, default=10, help="smoothing window, iterations")
     test = kinds.add_parser("test", help="figures 4.2 / 4.16: test outcomes of a drs evaluate directory")
     test.add_argument("source", type=pathlib.Path, help="directory with episodes.csv")
     episode = kinds.add_parser("episode", help="figures 4.7-4.8, 3.7-3.8: joints, torques, PD errors")
@@ -116,7 +120,7 @@ def _add_plot(commands) -> None:
     reward.add_argument("--target", type=float, default=4.0, help="target x-velocity, m/s")
     response = kinds.add_parser("pd-response", help="figure 3.6: PD response per control frequency")
     response.add_argument("--frequencies", type=float, nargs="+", default=[25, 50, 100, 200], metavar="HZ")
-    for parser in (training, test, episode, reward, response):
+    for parser in (training, compare, test, episode, reward, response):
         default = "the source directory" if parser in (training, test) else DEFAULT_FIGURES
         parser.add_argument("--out", type=pathlib.Path, help=f"output directory (default: {default})")
 
@@ -236,6 +240,8 @@ def _plot(args: argparse.Namespace) -> int:
             run_dir = args.source.parent if args.source.is_file() else args.source
             figure = figures.training_figure(curves, run_dir.resolve().name, args.window)
             paths = figures.save(figure, args.out or run_dir, "training")
+        elif args.figure == "compare":
+            paths = _plot_compare(args, out)
         elif args.figure == "test":
             directory = args.source if args.source.is_dir() else args.source.parent
             episodes = figures.pd.read_csv(directory / "episodes.csv")
@@ -253,6 +259,24 @@ def _plot(args: argparse.Namespace) -> int:
         raise ConfigError(str(error)) from None
     print("drs: wrote " + ", ".join(map(str, paths)))
     return 0
+
+
+def _plot_compare(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.Path]:
+    from analysis import figures
+    from tuning.experiment import ConfigError
+
+    labels = args.labels or [_run_label(source) for source in args.sources]
+    if len(labels) != len(args.sources):
+        raise ConfigError(f"--labels: {len(labels)} names for {len(args.sources)} sources")
+    for source in args.sources:
+        if not source.exists():
+            raise ConfigError(f"{source}: no such file or directory")
+    curves = {label: figures.read_training_curves(source) for label, source in zip(labels, args.sources)}
+    return figures.save(figures.comparison_figure(curves, args.window), out, "comparison")
+
+
+def _run_label(source: pathlib.Path) -> str:
+    return (source.parent if source.is_file() else source).resolve().name
 
 
 def _plot_episode(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.Path]:

@@ -98,3 +98,18 @@ class ResultLimitStopper(Stopper):
 
     def stop_all(self) -> bool:
         return False
+
+
+class EntropyConvergenceStopper(Stopper):
+    """What `stop.entropy_convergence` built before algorithm 4 became a monitor: kept so
+    that runs started then (their tuner.pkl holds one) can still be resumed. It no longer
+    stops anything; algorithm 4 is reported by the callback (drs/entropy_converged_at)."""
+
+    def __call__(self, trial_id: str, result: dict) -> bool:
+        return False
+
+    def stop_all(self) -> bool:
+        return False
+
+    def __setstate__(self, state: dict) -> None:  # the old window, threshold, entropies
+        self.__dict__.update(state)
