@@ -156,3 +156,43 @@ def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
 
     assert cli.main(["resume", str(tmp_path)]) == 2
     assert "not a Tune run directory" in capsys.readouterr().err
+
+
+def test_several_experiments_run_side_by_side_each_as_it_would_alone(tmp_path, drs):
+    process = drs(
+        "run",
+        "experiments/thesis.yaml",
+        "--only",
+        "exp5",
+        "--only",
+        "exp6",
+        "--stop-iters",
+        "2",
+        "--storage",
+        str(tmp_path),
+        "--max-concurrent",
+        "2",
+        *TINY,
+        *NO_COMPILE,
+    )
+    status, output = process.wait(600)
+    assert status == 0, output
+    assert "2 experiments, 2 at a time" in output
+    spans = {}
+    for name, penalty in (("exp5", "static"), ("exp6", "drs")):
+        assert f"drs: {name}: 2 iterations" in output
+        trial = _trial_dir(tmp_path / name)
+        results = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
+        assert [r["training_iteration"] for r in results] == [1, 2]
+        assert results[-1]["config"]["env_config"]["penalty"] == penalty  # its own entry
+        assert (tmp_path / f"{name}.log").is_file()
+        spans[name] = (results[0]["timestamp"] - results[0]["time_this_iter_s"], results[-1]["timestamp"])
+    (start_a, end_a), (start_b, end_b) = spans.values()
+    assert start_a < end_b and start_b < end_a, spans  # the two trials trained at the same time
+
+
+def test_max_concurrent_must_be_positive(capsys):
+    from tuning import cli
+
+    assert cli.main(["run", "experiments/thesis.yaml", "--max-concurrent", "0"]) == 2
+    assert "--max-concurrent must be positive" in capsys.readouterr().err

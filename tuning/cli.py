@@ -1,6 +1,7 @@
 """The `drs` command line.
 
 drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR|URI] [--address ADDR]
+        [--max-concurrent N]
 drs resume DIR|URI [--address ADDR]
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
@@ -13,8 +14,11 @@ drs feasibility [CHECKPOINT|open-loop ...] [--episodes N] [--terrain rough|flat]
 """
 
 import argparse
+import os
 import pathlib
+import subprocess
 import sys
+import time
 
 DEFAULT_STORAGE = "runs"
 DEFAULT_FIGURES = pathlib.Path("figures")  # drs plot's output for figures without a source directory
@@ -47,6 +51,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="results directory (runs/); on a cluster a shared directory or a URI Tune accepts (s3://...)",
     )
     _add_address(run)
+    run.add_argument(
+        "--max-concurrent",
+        type=int,
+        metavar="N",
+        help="experiments run side by side, each in its own process (default: one per CPU core)",
+    )
     resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
     resume.add_argument("run_dir", help="the run directory (or URI) drs run printed")
     _add_address(resume)
@@ -142,11 +152,70 @@ def _resolved_entries(args: argparse.Namespace) -> dict[str, dict]:
 
 def _run(args: argparse.Namespace) -> int:
     from tuning import runner
+    from tuning.experiment import ConfigError
 
+    entries = _resolved_entries(args)
+    if args.max_concurrent is not None and args.max_concurrent < 1:
+        raise ConfigError(f"--max-concurrent must be positive, got {args.max_concurrent}")
+    concurrent = min(len(entries), args.max_concurrent or os.cpu_count() or 1)
+    if concurrent > 1:
+        return _run_side_by_side(args, list(entries), concurrent)
     status = 0
-    for name, entry in _resolved_entries(args).items():
+    for name, entry in entries.items():
         results, run_dir = runner.run_experiment(name, entry, args.storage, args.address)
         status |= _report(name, results, run_dir)
+    return status
+
+
+def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: int) -> int:
+    """Each experiment as its own `drs run --only NAME` (its own Ray, its own trial), at
+    most `concurrent` at a time: on 2 cores two appendix-A trials fill the core that one
+    trial's learner leaves idle (BENCHMARKS.md). Output per experiment in a log file."""
+    logs = pathlib.Path(args.storage if "://" not in args.storage else DEFAULT_STORAGE)
+    logs.mkdir(parents=True, exist_ok=True)
+    shared = [str(args.file), "--storage", args.storage]
+    for override in args.set:
+        shared += ["--set", override]
+    if args.stop_iters is not None:
+        shared += ["--stop-iters", str(args.stop_iters)]
+    if args.address:
+        shared += ["--address", args.address]
+    waiting, running, status = list(names), {}, 0
+    print(f"drs: {len(names)} experiments, {concurrent} at a time", flush=True)
+    try:
+        while waiting or running:
+            while waiting and len(running) < concurrent:
+                name = waiting.pop(0)
+                log = logs / f"{name}.log"
+                command = [
+                    sys.executable,
+                    "-m",
+                    "tuning.cli",
+                    "run",
+                    *shared,
+                    "--only",
+                    name,
+                    "--max-concurrent",
+                    "1",
+                ]
+                with log.open("w") as output:
+                    running[name] = (subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT), log)
+                print(f"drs: {name}: started, output in {log}", flush=True)
+            time.sleep(1)
+            for name, (process, log) in list(running.items()):
+                if process.poll() is None:
+                    continue
+                del running[name]
+                status |= 1 if process.returncode else 0
+                summary = [line for line in log.read_text().splitlines() if line.startswith(f"drs: {name}:")]
+                print(
+                    summary[-1] if summary else f"drs: {name}: exited {process.returncode}, see {log}",
+                    flush=True,
+                )
+    except KeyboardInterrupt:
+        for process, _ in running.values():  # each child stops its trial and saves it
+            process.wait()
+        raise
     return status
 
 
