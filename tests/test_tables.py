@@ -9,13 +9,16 @@ from analysis.tables import build_table, experiment_name, paper_table, render
 from tuning import cli, experiment
 
 
-def _results(tmp_path, name: str, rough: tuple[float, float], flat: tuple[float, float]):
-    """A fixture evaluation directory for thesis.yaml's entry `name`."""
+def _results(
+    tmp_path, name: str, rough: tuple[float, float], flat: tuple[float, float], finished: float | None = None
+):
+    """A fixture evaluation directory for thesis.yaml's entry `name` (with a finished rate,
+    or without, as evaluations made before it existed)."""
     directory = tmp_path / name
     directory.mkdir()
     env_config = experiment.load_file("experiments/thesis.yaml")[name]["config"]["env_config"]
     (directory / "evaluation.yaml").write_text(yaml.safe_dump({"env_config": env_config}))
-    pd.DataFrame(
+    summary = pd.DataFrame(
         [
             {
                 "terrain": "rough",
@@ -32,7 +35,10 @@ def _results(tmp_path, name: str, rough: tuple[float, float], flat: tuple[float,
                 "gait": "trotting",
             },
         ]
-    ).to_csv(directory / "summary.csv", index=False)
+    )
+    if finished is not None:
+        summary["finished_rate"] = finished
+    summary.to_csv(directory / "summary.csv", index=False)
     return directory
 
 
@@ -67,3 +73,13 @@ def test_table_rejects_results_outside_it_and_non_evaluation_dirs(tmp_path, caps
     assert "none of the results belongs to table 4.1" in capsys.readouterr().err
     assert cli.main(["table", str(tmp_path)]) == 2
     assert "not a drs evaluate directory" in capsys.readouterr().err
+
+
+def test_the_table_shows_finished_without_falling_beside_success(tmp_path):
+    frame = build_table([_results(tmp_path, "exp6", (0.1, 0.3), (0.2, 0.2), finished=0.6)], "4.3")
+    row = frame.set_index("Exp.").loc["exp6"]
+    assert row["rough_success"] == 0.1 and row["rough_finished"] == 0.6 and row["flat_finished"] == 0.6
+    (tmp_path / "old").mkdir()
+    old = build_table([_results(tmp_path / "old", "exp5", (0.1, 0.3), (0.2, 0.2))], "4.3")
+    assert old.set_index("Exp.").loc["exp5", "rough_finished"] is None  # N/A in the table
+    assert "N/A" in render(old, "markdown")
