@@ -3,6 +3,7 @@
 import json
 import math
 import pathlib
+import shutil
 import signal
 import time
 
@@ -196,3 +197,39 @@ def test_max_concurrent_must_be_positive(capsys):
 
     assert cli.main(["run", "experiments/thesis.yaml", "--max-concurrent", "0"]) == 2
     assert "--max-concurrent must be positive" in capsys.readouterr().err
+
+
+def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs):
+    window = ["--set", "entropy_convergence.window=3", *NO_COMPILE]
+    status, output = tiny_exp6(drs, tmp_path / "first", 2, *window).wait(300)
+    assert status == 0, output
+    first = _trial_dir(tmp_path / "first" / "exp6")
+    committed = tmp_path / "results" / "exp6"  # what a session commits: checkpoint + curve
+    status, output = drs("curve", str(tmp_path / "first" / "exp6"), "--out", str(committed)).wait(120)
+    assert status == 0, output
+    shutil.copytree(first / "checkpoint_000001", committed / "checkpoint_000001")
+    shutil.rmtree(tmp_path / "first")  # the run directory is gone, as in a new session
+
+    status, output = tiny_exp6(
+        drs, tmp_path / "second", 4, "--restore", str(committed / "checkpoint_000001"), *window
+    ).wait(300)
+    assert status == 0, output
+    results = [
+        json.loads(line)
+        for line in (_trial_dir(tmp_path / "second" / "exp6") / "result.json").read_text().splitlines()
+    ]
+    assert [r["training_iteration"] for r in results] == [3, 4]  # continues at iteration 3
+    assert results[0]["num_env_steps_sampled_lifetime"] >= 3 * 200  # counters carried on
+    assert math.isfinite(results[0]["drs"]["entropy_slope"])  # window from learning_curve.csv
+    info = yaml.safe_load((tmp_path / "second" / "exp6" / RUN_INFO_FILE).read_text())
+    restored = info["experiment"]["config"]["learner_config_dict"]["restore_from"]
+    assert restored == str(committed / "checkpoint_000001")  # recorded
+
+
+def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):
+    from tuning import cli
+
+    assert cli.main(["run", "experiments/thesis.yaml", "--restore", str(tmp_path)]) == 2
+    assert "continues one experiment" in capsys.readouterr().err
+    assert cli.main(["run", "experiments/thesis.yaml", "--only", "exp6", "--restore", str(tmp_path)]) == 2
+    assert "not an RLlib checkpoint" in capsys.readouterr().err

@@ -4,6 +4,7 @@ Logged by the env runners as `env_runners/<name>`, averaged over the last
 METRICS_WINDOW episodes (RLlib's own window for episode_return_mean)."""
 
 import json
+import pathlib
 from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
@@ -12,20 +13,44 @@ from tuning.stoppers import EntropyConvergence, result_entropy
 
 METRICS_WINDOW = 100
 ENTROPY_CONVERGENCE_KEY = "entropy_convergence"  # algorithm 4's parameters, in learner_config_dict
+RESTORE_KEY = "restore_from"  # in learner_config_dict: the checkpoint a new run continues (drs run --restore)
 
 
-def _trial_entropy_history(algorithm: Any, up_to_iteration: int) -> list[tuple[int, float]]:
-    """(iteration, entropy) of the trial's results up to a restored iteration, read from
-    the trial's result.json (the last line of each iteration: a resumed trial may have
-    written iterations past its checkpoint before it was interrupted)."""
+def _entropy_history(algorithm: Any, up_to_iteration: int) -> list[tuple[int, float]]:
+    """(iteration, entropy) up to a restored iteration: from the run this one continues
+    (`drs run --restore`: its trial's result.json or the learning_curve.csv beside its
+    checkpoint), then from this trial's own result.json, which wins where both have an
+    iteration (a resumed trial may have written iterations past its checkpoint before it
+    was interrupted: the last line of each iteration counts)."""
+    entropies: dict[int, float] = {}
+    origin = algorithm.config.learner_config_dict.get(RESTORE_KEY)
+    if origin:
+        entropies.update(_origin_entropies(pathlib.Path(origin).parent))
     storage = getattr(algorithm, "_storage", None)
-    if storage is None:
-        return []
-    try:
-        with storage.storage_filesystem.open_input_stream(f"{storage.trial_fs_path}/result.json") as stream:
-            lines = stream.read().decode().splitlines()
-    except (OSError, FileNotFoundError):
-        return []
+    if storage is not None:
+        try:
+            with storage.storage_filesystem.open_input_stream(
+                f"{storage.trial_fs_path}/result.json"
+            ) as stream:
+                entropies.update(_result_entropies(stream.read().decode().splitlines()))
+        except (OSError, FileNotFoundError):
+            pass
+    return sorted((i, e) for i, e in entropies.items() if i <= up_to_iteration)
+
+
+def _origin_entropies(directory: pathlib.Path) -> dict[int, float]:
+    if (directory / "result.json").is_file():
+        return _result_entropies((directory / "result.json").read_text().splitlines())
+    curve = directory / "learning_curve.csv"
+    if not curve.is_file():
+        return {}
+    import pandas as pd
+
+    frame = pd.read_csv(curve, index_col="training_iteration")
+    return {} if "entropy" not in frame else frame["entropy"].dropna().to_dict()
+
+
+def _result_entropies(lines: list[str]) -> dict[int, float]:
     entropies: dict[int, float] = {}
     for line in lines:
         try:
@@ -33,9 +58,9 @@ def _trial_entropy_history(algorithm: Any, up_to_iteration: int) -> list[tuple[i
         except json.JSONDecodeError:  # a line cut by the interruption
             continue
         iteration, entropy = result.get("training_iteration"), result_entropy(result)
-        if iteration is not None and entropy is not None and iteration <= up_to_iteration:
+        if iteration is not None and entropy is not None:
             entropies[iteration] = entropy
-    return sorted(entropies.items())
+    return entropies
 
 
 def _learner_hyperparameters(learner: Any) -> dict[str, float]:
@@ -76,7 +101,12 @@ class ThesisMetrics(RLlibCallback):
 
     Algorithm 4 after every iteration (tuning/stoppers.py): drs/entropy_slope and
     drs/entropy_converged_at, the first iteration at which it fired (-1 until then). After
-    a restore its window is rebuilt from the trial's result.json.
+    a restore its window is rebuilt from the trial's result.json (and from the history of
+    the run it continues, see below).
+
+    `drs run --restore CHECKPOINT` (learner_config_dict's restore_from): a new run starts
+    from a checkpoint of another run, e.g. one committed under results/ (weights, optimizer
+    state, iteration count and env-step counters).
 
     Also, in each training result, under `drs/`: torch_threads (the learner process's torch
     thread count, to show the pinning at work), learner_lr, learner_clip_param and
@@ -101,6 +131,10 @@ class ThesisMetrics(RLlibCallback):
         self._convergence = EntropyConvergence(
             **algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {})
         )
+        origin = algorithm.config.learner_config_dict.get(RESTORE_KEY)
+        if origin:  # weights, optimizer, iteration and counters; Tune's own restore follows
+            algorithm.restore_from_path(origin)  # for a trial resumed or exploited later
+            self.on_checkpoint_loaded(algorithm=algorithm)  # restore_from_path does not call it
 
         runners = algorithm.env_runner_group
         remote = runners.num_remote_env_runners() > 0
@@ -119,7 +153,7 @@ class ThesisMetrics(RLlibCallback):
         self._convergence = EntropyConvergence(
             **algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {})
         )
-        self._convergence.replay(_trial_entropy_history(algorithm, algorithm.iteration))
+        self._convergence.replay(_entropy_history(algorithm, algorithm.iteration))
 
     def on_train_result(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
         import torch

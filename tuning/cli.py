@@ -1,7 +1,7 @@
 """The `drs` command line.
 
 drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR|URI] [--address ADDR]
-        [--max-concurrent N]
+        [--max-concurrent N] [--restore CHECKPOINT]
 drs resume DIR|URI [--address ADDR]
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
@@ -56,6 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         metavar="N",
         help="experiments run side by side, each in its own process (default: one per CPU core)",
+    )
+    run.add_argument(
+        "--restore",
+        type=pathlib.Path,
+        metavar="CHECKPOINT",
+        help="continue from a checkpoint of another run (e.g. committed under results/) in a new run",
     )
     resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
     resume.add_argument("run_dir", help="the run directory (or URI) drs run printed")
@@ -157,6 +163,8 @@ def _run(args: argparse.Namespace) -> int:
     entries = _resolved_entries(args)
     if args.max_concurrent is not None and args.max_concurrent < 1:
         raise ConfigError(f"--max-concurrent must be positive, got {args.max_concurrent}")
+    if args.restore is not None:
+        entries = _with_restore(entries, args.restore)
     concurrent = min(len(entries), args.max_concurrent or os.cpu_count() or 1)
     if concurrent > 1:
         return _run_side_by_side(args, list(entries), concurrent)
@@ -165,6 +173,24 @@ def _run(args: argparse.Namespace) -> int:
         results, run_dir = runner.run_experiment(name, entry, args.storage, args.address)
         status |= _report(name, results, run_dir)
     return status
+
+
+def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[str, dict]:
+    from analysis.episode import validate_checkpoint
+    from tuning.callbacks import RESTORE_KEY
+    from tuning.experiment import ConfigError
+
+    if len(entries) != 1:
+        raise ConfigError(
+            f"--restore continues one experiment; select it with --only ({len(entries)} selected)"
+        )
+    try:
+        validate_checkpoint(checkpoint.resolve())
+    except FileNotFoundError as error:
+        raise ConfigError(str(error)) from None
+    ((name, entry),) = entries.items()
+    entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(checkpoint.resolve())
+    return {name: entry}
 
 
 def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: int) -> int:
