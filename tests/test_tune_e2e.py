@@ -106,6 +106,13 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     (outcome,) = info["outcome"]["trials"].values()
     assert outcome["iterations"] == 2 and outcome["entropy_converged_at"] == -1
     assert f"drs resume {run_dir}" in output
+    # One progress line per iteration; no Tune tables, no warnings from RLlib's imports.
+    for iteration in (1, 2):
+        line = next(line for line in output.splitlines() if line.startswith(f"drs: exp6 iter {iteration}/2 "))
+        for part in ("k steps", "return ", "success ", "falling ", "distance ", "vx ", " s/it"):
+            assert part in line, (part, line)
+    assert "precision lowered" not in output and "not within the observation space" not in output
+    assert "Trial status" not in output and "Tuner.restore" not in output
 
     status, curve_output = drs("curve", str(run_dir), "--out", str(tmp_path / "curve")).wait(120)
     assert status == 0, curve_output
@@ -133,7 +140,9 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
         time.sleep(0.2)
     assert process.running(), "the run ended before it could be interrupted"
     process.send_signal(signal.SIGINT)  # as Ctrl-C would
-    process.wait(120)
+    status, output = process.wait(120)
+    assert status == 130, output  # not 0: `drs run ... && drs evaluate ...` must not go on
+    assert f"continue with: drs resume {run_dir}" in output
     trial = _trial_dir(run_dir)
     before = _iterations(trial)
     assert 2 <= before[-1] < 30

@@ -1,7 +1,7 @@
 """The `drs` command line.
 
 drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR|URI] [--address ADDR]
-        [--max-concurrent N] [--restore CHECKPOINT]
+        [--max-concurrent N] [--restore CHECKPOINT] [--verbose]
 drs resume DIR|URI [--address ADDR]
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=pathlib.Path,
         metavar="CHECKPOINT",
         help="continue from a checkpoint of another run (e.g. committed under results/) in a new run",
+    )
+    run.add_argument(
+        "--verbose", action="store_true", help="Tune's own configuration dump and status tables too"
     )
     resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
     resume.add_argument("run_dir", help="the run directory (or URI) drs run printed")
@@ -170,8 +173,11 @@ def _run(args: argparse.Namespace) -> int:
         return _run_side_by_side(args, list(entries), concurrent)
     status = 0
     for name, entry in entries.items():
-        results, run_dir = runner.run_experiment(name, entry, args.storage, args.address)
-        status |= _report(name, results, run_dir)
+        results, run_dir = runner.run_experiment(name, entry, args.storage, args.address, args.verbose)
+        code = _report(name, results, run_dir)
+        if code == INTERRUPTED:
+            return code
+        status = status or code
     return status
 
 
@@ -206,6 +212,8 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
         shared += ["--stop-iters", str(args.stop_iters)]
     if args.address:
         shared += ["--address", args.address]
+    if args.verbose:
+        shared.append("--verbose")
     waiting, running, status = list(names), {}, 0
     print(f"drs: {len(names)} experiments, {concurrent} at a time", flush=True)
     try:
@@ -245,8 +253,14 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
     return status
 
 
+INTERRUPTED = 130  # the shell's status for Ctrl-C
+
+
 def _report(name: str, results, run_dir: str) -> int:
+    """The final line per trial; exit status 1 if a trial failed, 130 if the run was
+    interrupted (a trial's last result is not its last: Tune returns normally on Ctrl-C)."""
     errors = results.errors
+    unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done", False)]
     for result in results:
         metrics = result.metrics or {}
         runners = metrics.get("env_runners", {})
@@ -259,7 +273,11 @@ def _report(name: str, results, run_dir: str) -> int:
         )
     if errors:
         print(f"drs: {name}: {len(errors)} trial(s) failed; see {run_dir}", file=sys.stderr)
+        print(f"drs: continue with: drs resume {run_dir}", file=sys.stderr)
         return 1
+    if unfinished:
+        print(f"drs: {name}: interrupted; continue with: drs resume {run_dir}", file=sys.stderr)
+        return INTERRUPTED
     return 0
 
 

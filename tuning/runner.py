@@ -7,6 +7,7 @@ import platform
 import socket
 import subprocess
 import sys
+import warnings
 from importlib import metadata
 from typing import Any
 
@@ -27,6 +28,25 @@ from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper  # noqa:
 
 RUN_INFO_FILE = "drs_run.yaml"
 RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
+
+
+# What RLlib's DreamerV3 module warns when it is imported: at import it builds a debug
+# CartPole (float64 Box bounds, float64 observations) with gym.make, so gymnasium's
+# checks warn 4 times. Tune imports every RLlib algorithm when it resolves "PPO", so these
+# warnings appeared at the start of every drs run although they are not about this env.
+DREAMERV3_IMPORT_WARNINGS = (
+    r".*(Box (low|high)'s precision lowered by casting to float32"
+    r"|The obs returned by the `reset\(\)` method "
+    r"(was expecting numpy array dtype|is not within the observation space)).*"
+)
+
+
+def import_rllib_algorithms() -> None:
+    """Import what Tune's "PPO" lookup imports (all of RLlib's algorithms), with exactly the
+    DreamerV3 import warnings above silenced."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=DREAMERV3_IMPORT_WARNINGS, category=UserWarning)
+        import ray.rllib.algorithms.dreamerv3.utils.debugging  # noqa: F401
 
 
 def register_env() -> None:
@@ -201,11 +221,18 @@ def run_info(entry: dict[str, Any], name: str) -> dict[str, Any]:
 
 
 def run_experiment(
-    name: str, entry: dict[str, Any], storage: str | pathlib.Path, address: str | None = None
+    name: str,
+    entry: dict[str, Any],
+    storage: str | pathlib.Path,
+    address: str | None = None,
+    verbose: bool = False,
 ) -> tuple[Any, str]:
     """Run one validated entry on the local machine or the cluster at `address`; returns
-    Tune's ResultGrid and the run directory (a path or URI)."""
+    Tune's ResultGrid and the run directory (a path or URI). Prints one progress line per
+    iteration (tuning/progress.py); `verbose` brings back Tune's tables."""
     from ray import tune
+
+    from tuning.progress import ProgressLines
 
     storage = storage_location(storage)
     run_name = unique_run_name(storage, name)
@@ -225,6 +252,7 @@ def run_experiment(
         num_samples = 1
     checkpoints = entry.get("checkpoint_config", {})
     init_ray(address)
+    import_rllib_algorithms()
     register_env()
     tuner = tune.Tuner(
         entry.get("run", "PPO"),
@@ -241,12 +269,14 @@ def run_experiment(
             stop=build_stopper(entry.get("stop", {})),
             checkpoint_config=tune.CheckpointConfig(**checkpoints),
             failure_config=tune.FailureConfig(max_failures=entry.get("max_failures", 0)),
-            verbose=1,
+            callbacks=[ProgressLines(name, entry.get("stop", {}).get("training_iteration"))],
+            verbose=1 if verbose else 0,
         ),
     )
     run_dir = f"{storage.rstrip('/')}/{run_name}"
     write_run_info(run_dir, run_info(entry, run_name))
     print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
+    print(f"drs: follow it with: tensorboard --logdir {run_dir}", flush=True)
     results = tuner.fit()
     record_outcome(run_dir, results)
     return results, run_dir
@@ -262,6 +292,7 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None):
     if not tune.Tuner.can_restore(run_dir):
         raise ConfigError(f"{run_dir}: not a Tune run directory (no experiment state to resume)")
     init_ray(address)
+    import_rllib_algorithms()
     register_env()
     print(f"drs: resuming {run_dir}", flush=True)
     tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
