@@ -34,12 +34,17 @@ def validate_checkpoint(checkpoint: pathlib.Path) -> None:
         )
 
 
-def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
-    """The env_config the checkpoint's algorithm was built with."""
+def checkpoint_config(checkpoint: pathlib.Path) -> dict[str, Any]:
+    """The algorithm config (RLlib's config-dict names) the checkpoint was built with."""
     with open(checkpoint / "class_and_ctor_args.pkl", "rb") as handle:
         args, kwargs = pickle.load(handle)["ctor_args_and_kwargs"]
     config = args[0] if args else kwargs["config"]
-    return dict(config["env_config"] if isinstance(config, dict) else config.env_config)
+    return dict(config) if isinstance(config, dict) else config.to_dict()
+
+
+def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
+    """The env_config the checkpoint's algorithm was built with."""
+    return dict(checkpoint_config(checkpoint)["env_config"])
 
 
 @functools.lru_cache(maxsize=4)

@@ -242,3 +242,15 @@ def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):
     assert "continues one experiment" in capsys.readouterr().err
     assert cli.main(["run", "experiments/thesis.yaml", "--only", "exp6", "--restore", str(tmp_path)]) == 2
     assert "not an RLlib checkpoint" in capsys.readouterr().err
+    committed = "results/exp6_lean/checkpoint_000024"  # a [256, 256] tanh policy of QuadrupedWalker-v0
+    narrow = ["--set", "_model_config.fcnet_hiddens=[32, 32]"]
+    assert (
+        cli.main(["run", "experiments/thesis.yaml", "--only", "exp6", "--restore", committed, *narrow]) == 2
+    )
+    assert "its network has fcnet_hiddens [256, 256], exp6 builds [32, 32]" in capsys.readouterr().err
+    other_env = ["--set", "env=CartPole-v1", "--set", "env_config={}"]
+    assert (
+        cli.main(["run", "experiments/thesis.yaml", "--only", "exp6", "--restore", committed, *other_env])
+        == 2
+    )
+    assert "a checkpoint of 'QuadrupedWalker-v0'" in capsys.readouterr().err

@@ -182,7 +182,10 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[str, dict]:
-    from analysis.episode import validate_checkpoint
+    """The entry, set to start from `checkpoint`, which must hold a policy for the same env
+    and network as the entry builds."""
+    from analysis.episode import checkpoint_config, validate_checkpoint
+    from envs import ENV_ID
     from tuning.callbacks import RESTORE_KEY
     from tuning.experiment import ConfigError
 
@@ -190,12 +193,25 @@ def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[st
         raise ConfigError(
             f"--restore continues one experiment; select it with --only ({len(entries)} selected)"
         )
+    checkpoint = checkpoint.resolve()
     try:
-        validate_checkpoint(checkpoint.resolve())
+        validate_checkpoint(checkpoint)
     except FileNotFoundError as error:
         raise ConfigError(str(error)) from None
     ((name, entry),) = entries.items()
-    entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(checkpoint.resolve())
+    saved = checkpoint_config(checkpoint)
+    if saved.get("env") != entry.get("env", ENV_ID):
+        raise ConfigError(
+            f"--restore {checkpoint}: a checkpoint of {saved.get('env')!r}, not of {name}'s env"
+        )
+    for key in ("fcnet_hiddens", "fcnet_activation"):
+        wanted = entry["config"].get("_model_config", {}).get(key)
+        found = saved.get("_model_config", {}).get(key)
+        if wanted != found:
+            raise ConfigError(
+                f"--restore {checkpoint}: its network has {key} {found}, {name} builds {wanted}"
+            )
+    entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(checkpoint)
     return {name: entry}
 
 
