@@ -359,7 +359,11 @@ class QuadrupedWalker(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self.terrain is None:
             raise RuntimeError("call reset() before step()")
-        targets = action_to_targets(np.asarray(action, dtype=np.float64))
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (C.NUM_JOINTS,) or not np.isfinite(action).all():
+            # Chipmunk aborts the process on a NaN torque ("maxForce must be positive").
+            raise ValueError(f"action must be {C.NUM_JOINTS} finite numbers, got {action!r}")
+        targets = action_to_targets(action)
         previous_qd = self._qd
         q, qd = self._q, self._qd
         space = self._space._space  # Chipmunk's cpSpace pointer

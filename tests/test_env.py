@@ -307,3 +307,14 @@ def test_success_needs_the_finish_no_fall_and_the_threshold():
     assert outcomes[-1e9]["finished"] and not outcomes[-1e9]["fallen"]
     assert outcomes[-1e9]["success"]
     assert outcomes[1e9]["finished"] and not outcomes[1e9]["success"]
+
+
+@pytest.mark.parametrize(
+    "action", [np.full(8, np.nan), np.array([0.0] * 7 + [np.inf]), np.zeros(7), np.zeros((2, 8)), 0.5, None]
+)
+def test_a_non_finite_or_misshaped_action_is_a_python_error_not_an_abort(action):
+    env = QuadrupedWalker()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="action must be 8 finite numbers"):
+        env.step(action)
+    env.step(np.zeros(8))  # the env is still usable
