@@ -157,6 +157,14 @@ class QuadrupedWalker(gym.Env):
             raise ValueError(f"terrain must be one of {TERRAIN_KINDS}, got {terrain!r}")
         if max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be positive, got {max_episode_steps}")
+        for name, value in (
+            ("target_velocity", target_velocity),
+            ("fall_penalty", fall_penalty),
+            ("reward_scale", reward_scale),
+            ("success_threshold", success_threshold),
+        ):
+            if isinstance(value, bool) or not math.isfinite(float(value)):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
         self.render_mode = render_mode
         self.reward_config = RewardConfig(
             kind=reward,

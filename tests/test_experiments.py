@@ -237,7 +237,19 @@ def _drs_error(capsys, *argv: str) -> str:
         (["learner=fast"], "learner must be one of ('lean', 'rllib')"),
         (["vf_clip=huber"], "vf_clip must be one of ('ppo2', 'ray')"),
         (["learner=rllib"], "vf_clip 'ppo2' needs learner 'lean'"),
-        (["vf_clip_param=-1"], "vf_clip_param must be positive, got -1"),
+        (["vf_clip_param=-1"], "config.vf_clip_param must be positive, got -1"),
+        (["lr=-1"], "config.lr must be positive, got -1"),
+        (["gamma=1.5"], "config.gamma must be in [0, 1], got 1.5"),
+        (["lambda=.nan"], "config.lambda must be in [0, 1], got nan"),
+        (["num_epochs=0"], "config.num_epochs must be at least 1, got 0"),
+        (["entropy_coeff=-1"], "config.entropy_coeff must be non-negative, got -1"),
+        (["seed=abc"], "config.seed: expected int, got 'abc'"),
+        (["_model_config.fcnet_activation=banana"], "unknown activation 'banana'"),
+        (["checkpoint_config.num_to_keep=0"], "checkpoint_config.num_to_keep must be at least 1, got 0"),
+        (["minibatch_size=5000"], "`minibatch_size` (5000) must be <= `train_batch_size_per_learner` (4000)"),
+        (["rollout_fragment_length=150"], "cannot be achieved with your other settings"),
+        (["env_config.target_velocity=.nan"], "target_velocity must be a finite number"),
+        (["env_config.target_velocity=nan"], "target_velocity must be a finite number"),
         (["model_init=xavier"], "model_init must be one of ('normc', 'torch')"),
         (["env_config.joint_acceleration_unit=rad/s"], "joint_acceleration_unit must be one of"),
         (["stop.entropy_converged=yes please"], "entropy_converged: expected bool"),
@@ -284,3 +296,27 @@ def test_negative_stop_iters(capsys):
 def test_validate_command_accepts_the_thesis_file(capsys):
     assert cli.main(["validate", str(THESIS)]) == 0
     assert capsys.readouterr().out.count(": ok") == len(TABLE_4_3)
+
+
+@pytest.mark.parametrize(
+    ("content", "expected"),
+    [
+        (b"exp:\n  run: PPO\n  run: PPO\n", "key 'run' given twice (line 3, column 3)"),
+        (
+            b"a0: &a0 [x, x]\n"
+            + b"".join(b"a%d: &a%d [*a%d, *a%d]\n" % (i, i, i - 1, i - 1) for i in range(1, 120)),
+            "more than 200 aliases",
+        ),
+        ("exp:\n  description: caf\xe9\n".encode("latin-1"), "not a UTF-8 text file"),
+        (b"\x00\x01binary", "a binary file, not YAML"),
+    ],
+)
+def test_hostile_or_broken_yaml_is_one_line(tmp_path, capsys, content, expected):
+    path = tmp_path / "bad.yaml"
+    path.write_bytes(content)
+    assert expected in _drs_error(capsys, str(path))
+
+
+def test_anchors_and_merge_keys_are_still_fine():
+    entries = experiment.load_file(THESIS)  # x- anchors, <<: merges
+    assert entries["exp6"]["config"]["lr"] == 0.00005

@@ -156,7 +156,20 @@ def _resolved_entries(args: argparse.Namespace) -> dict[str, dict]:
     resolved = {name: experiment.apply_overrides(entry, overrides) for name, entry in entries.items()}
     for name, entry in resolved.items():
         experiment.validate(name, entry)
+        _validate_with_rllib(name, entry)
     return resolved
+
+
+def _validate_with_rllib(name: str, entry: dict) -> None:
+    """RLlib's own consistency checks of the PPO config (minibatch <= batch, fragments that
+    fill the batch, ...), before any Ray process starts: its first line, exit 2."""
+    from tuning.experiment import ConfigError
+    from tuning.runner import build_ppo_config
+
+    try:
+        build_ppo_config(entry).validate()
+    except ValueError as error:
+        raise ConfigError(f"experiment {name!r}: {str(error).splitlines()[0]}") from None
 
 
 def _run(args: argparse.Namespace) -> int:

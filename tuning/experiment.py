@@ -64,12 +64,59 @@ FRACTIONAL_KEYS = (
     "num_gpus_per_learner",
     "num_cpus_for_main_process",
 )
+# Values RLlib accepts out of range (and then fails on 20 s later, or trains on nonsense):
+# key -> (lowest, highest, whether the lowest is allowed); None: no bound.
+VALUE_RANGES = {
+    "lr": (0, None, False),
+    "gamma": (0, 1, True),
+    "lambda": (0, 1, True),
+    "clip_param": (0, None, False),
+    "vf_clip_param": (0, None, False),
+    "kl_target": (0, None, False),
+    "vf_loss_coeff": (0, None, True),
+    "entropy_coeff": (0, None, True),
+    "kl_coeff": (0, None, True),
+    "num_epochs": (1, None, True),
+    "minibatch_size": (1, None, True),
+    "train_batch_size": (1, None, True),
+    "num_env_runners": (0, None, True),
+    "num_envs_per_env_runner": (1, None, True),
+}
 # Set by the runner itself; a file must not override them.
 RESERVED_CONFIG_KEYS = ("callbacks", "env")
 
 
+MAX_ALIASES = 200  # YAML aliases per document: a few anchors are normal, thousands a bomb
+
+
 class _Loader(yaml.SafeLoader):
-    """PyYAML's safe loader, reading 1e-4 as a float (YAML 1.1 wants 1.0e-4)."""
+    """PyYAML's safe loader, reading 1e-4 as a float (YAML 1.1 wants 1.0e-4), refusing a
+    key given twice in one mapping (PyYAML keeps the last silently) and documents with
+    more than MAX_ALIASES aliases (a few hundred bytes of nested aliases expand to
+    gigabytes when the entries are copied)."""
+
+    aliases = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        if self.check_event(yaml.AliasEvent):
+            self.aliases += 1
+            if self.aliases > MAX_ALIASES:
+                raise yaml.YAMLError(f"more than {MAX_ALIASES} aliases (*name) in one document")
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> dict:
+        seen: set = set()
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *anchor may repeat keys
+                continue
+            key = self.construct_object(key_node, deep=True)
+            if key in seen:
+                mark = key_node.start_mark
+                raise yaml.YAMLError(
+                    f"key {key!r} given twice (line {mark.line + 1}, column {mark.column + 1})"
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.add_implicit_resolver(
@@ -112,7 +159,15 @@ def load_file(path: str | pathlib.Path) -> dict[str, dict]:
     if not path.is_file():
         raise ConfigError(f"{path}: no such experiment file")
     try:
-        document = parse_yaml(path.read_text())
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as error:
+        raise ConfigError(
+            f"{path}: not a UTF-8 text file (byte {error.start}): is it the YAML file?"
+        ) from None
+    if "\x00" in text:
+        raise ConfigError(f"{path}: a binary file, not YAML")
+    try:
+        document = parse_yaml(text)
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -224,6 +279,10 @@ def validate(name: str, entry: dict) -> None:
     checkpoints = entry.get("checkpoint_config", {})
     _require_type(checkpoints, dict, f"{where}: checkpoint_config")
     _check_keys(checkpoints, CHECKPOINT_KEYS, f"{where}: checkpoint_config")
+    for key, low in (("checkpoint_frequency", 0), ("num_to_keep", 1)):
+        if checkpoints.get(key) is not None:
+            _require_type(checkpoints[key], int, f"{where}: checkpoint_config.{key}")
+            _check_range(checkpoints[key], low, None, True, f"{where}: checkpoint_config.{key}")
     for key in ("num_samples", "max_failures", "max_concurrent_trials"):
         if key in entry:
             _require_type(entry[key], int, f"{where}: {key}")
@@ -253,9 +312,6 @@ def _validate_vf_clip(entry: dict, where: str) -> None:
         raise ConfigError(f"{where}: vf_clip must be one of {VF_CLIP_MODES}, got {mode!r}")
     if mode == "ppo2" and entry.get("learner", "lean") != "lean":
         raise ConfigError(f"{where}: vf_clip 'ppo2' needs learner 'lean' (RLlib's learner only clamps)")
-    clip = entry.get("config", {}).get("vf_clip_param", 10.0)
-    if isinstance(clip, (int, float)) and not isinstance(clip, bool) and not clip > 0:
-        raise ConfigError(f"{where}: config.vf_clip_param must be positive, got {clip}")
 
 
 def _require_type(value: Any, expected: type | tuple[type, ...], where: str) -> None:
@@ -337,11 +393,36 @@ def _validate_config(config: dict, where: str) -> None:
             _require_type(value, int, f"{where}.{key}")
         elif isinstance(default, (dict, list)) and value is not None:
             _require_type(value, type(default), f"{where}.{key}")
+    for key, (low, high, low_allowed) in VALUE_RANGES.items():
+        if isinstance(config.get(key), (int, float)):
+            _check_range(config[key], low, high, low_allowed, f"{where}.{key}")
+    if "seed" in config and config["seed"] is not None:
+        _require_type(config["seed"], int, f"{where}.seed")
     if "_model_config" in config:
         from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+        from ray.rllib.models.utils import get_activation_fn
 
         fields = [f.name for f in dataclasses.fields(DefaultModelConfig)]
         _check_keys(config["_model_config"], fields, f"{where}._model_config")
+        for key in ("fcnet_activation", "head_fcnet_activation"):
+            if key in config["_model_config"]:
+                try:
+                    get_activation_fn(config["_model_config"][key], framework="torch")
+                except ValueError:
+                    name = config["_model_config"][key]
+                    raise ConfigError(f"{where}._model_config.{key}: unknown activation {name!r}") from None
+
+
+def _check_range(value: float, low: float, high: float | None, low_allowed: bool, where: str) -> None:
+    above_low = value >= low if low_allowed else value > low  # False for NaN
+    if not above_low or (high is not None and not value <= high) or value != value:
+        if high is not None:
+            bounds = f"in [{low}, {high}]"
+        elif low == 0:
+            bounds = "non-negative" if low_allowed else "positive"
+        else:
+            bounds = f"at least {low}"
+        raise ConfigError(f"{where} must be {bounds}, got {value}")
 
 
 def env_parameters() -> list[str]:
