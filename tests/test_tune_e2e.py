@@ -254,3 +254,9 @@ def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):
         == 2
     )
     assert "a checkpoint of 'QuadrupedWalker-v0'" in capsys.readouterr().err
+
+
+def test_a_trial_the_machine_can_never_host_is_refused_not_left_pending(tmp_path, drs):
+    status, output = tiny_exp6(drs, tmp_path, 1, "--set", "num_cpus_per_env_runner=64").wait(120)
+    assert status == 2, output
+    assert "a trial needs 129 CPU, the Ray cluster has" in output

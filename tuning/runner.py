@@ -125,6 +125,21 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
         raise ConfigError(f"cannot reach the Ray cluster at {target}: {error}") from None
 
 
+def check_resources(name: str, config: Any) -> None:
+    """Refuse a trial that asks for more of a resource than the whole Ray cluster (this
+    machine, or the cluster at --address) has: Tune would leave it pending forever."""
+    import ray
+    from ray.rllib.algorithms.ppo import PPO
+
+    available = ray.cluster_resources()
+    for resource, amount in PPO.default_resource_request(config).required_resources.items():
+        if amount > available.get(resource, 0):
+            raise ConfigError(
+                f"experiment {name!r}: a trial needs {amount:g} {resource}, the Ray cluster has "
+                f"{available.get(resource, 0):g} (num_env_runners x num_cpus_per_env_runner + 1 learner)"
+            )
+
+
 def check_reachable(address: str, timeout: float = 5.0) -> None:
     """Fail fast on a host:port nobody listens on (ray.init retries for minutes)."""
     if address in ("auto", "local") or "://" in address or ":" not in address:
@@ -252,6 +267,7 @@ def run_experiment(
         num_samples = 1
     checkpoints = entry.get("checkpoint_config", {})
     init_ray(address)
+    check_resources(name, build_ppo_config(entry))
     import_rllib_algorithms()
     register_env()
     tuner = tune.Tuner(
