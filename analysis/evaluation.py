@@ -27,6 +27,9 @@ Z_95 = 1.959963984540054
 # Return thresholds of summary.csv's success_at_<T> columns: what the policy does, beside
 # the thesis's one threshold (300, the success column).
 SUCCESS_THRESHOLDS = (0, 100, 200, 300)
+# First terrain seed of the test protocol (seeds 1000-1099), for the library and `drs
+# evaluate` alike: training draws its terrains from the trial's seed (0) onwards.
+EVALUATION_SEED = 1000
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
@@ -90,7 +93,7 @@ def evaluate(
     checkpoint: pathlib.Path,
     episodes: int = 100,
     terrains: tuple[str, ...] = ("rough", "flat"),
-    seed: int = 0,
+    seed: int = EVALUATION_SEED,
     workers: int = 1,
     address: str | None = None,
 ) -> pd.DataFrame:
@@ -171,6 +174,7 @@ def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> li
     import yaml
 
     episodes = evaluate(checkpoint, **options)
+    seed = options.get("seed", EVALUATION_SEED)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / "episodes.csv", out_dir / "summary.csv", out_dir / "evaluation.yaml"]
     episodes.to_csv(paths[0], index=False)
@@ -181,7 +185,7 @@ def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> li
         "env_config": checkpoint_env_config(checkpoint),
         "terrains": list(options.get("terrains", ("rough", "flat"))),
         "episodes_per_terrain": options.get("episodes", 100),
-        "seeds": f"{options.get('seed', 0)}..{options.get('seed', 0) + options.get('episodes', 100) - 1}",
+        "seeds": f"{seed}..{seed + options.get('episodes', 100) - 1}",
         "policy": "deterministic (the Gaussian's mean)",
     }
     paths[2].write_text(yaml.safe_dump(info, sort_keys=False))

@@ -127,6 +127,8 @@ def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys):
     assert cli.main(["evaluate", str(tmp_path)]) == 2
     assert "not an RLlib checkpoint" in capsys.readouterr().err
     assert cli.main(["evaluate", str(tmp_path), "--episodes", "0"]) == 2
+    assert cli.main(["evaluate", str(tmp_path), "--seed", "-1"]) == 2
+    assert "--seed must be non-negative" in capsys.readouterr().err
 
 
 def test_thesis_table_transcription_is_consistent_across_tables():

@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("checkpoint", type=pathlib.Path)
     evaluate.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind (100)")
     evaluate.add_argument("--terrain", nargs="+", choices=["rough", "flat"], default=["rough", "flat"])
-    evaluate.add_argument("--seed", type=int, default=1000, help="first terrain seed (seeds S .. S+N-1)")
+    evaluate.add_argument("--seed", type=int, help="first terrain seed, seeds S .. S+N-1 (default 1000)")
     evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
     _add_address(evaluate)
     evaluate.add_argument("--out", type=pathlib.Path, help="default: evaluation_<checkpoint> beside it")
@@ -333,6 +333,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     if args.episodes < 1 or args.workers < 1:
         raise ConfigError("--episodes and --workers must be positive")
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError(f"--seed must be non-negative, got {args.seed}")
     checkpoint = args.checkpoint.resolve()
     try:
         evaluation.validate_checkpoint(checkpoint)
@@ -344,7 +346,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         out,
         episodes=args.episodes,
         terrains=tuple(args.terrain),
-        seed=args.seed,
+        seed=evaluation.EVALUATION_SEED if args.seed is None else args.seed,
         workers=args.workers,
         address=args.address,
     )
