@@ -42,9 +42,15 @@ def checkpoint_config(checkpoint: pathlib.Path) -> dict[str, Any]:
     return dict(config) if isinstance(config, dict) else config.to_dict()
 
 
+# Env parameters whose default changed after checkpoints were committed, with the value
+# those checkpoints were trained under: a checkpoint whose env_config does not name the
+# parameter is evaluated, rendered and continued as it was trained.
+DEFAULTS_OF_OLDER_CHECKPOINTS = {"joint_acceleration_unit": "per_second"}
+
+
 def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
     """The env_config the checkpoint's algorithm was built with."""
-    return dict(checkpoint_config(checkpoint)["env_config"])
+    return {**DEFAULTS_OF_OLDER_CHECKPOINTS, **checkpoint_config(checkpoint)["env_config"]}
 
 
 @functools.lru_cache(maxsize=4)

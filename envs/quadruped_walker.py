@@ -128,8 +128,8 @@ class QuadrupedWalker(gym.Env):
     velocity_dims: "xy" tracks [v_x, v_y] against [v_x*, 0] (experiments 1-4), "x" tracks
     v_x alone (5-6); penalty: "static" or "drs" (algorithm 5); drs_coefficients: "text"
     (contact gets the smaller coefficient) or "table" (table B.1 as printed);
-    joint_acceleration_unit: q-double-dot of eq. 4.5 in rad/s^2 ("per_second") or as the
-    change of joint velocity per policy step ("per_step"); lidar: "old"
+    joint_acceleration_unit: q-double-dot of eq. 4.5 as the change of joint velocity per
+    policy step ("per_step", docs/fidelity.md) or in rad/s^2 ("per_second"); lidar: "old"
     or "new" (section 4.3.4); terrain: "rough" or "flat"; reward_scale multiplies the reward.
     """
 
@@ -143,7 +143,7 @@ class QuadrupedWalker(gym.Env):
         velocity_dims: str = "x",
         penalty: str = "drs",
         drs_coefficients: str = "text",
-        joint_acceleration_unit: str = "per_second",
+        joint_acceleration_unit: str = "per_step",
         lidar: str = "new",
         terrain: str = "rough",
         fall_penalty: float = C.FALL_PENALTY,

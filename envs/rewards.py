@@ -40,7 +40,7 @@ class RewardConfig:
     velocity_dims: str = "x"
     penalty: str = "drs"
     drs_coefficients: str = "text"
-    acceleration_unit: str = "per_second"
+    acceleration_unit: str = "per_step"
     fall_penalty: float = C.FALL_PENALTY
     scale: float = 1.0  # multiplies the whole reward (section 4.4 tuned with 5)
 
@@ -101,7 +101,7 @@ def torque_penalty(m: StepMeasurements, k1: np.ndarray) -> float:
     return -float(k1 @ np.abs(m.joint_torque))  # k1 >= 0
 
 
-def joint_acceleration_penalty(m: StepMeasurements, k2: np.ndarray, unit: str = "per_second") -> float:
+def joint_acceleration_penalty(m: StepMeasurements, k2: np.ndarray, unit: str = "per_step") -> float:
     """-||k2 o qddot||_2^2, qddot over the policy step in rad/s^2 ("per_second") or as the
     change of joint velocity over the step, rad/s ("per_step")."""
     weighted = k2 * m.joint_acceleration

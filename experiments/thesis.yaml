@@ -10,6 +10,7 @@ x-env: &env  # eq. 4.5 reward, old LIDAR, static penalty, target [v_x*, 0] (expe
   target_velocity: 4.0
   lidar: old
   penalty: static
+  joint_acceleration_unit: per_step  # q-double-dot of eq. 4.5: change of joint velocity per step (docs/fidelity.md)
   terrain: rough  # training terrain (section 4.3.2); evaluation uses rough and flat
 
 x-ppo-config: &ppo_config  # appendix A.1, RLlib's new API stack names

@@ -1,6 +1,8 @@
 """The evaluation protocol: Wilson intervals, gait labels, and `drs evaluate` on a freshly
 built (untrained) policy."""
 
+import pathlib
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -153,3 +155,14 @@ def test_thesis_table_transcription_is_consistent_across_tables():
         expected = final.loc[row["exp"], columns]
         differing = [c for c in columns if row[c] != expected[c]]
         assert differing == ([] if row["exp"] != "exp3" else ["rough_falling", "flat_falling"]), row["exp"]
+
+
+def test_checkpoints_from_before_the_per_step_default_keep_their_reward():
+    from analysis.episode import checkpoint_env_config
+
+    # results/exp6_lean was trained when q-double-dot was in rad/s^2 and its env_config does
+    # not name the unit: it is evaluated under the reward it was trained with.
+    trained_per_second = checkpoint_env_config(pathlib.Path("results/exp6_lean/checkpoint_000024"))
+    assert trained_per_second["joint_acceleration_unit"] == "per_second"
+    trained_per_step = checkpoint_env_config(pathlib.Path("results/qddot_per_step/checkpoint_000024"))
+    assert trained_per_step["joint_acceleration_unit"] == "per_step"

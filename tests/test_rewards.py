@@ -59,7 +59,8 @@ def test_drs_penalty_is_lower_in_contact_and_static_ignores_contact():
 
 
 def test_new_reward_terms_by_hand():
-    terms = reward_terms(RewardConfig(penalty="static", velocity_dims="xy"), _measurements([True] * 4), 0.0)
+    config = RewardConfig(penalty="static", velocity_dims="xy", acceleration_unit="per_second")
+    terms = reward_terms(config, _measurements([True] * 4), 0.0)
     assert terms["velocity"] == pytest.approx(1.0 - 0.5 * (1.0**2 + 0.5**2))
     assert terms["torque"] == pytest.approx(-C.STATIC_K1 * 8 * 10.0)
     assert terms["joint_acceleration"] == pytest.approx(-8 * (C.STATIC_K2 * 50.0) ** 2)
@@ -67,7 +68,9 @@ def test_new_reward_terms_by_hand():
 
 def test_joint_acceleration_per_step_is_the_change_of_joint_velocity_per_policy_step():
     measurements = _measurements([True] * 4)  # qddot = 50 rad/s^2 = 2 rad/s per 40 ms step
-    per_second = reward_terms(RewardConfig(penalty="static"), measurements, 0.0)["joint_acceleration"]
+    per_second = reward_terms(
+        RewardConfig(penalty="static", acceleration_unit="per_second"), measurements, 0.0
+    )["joint_acceleration"]
     per_step = reward_terms(RewardConfig(penalty="static", acceleration_unit="per_step"), measurements, 0.0)[
         "joint_acceleration"
     ]
@@ -109,3 +112,12 @@ def test_baseline_progress_sums_to_the_distance_travelled():
     expected = C.BASELINE_C3 * info["distance"] - C.BASELINE_C4 * abs(env.body.angle)
     assert not terminated
     assert progress == pytest.approx(expected)
+
+
+def test_the_default_reading_of_q_ddot_is_per_step_and_thesis_yaml_says_so():
+    from tuning import experiment
+
+    assert RewardConfig().acceleration_unit == "per_step"
+    assert QuadrupedWalker().reward_config.acceleration_unit == "per_step"
+    for name, entry in experiment.load_file("experiments/thesis.yaml").items():
+        assert entry["config"]["env_config"]["joint_acceleration_unit"] == "per_step", name
