@@ -131,6 +131,7 @@ def _add_plot(commands) -> None:
     compare.add_argument("sources", type=pathlib.Path, nargs="+", help="run directories, learning_curve.csv")
     compare.add_argument("--labels", nargs="+", help="one name per source (default: the directory names)")
     compare.add_argument("--window", type=int, default=10, help="smoothing window, iterations")
+    compare.add_argument("--name", default="comparison", help="file name without extension (comparison)")
     test = kinds.add_parser("test", help="figures 4.2 / 4.16: test outcomes of a drs evaluate directory")
     test.add_argument("source", type=pathlib.Path, help="directory with episodes.csv")
     episode = kinds.add_parser("episode", help="figures 4.7-4.8, 3.7-3.8: joints, torques, PD errors")
@@ -416,7 +417,7 @@ def _plot_compare(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.P
         if not source.exists():
             raise ConfigError(f"{source}: no such file or directory")
     curves = {label: figures.read_training_curves(source) for label, source in zip(labels, args.sources)}
-    return figures.save(figures.comparison_figure(curves, args.window), out, "comparison")
+    return figures.save(figures.comparison_figure(curves, args.window), out, args.name)
 
 
 def _run_label(source: pathlib.Path) -> str:
