@@ -1,4 +1,4 @@
-checkpoint: /work/main/results/exp6/checkpoint_000013
+checkpoint: /work/main/results/exp6_ray_clamp/checkpoint_000013
 env_config:
   reward: velocity
   velocity_dims: x
