@@ -11,6 +11,7 @@ drs table EVALUATION_DIR... [--table 4.1|4.2|4.3] [--format markdown|latex|csv] 
 drs plot training|test|episode|velocity-reward|pd-response ... [--out DIR]
 drs render CHECKPOINT|open-loop [--terrain rough|flat] [--seed S] [--out FILE.mp4|.gif]
 drs feasibility [CHECKPOINT|open-loop ...] [--episodes N] [--terrain rough|flat]
+drs critic CHECKPOINT... [--episodes N] [--terrain rough|flat]
 """
 
 import argparse
@@ -104,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     feasibility.add_argument("--episodes", type=int, default=5, help="episodes per gait (seeds 0..N-1)")
     feasibility.add_argument("--terrain", choices=["rough", "flat"], default="flat")
+    critic = commands.add_parser("critic", help="a checkpoint's value predictions on its own episodes")
+    critic.add_argument("checkpoints", type=pathlib.Path, nargs="+")
+    critic.add_argument("--episodes", type=int, default=5, help="episodes per checkpoint (seeds 0..N-1)")
+    critic.add_argument("--terrain", choices=["rough", "flat"], default="rough")
     return parser
 
 
@@ -469,6 +474,28 @@ def _feasibility(args: argparse.Namespace) -> int:
     return 0
 
 
+def _critic(args: argparse.Namespace) -> int:
+    from analysis.critic import critic_statistics
+    from analysis.episode import validate_checkpoint
+    from tuning.experiment import ConfigError
+
+    if args.episodes < 1:
+        raise ConfigError("--episodes must be positive")
+    for checkpoint in args.checkpoints:
+        try:
+            validate_checkpoint(checkpoint.resolve())
+        except FileNotFoundError as error:
+            raise ConfigError(str(error)) from None
+        stats = critic_statistics(checkpoint, args.episodes, args.terrain)
+        print(
+            f"drs: {checkpoint}: {stats['states']} states, V mean {stats['value_mean']:.2f} "
+            f"std {stats['value_std']:.4f} (min {stats['value_min']:.2f}, max {stats['value_max']:.2f}); "
+            f"{stats['saturated_share']:.0%} of the last tanh layer saturated; value head |w| "
+            f"{stats['head_weight_mean_abs']:.3f}, bias {stats['head_bias']:.2f}"
+        )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from tuning.experiment import ConfigError
@@ -492,6 +519,8 @@ def main(argv: list[str] | None = None) -> int:
             return _render(args)
         if args.command == "feasibility":
             return _feasibility(args)
+        if args.command == "critic":
+            return _critic(args)
         from tuning import runner
 
         results = runner.resume(args.run_dir, args.address)
