@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.episode import checkpoint_env_config, checkpoint_policy, run_episode, validate_checkpoint
+from envs import constants as C
 from envs.constants import LEG_NAMES
 
 CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
@@ -139,6 +140,14 @@ def _progress(done: int, total: int, start: float) -> None:
     )
 
 
+def finished_without_falling(episodes: pd.DataFrame) -> pd.Series:
+    """The `finished` column; for episodes.csv written before it existed, derived from the
+    distance (the finish line is C.FINISH_X, i.e. this far from the start) and `fallen`."""
+    if "finished" in episodes:
+        return episodes["finished"].astype(bool)
+    return (episodes["distance"] >= C.COURSE_LENGTH - 1e-6) & ~episodes["fallen"].astype(bool)
+
+
 def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
     """Per terrain: success, failure (= 1 - success), falling (part of failure) and
     finished-without-falling rates with 95 % Wilson intervals, success at the return
@@ -146,7 +155,7 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for terrain, group in episodes.groupby("terrain", sort=False, observed=True):
         n, successes, falls = len(group), int(group["success"].sum()), int(group["fallen"].sum())
-        finished = group["finished"].astype(bool)
+        finished = finished_without_falling(group)
         row = {"terrain": terrain, "episodes": n}
         counts = (
             ("success", successes),

@@ -32,7 +32,6 @@ from envs.rewards import (
     velocity_reward,
 )
 
-COURSE_LENGTH = C.FINISH_X - C.TERRAIN_STEP * C.TERRAIN_STARTPAD / 2  # m, start to finish
 SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)  # m/s
 # Each row's reward (experiments/thesis.yaml): kind, target v*, penalty. Experiments 1-4
 # also penalise v_y^2, taken as 0 here (an ideal run), so 2, 4 and 5 share a row.
@@ -112,11 +111,11 @@ def ideal_return(row: str, speed: float, penalties: Penalties, unit: str) -> flo
     """Return of a run at constant `speed` over the course; NaN if it cannot finish within
     the time limit."""
     kind, target, penalty = ROWS[row]
-    steps = int(np.ceil(COURSE_LENGTH / (speed * C.POLICY_DT)))
+    steps = int(np.ceil(C.COURSE_LENGTH / (speed * C.POLICY_DT)))
     if steps > C.MAX_EPISODE_STEPS:
         return float("nan")
     if kind == "baseline":
-        progress = C.BASELINE_C1 * C.BASELINE_C3 * COURSE_LENGTH
+        progress = C.BASELINE_C1 * C.BASELINE_C3 * C.COURSE_LENGTH
         return progress - steps * (penalties.baseline_torque + C.BASELINE_C5 * abs(speed - target))
     return steps * (velocity_reward(speed, target) - penalties.velocity_row(penalty, unit))
 

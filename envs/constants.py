@@ -17,6 +17,8 @@ TERRAIN_HEIGHT = 400 * SCALE / 4  # m, mean ground level (BipedalWalker's)
 TERRAIN_STARTPAD = 20  # flat steps at the start
 TERRAIN_FINISH = 10  # steps before the end at which the episode counts as finished
 FINISH_X = (TERRAIN_LENGTH - TERRAIN_FINISH) * TERRAIN_STEP  # m
+START_X = TERRAIN_STEP * TERRAIN_STARTPAD / 2  # m, where the robot starts: the start pad's middle
+COURSE_LENGTH = FINISH_X - START_X  # m, start to finish (84.0)
 NUM_OBSTACLES = 4  # section 2.4: exactly 4, evenly spaced
 FRICTION = 2.5  # section 3.2, legs against terrain and obstacles
 # Obstacle sizes: BipedalWalker-hardcore's ranges (its walker has the same 34 px legs and

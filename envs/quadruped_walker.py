@@ -242,7 +242,7 @@ class QuadrupedWalker(gym.Env):
 
     @property
     def start_x(self) -> float:
-        return C.TERRAIN_STEP * C.TERRAIN_STARTPAD / 2
+        return C.START_X
 
     def _build_ground_until(self, x: float) -> None:
         """Add the terrain's collision shapes whose left edge is before x. The ground is

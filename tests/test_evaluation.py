@@ -166,3 +166,13 @@ def test_checkpoints_from_before_the_per_step_default_keep_their_reward():
     assert trained_per_second["joint_acceleration_unit"] == "per_second"
     trained_per_step = checkpoint_env_config(pathlib.Path("results/qddot_per_step/checkpoint_000024"))
     assert trained_per_step["joint_acceleration_unit"] == "per_step"
+
+
+def test_evaluations_written_before_the_finished_column_still_summarise():
+    # results/exp6_lean/evaluation/episodes.csv predates the column; the previous session
+    # reported 25 % / 34 % finished (rough / flat) for it.
+    episodes = pd.read_csv(pathlib.Path("results/exp6_lean/evaluation/episodes.csv"))
+    assert "finished" not in episodes
+    summary = summarize(episodes).set_index("terrain")
+    assert summary.loc["rough", "finished_rate"] == pytest.approx(0.25)
+    assert summary.loc["flat", "finished_rate"] == pytest.approx(0.34)

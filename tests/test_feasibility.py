@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from analysis.episode import open_loop_policy
-from analysis.feasibility import COURSE_LENGTH, Penalties, ideal_return, measure_penalties
+from analysis.feasibility import Penalties, ideal_return, measure_penalties
 from envs import constants as C
 from tuning import cli
 
@@ -26,7 +26,7 @@ def _penalties(torque: float, acceleration_per_second: float) -> Penalties:
 
 
 def test_the_course_takes_525_steps_at_4_m_per_s():
-    assert abs(COURSE_LENGTH - 84.0) < 1e-9
+    assert abs(C.COURSE_LENGTH - 84.0) < 1e-9
     penalties = _penalties(torque=0.0, acceleration_per_second=0.0)
     assert ideal_return("exp6", 4.0, penalties, "per_second") == pytest.approx(525.0)
 

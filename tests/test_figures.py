@@ -14,7 +14,7 @@ from envs import constants as C
 from envs.rewards import velocity_reward
 from tuning.cli import main
 
-EXP6 = pathlib.Path(__file__).parent.parent / "results" / "exp6"
+EXP6 = pathlib.Path(__file__).parent.parent / "results" / "exp6_ray_clamp"
 CHECKPOINT = EXP6 / "checkpoint_000013"
 
 

@@ -169,13 +169,22 @@ def _resolved_entries(args: argparse.Namespace) -> dict[str, dict]:
 def _validate_with_rllib(name: str, entry: dict) -> None:
     """RLlib's own consistency checks of the PPO config (minibatch <= batch, fragments that
     fill the batch, ...), before any Ray process starts: its first line, exit 2."""
+    import logging
+
     from tuning.experiment import ConfigError
     from tuning.runner import build_ppo_config
 
+    # validate() logs "You are running PPO on the new API stack!" (a notice, not about the
+    # file) through this logger; the validation's own output is the one line or nothing.
+    config_logger = logging.getLogger("ray.rllib.algorithms.algorithm_config")
+    level = config_logger.level
+    config_logger.setLevel(logging.ERROR)
     try:
         build_ppo_config(entry).validate()
     except ValueError as error:
         raise ConfigError(f"experiment {name!r}: {str(error).splitlines()[0]}") from None
+    finally:
+        config_logger.setLevel(level)
 
 
 def _run(args: argparse.Namespace) -> int:
