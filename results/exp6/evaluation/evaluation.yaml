@@ -1,0 +1,15 @@
+checkpoint: /work/main/results/exp6/checkpoint_000041
+env_config:
+  joint_acceleration_unit: per_step
+  reward: velocity
+  velocity_dims: x
+  target_velocity: 4.0
+  lidar: new
+  penalty: drs
+  terrain: rough
+terrains:
+- rough
+- flat
+episodes_per_terrain: 100
+seeds: 1000..1099
+policy: deterministic (the Gaussian's mean)
