@@ -239,6 +239,7 @@ def _drs_error(capsys, *argv: str) -> str:
         (["learner=rllib"], "vf_clip 'ppo2' needs learner 'lean'"),
         (["vf_clip_param=-1"], "config.vf_clip_param must be positive, got -1"),
         (["lr=-1"], "config.lr must be positive, got -1"),
+        (["lr=.inf"], "config.lr must be positive, got inf"),
         (["gamma=1.5"], "config.gamma must be in [0, 1], got 1.5"),
         (["lambda=.nan"], "config.lambda must be in [0, 1], got nan"),
         (["num_epochs=0"], "config.num_epochs must be at least 1, got 0"),
@@ -307,6 +308,14 @@ def test_validate_command_accepts_the_thesis_file(capsys):
             + b"".join(b"a%d: &a%d [*a%d, *a%d]\n" % (i, i, i - 1, i - 1) for i in range(1, 120)),
             "more than 200 aliases",
         ),
+        (  # few aliases, 9^9 values once expanded
+            b"a0: &a0 [x, x, x, x, x, x, x, x, x]\n"
+            + b"".join(
+                b"a%d: &a%d [%s]\n" % (i, i, b", ".join([b"*a%d" % (i - 1)] * 9)) for i in range(1, 9)
+            ),
+            "values once its aliases are expanded",
+        ),
+        (b"[1, 2]: x\n", "malformed YAML"),
         ("exp:\n  description: caf\xe9\n".encode("latin-1"), "not a UTF-8 text file"),
         (b"\x00\x01binary", "a binary file, not YAML"),
     ],

@@ -16,6 +16,10 @@ ENTROPY_CONVERGENCE_KEY = "entropy_convergence"  # algorithm 4's parameters, in 
 RESTORE_KEY = "restore_from"  # in learner_config_dict: the checkpoint a new run continues (drs run --restore)
 
 
+def _new_convergence(algorithm: Any) -> EntropyConvergence:
+    return EntropyConvergence(**algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {}))
+
+
 def _entropy_history(algorithm: Any, up_to_iteration: int) -> list[tuple[int, float]]:
     """(iteration, entropy) up to a restored iteration: from the run this one continues
     (`drs run --restore`: its trial's result.json or the learning_curve.csv beside its
@@ -33,7 +37,7 @@ def _entropy_history(algorithm: Any, up_to_iteration: int) -> list[tuple[int, fl
                 f"{storage.trial_fs_path}/result.json"
             ) as stream:
                 entropies.update(_result_entropies(stream.read().decode().splitlines()))
-        except (OSError, FileNotFoundError):
+        except OSError:
             pass
     return sorted((i, e) for i, e in entropies.items() if i <= up_to_iteration)
 
@@ -128,9 +132,7 @@ class ThesisMetrics(RLlibCallback):
     def on_algorithm_init(self, *, algorithm: Any, **kwargs: Any) -> None:
         import ray
 
-        self._convergence = EntropyConvergence(
-            **algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {})
-        )
+        self._convergence = _new_convergence(algorithm)
         origin = algorithm.config.learner_config_dict.get(RESTORE_KEY)
         if origin:  # weights, optimizer, iteration and counters; Tune's own restore follows
             algorithm.restore_from_path(origin)  # for a trial resumed or exploited later
@@ -150,9 +152,7 @@ class ThesisMetrics(RLlibCallback):
 
     def on_checkpoint_loaded(self, *, algorithm: Any, **kwargs: Any) -> None:
         self._restored = _on_first_learner(algorithm, _apply_config_lr)
-        self._convergence = EntropyConvergence(
-            **algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {})
-        )
+        self._convergence = _new_convergence(algorithm)
         self._convergence.replay(_entropy_history(algorithm, algorithm.iteration))
 
     def on_train_result(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:

@@ -20,6 +20,7 @@ import pathlib
 import subprocess
 import sys
 import time
+from typing import Any
 
 DEFAULT_STORAGE = "runs"
 DEFAULT_FIGURES = pathlib.Path("figures")  # drs plot's output for figures without a source directory
@@ -232,15 +233,23 @@ def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[st
         raise ConfigError(
             f"--restore {checkpoint}: a checkpoint of {saved.get('env')!r}, not of {name}'s env"
         )
+    from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
+
     for key in ("fcnet_hiddens", "fcnet_activation"):
-        wanted = entry["config"].get("_model_config", {}).get(key)
-        found = saved.get("_model_config", {}).get(key)
+        default = getattr(DefaultModelConfig(), key)
+        wanted = _plain(entry["config"].get("_model_config", {}).get(key, default))
+        found = _plain(saved.get("_model_config", {}).get(key, default))
         if wanted != found:
             raise ConfigError(
                 f"--restore {checkpoint}: its network has {key} {found}, {name} builds {wanted}"
             )
     entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(checkpoint)
     return {name: entry}
+
+
+def _plain(value: Any) -> Any:
+    """A model setting as comparable data: tuples (as RLlib may save them) as lists."""
+    return list(value) if isinstance(value, (list, tuple)) else value
 
 
 def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: int) -> int:
@@ -284,7 +293,7 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
                 if process.poll() is None:
                     continue
                 del running[name]
-                status |= 1 if process.returncode else 0
+                status = max(status, process.returncode)  # 2 bad input, 130 interrupted
                 summary = [line for line in log.read_text().splitlines() if line.startswith(f"drs: {name}:")]
                 print(
                     summary[-1] if summary else f"drs: {name}: exited {process.returncode}, see {log}",

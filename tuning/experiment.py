@@ -11,6 +11,7 @@ ConfigError naming the key and, for a misspelling, the closest valid name.
 import dataclasses
 import difflib
 import inspect
+import math
 import pathlib
 import re
 from typing import Any
@@ -110,7 +111,11 @@ class _Loader(yaml.SafeLoader):
             if key_node.tag == "tag:yaml.org,2002:merge":  # <<: *anchor may repeat keys
                 continue
             key = self.construct_object(key_node, deep=True)
-            if key in seen:
+            try:
+                duplicate = key in seen
+            except TypeError:  # an unhashable key: PyYAML's own constructor reports it
+                continue
+            if duplicate:
                 mark = key_node.start_mark
                 raise yaml.YAMLError(
                     f"key {key!r} given twice (line {mark.line + 1}, column {mark.column + 1})"
@@ -133,8 +138,24 @@ _Loader.add_implicit_resolver(
 )
 
 
+MAX_EXPANDED_NODES = 100_000  # values in a document once its aliases are expanded
+
+
 def parse_yaml(text: str) -> Any:
-    return yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: safe
+    """The document, refused when its aliases expand it past MAX_EXPANDED_NODES values:
+    nested aliases share objects in memory but grow exponentially when copied."""
+    document = yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: safe
+    pending, count = [document], 0
+    while pending:
+        node = pending.pop()
+        count += 1
+        if count > MAX_EXPANDED_NODES:
+            raise yaml.YAMLError(f"more than {MAX_EXPANDED_NODES} values once its aliases are expanded")
+        if isinstance(node, dict):
+            pending.extend(node.values())
+        elif isinstance(node, list):
+            pending.extend(node)
+    return document
 
 
 class ConfigError(ValueError):
@@ -415,7 +436,7 @@ def _validate_config(config: dict, where: str) -> None:
 
 def _check_range(value: float, low: float, high: float | None, low_allowed: bool, where: str) -> None:
     above_low = value >= low if low_allowed else value > low  # False for NaN
-    if not above_low or (high is not None and not value <= high) or value != value:
+    if not above_low or (high is not None and not value <= high) or not math.isfinite(value):
         if high is not None:
             bounds = f"in [{low}, {high}]"
         elif low == 0:

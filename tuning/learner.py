@@ -22,14 +22,16 @@ minibatch. This learner averages over the last epoch, as the thesis's RLlib did.
 iteration, so whatever RLlib does per minibatch beyond the arithmetic is paid 4000 times;
 benchmarks/train_speed.py, BENCHMARKS.md), without changing what is computed:
 
-- Its own minibatch loop (`MinibatchLoop`): RLlib slices and concatenates a SampleBatch,
+- Its own minibatch loop (`_update_all_minibatches`): RLlib slices and concatenates a SampleBatch,
   builds distribution objects and logs metrics for every minibatch. Here the minibatches
   are gathered once per iteration as tensors, in exactly the order RLlib's
   MiniBatchCyclicIterator would draw them (same cycling, same `np.random` shuffles), and
   each Adam step runs the same loss on the policy and value networks' layers directly,
   `torch.compile`d (`learner_config_dict.compile_update`, default true; eager where
   compiling is impossible). The
-  reported losses are the last minibatch's, as RLlib's window of 1 reports them.
+  reported losses are the last minibatch's, as RLlib's window of 1 reports them; RLlib's
+  steps-trained counters (`num_module_steps_trained`, ...) count the batch once per
+  update instead of once per minibatch.
 - RLlib checks every gradient tensor for NaN/inf twice per step, one `torch.isfinite`
   call and one Python bool per tensor. Here one fused check covers all tensors; only if it
   finds a non-finite value does RLlib's own per-tensor handling run.
@@ -129,7 +131,7 @@ def ppo_loss(
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """RLlib's PPO loss (PPOTorchLearner.compute_loss_for_module) on plain tensors, with the
     value loss of `vf_clip_mode`: a diagonal Gaussian whose inputs are [mean, log std]
-    (RLlib's TorchDiagGaussian), masked means over the rows of `batch["mask"]` (float 0/1).
+    (RLlib's TorchDiagGaussian), means over the rows where `batch["mask"]` (bool) is set.
     `kl_coeff` None: no KL term (RLlib's use_kl_loss False). Returns the total loss and the
     per-minibatch statistics RLlib logs, plus the share of samples the value clip cut."""
     mask = batch["mask"]
@@ -175,6 +177,8 @@ def cyclic_minibatch_indices(
     order; a slice that reaches the end continues at the start of a fresh
     `np.random.permutation` of the current order (SampleBatch.shuffle). Same draws from
     numpy's global generator, so the same minibatches."""
+    if rows < 1 or minibatch_size < 1:
+        raise ValueError(f"no minibatches from {rows} rows of size {minibatch_size}")
     order = np.arange(rows)
     start = 0
     plan = np.empty((num_minibatches, minibatch_size), dtype=np.int64)
@@ -263,10 +267,14 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         kl_coeff = self.curr_kl_coeffs_per_module[module_id] if config.use_kl_loss else None
         return kl_coeff, self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
 
-    def _log_loss_stats(self, module_id: str, stats: dict, targets: Any, values: Any, window: int) -> None:
+    def _log_loss_stats(
+        self, module_id: str, stats: dict, targets: Any, values: Any, window: int, epoch_kl: Any = None
+    ) -> None:
         """The last minibatch's losses (RLlib's window of 1), and over `window` minibatches
-        the clipped share and the KL that adapts the KL coefficient."""
-        clipped, kl = stats.pop(VF_CLIPPED_FRACTION_KEY), stats[LEARNER_RESULTS_KL_KEY]
+        the clipped share and the KL that adapts the KL coefficient (or that KL averaged
+        already, `epoch_kl`)."""
+        clipped = stats.pop(VF_CLIPPED_FRACTION_KEY)
+        kl = stats[LEARNER_RESULTS_KL_KEY] if epoch_kl is None else epoch_kl
         stats[LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY] = explained_variance(targets, values)
         self.metrics.log_dict(stats, key=module_id, window=1)
         self.metrics.log_dict(
@@ -334,14 +342,16 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             for optimizer in self._optimizer_parameters:
                 optimizer.zero_grad(set_to_none=True)
             total_loss.backward()
-            self.apply_gradients({pid: param.grad for pid, param in self._params.items()})
+            gradients = {pid: param.grad for pid, param in self._params.items()}
+            self.apply_gradients(self.postprocess_gradients(gradients))  # grad_clip, as RLlib
             recent.append(
                 torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]).detach()
             )
         stats = {name: value.detach() for name, value in stats.items()}
         stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = torch.stack(list(recent)).mean(dim=0)
-        self._log_loss_stats(module_id, stats, minibatch["value_targets"], values.detach(), window=1)
-        self.metrics.log_value((module_id, KL_LAST_EPOCH_KEY), last_epoch_kl, window=1)
+        self._log_loss_stats(
+            module_id, stats, minibatch["value_targets"], values.detach(), window=1, epoch_kl=last_epoch_kl
+        )
         return {}, {module_id: total_loss.detach()}, {}
 
     def _minibatch_loss_for(self, module: Any, config: Any) -> Any:
