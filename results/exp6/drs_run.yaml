@@ -71,9 +71,9 @@ experiment:
       terrain: rough
       joint_acceleration_unit: per_step
 outcome:
-  recorded: '2026-12-14T20:30:25'
+  recorded: '2026-12-14T20:44:40'
   trials:
     PPO_QuadrupedWalker-v0_53fa1_00000_0_2026-12-14_18-08-13:
-      iterations: 420
+      iterations: 460
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/cmp_per_step/exp6/PPO_QuadrupedWalker-v0_53fa1_00000_0_2026-12-14_18-08-13/checkpoint_000041
+      checkpoint: /work/main/runs/cmp_per_step/exp6/PPO_QuadrupedWalker-v0_53fa1_00000_0_2026-12-14_18-08-13/checkpoint_000045
