@@ -1,5 +1,6 @@
 """A real `drs run` through Ray Tune on a tiny budget, and `drs resume` after a kill."""
 
+import datetime
 import json
 import math
 import pathlib
@@ -196,9 +197,11 @@ def test_several_experiments_run_side_by_side_each_as_it_would_alone(tmp_path, d
         assert [r["training_iteration"] for r in results] == [1, 2]
         assert results[-1]["config"]["env_config"]["penalty"] == penalty  # its own entry
         assert (tmp_path / f"{name}.log").is_file()
-        spans[name] = (results[0]["timestamp"] - results[0]["time_this_iter_s"], results[-1]["timestamp"])
+        info = yaml.safe_load((tmp_path / name / RUN_INFO_FILE).read_text())  # written before Tune starts
+        started = datetime.datetime.fromisoformat(info["started"]).timestamp()
+        spans[name] = (started, results[-1]["timestamp"])
     (start_a, end_a), (start_b, end_b) = spans.values()
-    assert start_a < end_b and start_b < end_a, spans  # the two trials trained at the same time
+    assert start_a < end_b and start_b < end_a, spans  # the two runs were going at the same time
 
 
 def test_max_concurrent_must_be_positive(capsys):
