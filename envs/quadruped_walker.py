@@ -205,14 +205,19 @@ class QuadrupedWalker(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}")
         terrain_kind = options.get("terrain", self.terrain_kind)
-        self.terrain = generate_terrain(self.np_random, terrain_kind, options.get("obstacles"))
+        obstacles, hold = options.get("obstacles"), options.get("hold_body", False)
+        if obstacles is not None and not isinstance(obstacles, (list, tuple)):
+            raise ValueError(f"obstacles must be a list of obstacle kinds, got {obstacles!r}")
+        if not isinstance(hold, (bool, np.bool_)):
+            raise ValueError(f"hold_body must be True or False, got {hold!r}")
+        self.terrain = generate_terrain(self.np_random, terrain_kind, obstacles)
 
         # A fresh space every episode: pymunk caches contact impulses between steps.
         self._space = pymunk.Space()
         self._space.gravity = (0.0, C.GRAVITY)
         self._pending_polygons = self.terrain.solid_polygons()[::-1]  # next one last
         self._build_ground_until(self.start_x + GROUND_LOOKAHEAD)
-        hold = bool(options.get("hold_body", False))
+        hold = bool(hold)
         start_y = self.terrain.ground_height(self.start_x) + LEG_LENGTH + BODY_HALF_HEIGHT + 0.02
         if hold:
             start_y += LEG_LENGTH  # high enough for the legs to swing freely
@@ -273,7 +278,7 @@ class QuadrupedWalker(gym.Env):
         self._body, self._hull = body, hull
         bodies = [body]
         self._leg_shapes: list[tuple[pymunk.Shape, pymunk.Shape]] = []
-        self._motor_handles: list[Any] = []  # Chipmunk's cpConstraint pointers, joint order
+        self._motors: list[pymunk.SimpleMotor] = []  # joint order
         for leg, (hx, hy) in enumerate(HIP_ANCHORS):
             hip = (x + hx, y + hy)
             upper, upper_shape = self._leg_segment(hip, UPPER_SIZE, COLLISION_UPPER_LEG)
@@ -285,7 +290,7 @@ class QuadrupedWalker(gym.Env):
             knee_motor = pymunk.SimpleMotor(upper, lower, 0.0)
             for motor in (hip_motor, knee_motor):
                 motor.max_force = 0.0
-            self._motor_handles += [hip_motor._constraint, knee_motor._constraint]
+            self._motors += [hip_motor, knee_motor]
             self._space.add(
                 pymunk.PivotJoint(body, upper, hip),
                 pymunk.RotaryLimitJoint(body, upper, *C.HIP_RANGE),
@@ -295,7 +300,25 @@ class QuadrupedWalker(gym.Env):
                 hip_motor,
                 knee_motor,
             )
-        self._link_handles = [link._body for link in bodies]  # Chipmunk's cpBody pointers
+        self._links = bodies
+        self._bind_chipmunk_handles()
+
+    def _bind_chipmunk_handles(self) -> None:
+        """Chipmunk's cpBody and cpConstraint pointers, for the PD ticks' direct calls."""
+        self._link_handles = [link._body for link in self._links]
+        self._motor_handles = [motor._constraint for motor in self._motors]
+
+    # --- Pickling: the pointers and the read buffer are rebuilt, the world is pickled -----
+    UNPICKLABLE = ("_link_buffer", "_link_handles", "_motor_handles", "_renderer")
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {key: value for key, value in self.__dict__.items() if key not in self.UNPICKLABLE}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._link_buffer, self._renderer = pymunk.batch.Buffer(), None
+        if "_links" in state:  # reset() has built a robot
+            self._bind_chipmunk_handles()
 
     def _leg_segment(
         self, top: tuple[float, float], size: tuple[float, float], collision_type: int
@@ -312,14 +335,19 @@ class QuadrupedWalker(gym.Env):
         return segment, shape
 
     # --- Contact detector --------------------------------------------------------------
+    # A replaced space (after reset, or an unpickled copy's) that is freed late still calls
+    # its separate callbacks: only the current space's events count.
     def _foot_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, leg: int) -> None:
-        self._foot_contact_count[leg] += 1
+        if space is self._space:
+            self._foot_contact_count[leg] += 1
 
     def _foot_separate(self, arbiter: pymunk.Arbiter, space: pymunk.Space, leg: int) -> None:
-        self._foot_contact_count[leg] -= 1
+        if space is self._space:
+            self._foot_contact_count[leg] -= 1
 
     def _body_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: Any) -> None:
-        self._body_touched_ground = True
+        if space is self._space:
+            self._body_touched_ground = True
 
     @property
     def foot_contacts(self) -> np.ndarray:

@@ -1,5 +1,7 @@
 """QuadrupedWalker-v0: API, physics, limits, control, determinism, locomotion."""
 
+import copy
+import pickle
 import warnings
 
 import gymnasium as gym
@@ -205,6 +207,32 @@ def test_reset_options_are_validated():
         env.reset(seed=0, options={"terrain": "icy"})
     with pytest.raises(ValueError, match="obstacle kinds"):
         env.reset(seed=0, options={"obstacles": ["wall"]})
+    with pytest.raises(ValueError, match="obstacles must be a list"):
+        env.reset(seed=0, options={"obstacles": "pit"})  # not read character by character
+    with pytest.raises(ValueError, match="hold_body must be True or False"):
+        env.reset(seed=0, options={"hold_body": "no"})  # a non-empty string is not True
+
+
+def test_the_env_pickles_and_deep_copies_mid_episode():
+    env = QuadrupedWalker()
+    env.reset(seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        env.step(rng.uniform(-1, 1, 8))
+    for copy_ in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
+        assert copy_._body.position == env._body.position and copy_._steps == env._steps
+        # The copy goes on stepping its own world (Chipmunk's cached contact impulses are
+        # not pickled, so not bit for bit), and a reset makes it the same env again.
+        for _ in range(20):
+            observation, reward, *_ = copy_.step(rng.uniform(-1, 1, 8))
+            assert copy_.observation_space.contains(observation) and np.isfinite(reward)
+        assert all(count >= 0 for count in copy_._foot_contact_count)
+        np.testing.assert_array_equal(copy_.reset(seed=5)[0], QuadrupedWalker().reset(seed=5)[0])
+        actions = rng.uniform(-1, 1, (30, 8))
+        fresh = QuadrupedWalker()
+        fresh.reset(seed=5)
+        for action in actions:
+            np.testing.assert_array_equal(copy_.step(action)[0], fresh.step(action)[0])
 
 
 @pytest.mark.parametrize(
