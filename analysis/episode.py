@@ -17,6 +17,7 @@ import numpy as np
 
 from envs.open_loop import SinusoidalGait
 from envs.quadruped_walker import QuadrupedWalker
+from tuning import run_record
 
 OPEN_LOOP = "open-loop"  # the policy name that means "no checkpoint: the open-loop trot"
 
@@ -49,8 +50,12 @@ DEFAULTS_OF_OLDER_CHECKPOINTS = {"joint_acceleration_unit": "per_second"}
 
 
 def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
-    """The env_config the checkpoint's algorithm was built with."""
-    return {**DEFAULTS_OF_OLDER_CHECKPOINTS, **checkpoint_config(checkpoint)["env_config"]}
+    """The env_config the checkpoint was trained with: from its run record, or for a
+    checkpoint without one from the algorithm config RLlib pickled into it."""
+    record = run_record.of_checkpoint(checkpoint)
+    algorithm_config = record["experiment"]["config"] if record else checkpoint_config(checkpoint)
+    trained = algorithm_config["env_config"]
+    return {**DEFAULTS_OF_OLDER_CHECKPOINTS, **trained}
 
 
 @functools.lru_cache(maxsize=4)

@@ -9,7 +9,10 @@ falling and finished-without-falling rates with 95 % Wilson intervals, and the s
 rate the episodes would have at other return thresholds).
 """
 
+import datetime
+import functools
 import math
+import os
 import pathlib
 import sys
 import time
@@ -17,10 +20,12 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import yaml
 
 from analysis.episode import checkpoint_env_config, checkpoint_policy, run_episode, validate_checkpoint
 from envs import constants as C
 from envs.constants import LEG_NAMES
+from tuning import run_record
 
 CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
 TROT_SYNCHRONY = 0.6  # share of steps with diagonal pairs in step and the pairs opposed
@@ -113,7 +118,7 @@ def evaluate(
     else:
         import ray
 
-        from tuning.runner import init_ray
+        from tuning.cluster import init_ray
 
         init_ray(address, num_cpus=workers)
         remote = ray.remote(num_cpus=1)(run_episodes)
@@ -178,24 +183,53 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> list[pathlib.Path]:
-    """episodes.csv, summary.csv and evaluation.yaml (checkpoint, env_config, seeds)."""
-    import yaml
+def evaluated_run(checkpoint: pathlib.Path) -> dict[str, Any]:
+    """What evaluation.yaml says of the run a checkpoint belongs to, from its run record:
+    the experiment's name, its training seed, the record's path; empty without a record."""
+    path = run_record.record_path_of(checkpoint)
+    if path is None:
+        return {}
+    record = yaml.safe_load(path.read_text())
+    return {
+        "experiment": run_record.experiment_name(record),
+        "training_seed": record.get("seed"),
+        "run_record": path,
+    }
 
+
+def writable_directory(out_dir: pathlib.Path) -> None:
+    """Create `out_dir` or say in one line why it cannot be written, before any episode."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise PermissionError(f"--out {out_dir}: {error.strerror}") from None
+    if not os.access(out_dir, os.W_OK | os.X_OK):
+        raise PermissionError(f"--out {out_dir}: not writable")
+
+
+def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> list[pathlib.Path]:
+    """episodes.csv, summary.csv and evaluation.yaml (the experiment and its training
+    seed from the run record, the checkpoint, env_config, terrain seeds); paths in
+    evaluation.yaml are relative to it, so that a results directory can move."""
+    checkpoint, out_dir = pathlib.Path(checkpoint).resolve(), pathlib.Path(out_dir)
+    validate_checkpoint(checkpoint)
+    writable_directory(out_dir)
     episodes = evaluate(checkpoint, **options)
     seed = options.get("seed", EVALUATION_SEED)
-    out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / "episodes.csv", out_dir / "summary.csv", out_dir / "evaluation.yaml"]
     episodes.to_csv(paths[0], index=False)
     summarize(episodes).to_csv(paths[1], index=False)
-    checkpoint = pathlib.Path(checkpoint).resolve()
+    run = evaluated_run(checkpoint)
+    relative = functools.partial(os.path.relpath, start=out_dir.resolve())
     info = {
-        "checkpoint": str(checkpoint),
+        **{key: relative(value) if key == "run_record" else value for key, value in run.items()},
+        "checkpoint": relative(checkpoint),
         "env_config": checkpoint_env_config(checkpoint),
         "terrains": list(options.get("terrains", ("rough", "flat"))),
         "episodes_per_terrain": options.get("episodes", 100),
         "seeds": f"{seed}..{seed + options.get('episodes', 100) - 1}",
         "policy": "deterministic (the Gaussian's mean)",
+        "evaluated": datetime.datetime.now().isoformat(timespec="seconds"),
     }
     paths[2].write_text(yaml.safe_dump(info, sort_keys=False))
     return paths

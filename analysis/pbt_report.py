@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import pandas as pd
 import yaml
 
+from tuning import run_record
+
 DEFAULT_METRIC = "env_runners/episode_return_mean"
 
 
@@ -80,8 +82,13 @@ def read_exploits(run_dir: pathlib.Path) -> list[Exploit]:
 
 
 def mutated_keys(run_dir: pathlib.Path) -> list[str]:
-    info = yaml.safe_load((run_dir / "drs_run.yaml").read_text())
-    return list(info["experiment"]["scheduler"]["hyperparam_mutations"])
+    record = run_record.read(str(run_dir.resolve()))
+    if record is None:
+        raise FileNotFoundError(f"{run_dir}: no {run_record.RUN_RECORD_FILE} (not a drs run directory)")
+    scheduler = record.get("experiment", {}).get("scheduler")
+    if not scheduler:
+        raise ValueError(f"{run_dir}: not a PBT run (experiment {record.get('name')!r} has no scheduler)")
+    return list(scheduler["hyperparam_mutations"])
 
 
 def first_result_after(trials: pd.DataFrame, exploit: Exploit, keys: list[str]) -> pd.Series | None:
@@ -168,8 +175,8 @@ def plot(
 
 def report(run_dir: pathlib.Path, out_dir: pathlib.Path, metric: str = DEFAULT_METRIC) -> list[pathlib.Path]:
     run_dir = pathlib.Path(run_dir)
-    trials, exploits = read_trials(run_dir, metric), read_exploits(run_dir)
     keys = mutated_keys(run_dir)
+    trials, exploits = read_trials(run_dir, metric), read_exploits(run_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     figure_path = out_dir / "pbt_returns.png"
     plot(trials, exploits, keys, figure_path, metric)

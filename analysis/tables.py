@@ -1,19 +1,35 @@
 """Tables 4.1-4.3 in the thesis's layout from `drs evaluate` results.
 
     drs table RESULTS... [--table 4.3] [--format markdown|latex|csv] [--paper]
+                         [--duplicates error|latest|all]
 
-Each RESULTS is an evaluation directory (summary.csv + evaluation.yaml). Its row of the
-table is found by matching its env_config to the entries of experiments/thesis.yaml.
+Each RESULTS is an evaluation directory (summary.csv + evaluation.yaml). Its row is the
+experiment its run record names (evaluation.yaml's `experiment`, written by `drs
+evaluate` from drs_run.yaml). An evaluation whose env differs from that experiment's
+entry in experiments/thesis.yaml is a variant and is labelled with what differs.
+Evaluations written before the record was read fall back on the record beside them, and
+then on matching their env_config against thesis.yaml.
 """
 
+import inspect
 import pathlib
+import sys
+from dataclasses import dataclass
+from typing import Any
 
 import pandas as pd
 import yaml
 
+from analysis.episode import DEFAULTS_OF_OLDER_CHECKPOINTS
+from envs.quadruped_walker import QuadrupedWalker
+from tuning import run_record
+from tuning.experiment import load_file
+
 PAPER_TABLES = pathlib.Path(__file__).parent / "thesis_tables.csv"
-THESIS_EXPERIMENTS = pathlib.Path(__file__).parent.parent / "experiments" / "thesis.yaml"
-MATCHED_KEYS = ("reward", "lidar", "target_velocity", "velocity_dims", "penalty")
+THESIS_FILE = pathlib.Path("experiments") / "thesis.yaml"
+# Where thesis.yaml is: beside the code in a checkout, in the working directory of an
+# installed copy (the docker image's /opt/drs).
+THESIS_LOCATIONS = (pathlib.Path(__file__).parent.parent / THESIS_FILE, THESIS_FILE)
 RATE_COLUMNS = ("rough_success", "rough_falling", "flat_success", "flat_falling")
 # Measured beside the thesis's columns (the thesis does not report it): reached the end
 # without falling, whatever the return; success additionally needs return > threshold.
@@ -23,6 +39,25 @@ TABLES = {
     "4.2": ("exp2", "exp4"),
     "4.3": ("baseline", "exp1", "exp2", "exp3", "exp4", "exp5", "exp6"),
 }
+DUPLICATE_POLICIES = ("error", "latest", "all")
+# Env parameters that do not make a different row: the terrain an evaluation chose, and
+# the per-step diagnostics.
+NOT_A_VARIANT = ("terrain",)
+
+
+@dataclass
+class Measured:
+    """One evaluation directory's row."""
+
+    source: pathlib.Path
+    experiment: str  # the thesis.yaml entry (or the recorded name of another file's entry)
+    variant: str  # "" for the entry as thesis.yaml defines it, else "key=value, ..."
+    evaluated: str  # ISO time, for --duplicates latest
+    values: dict[str, Any]
+
+    @property
+    def label(self) -> str:
+        return f"{self.experiment} ({self.variant})" if self.variant else self.experiment
 
 
 def paper_table(table: str) -> pd.DataFrame:
@@ -30,81 +65,190 @@ def paper_table(table: str) -> pd.DataFrame:
     return paper[paper["table"] == table].drop(columns="table").set_index("exp")
 
 
-def experiment_name(env_config: dict) -> str:
-    """The thesis.yaml entry whose environment this is (terrain and reward scale aside)."""
-    from tuning.experiment import load_file
+def thesis_entries() -> dict[str, dict] | None:
+    """experiments/thesis.yaml's entries, None where it is not to be found."""
+    for path in THESIS_LOCATIONS:
+        if path.is_file():
+            return load_file(path)
+    return None
 
-    defaults = {"reward": "velocity", "velocity_dims": "x", "penalty": "drs", "lidar": "new"}
-    wanted = {key: env_config.get(key, defaults.get(key)) for key in MATCHED_KEYS}
-    for name, entry in load_file(THESIS_EXPERIMENTS).items():
-        candidate = entry["config"]["env_config"]
-        if wanted["reward"] == "baseline" == candidate["reward"]:
+
+def full_env_config(env_config: dict) -> dict:
+    """Every env parameter, defaults filled in (the env's own signature), terrain aside."""
+    defaults = {
+        name: parameter.default
+        for name, parameter in inspect.signature(QuadrupedWalker.__init__).parameters.items()
+        if parameter.default is not inspect.Parameter.empty and name != "render_mode"
+    }
+    full = {**defaults, **DEFAULTS_OF_OLDER_CHECKPOINTS, **env_config}
+    return {key: value for key, value in full.items() if key not in NOT_A_VARIANT}
+
+
+def differences(env_config: dict, entry_env_config: dict) -> dict:
+    """The env parameters in which an evaluated env differs from an entry's."""
+    evaluated, entry = full_env_config(env_config), full_env_config(entry_env_config)
+    return {
+        key: evaluated.get(key)
+        for key in sorted(set(evaluated) | set(entry))
+        if evaluated.get(key) != entry.get(key)
+    }
+
+
+def matching_experiment(env_config: dict, entries: dict[str, dict] | None) -> str:
+    """The thesis.yaml entry whose whole env (terrain aside) this is: the fallback for
+    evaluations that name no experiment."""
+    if entries is None:
+        raise ValueError(
+            f"the evaluation names no experiment and {THESIS_FILE} is not here to match it against"
+        )
+    for name, entry in entries.items():
+        if not differences(env_config, entry["config"]["env_config"]):
             return name
-        if all(candidate.get(key) == wanted[key] for key in MATCHED_KEYS):
-            return name
-    raise ValueError(f"env_config {wanted} matches no experiment of {THESIS_EXPERIMENTS.name}")
+    raise ValueError(f"env_config {env_config} matches no experiment of {THESIS_FILE}")
 
 
-def measured_row(results_dir: pathlib.Path) -> tuple[str, dict]:
+def recorded_experiment(results_dir: pathlib.Path, info: dict) -> str | None:
+    """The experiment named by evaluation.yaml, or by the run record of the checkpoint it
+    names, or by the record of the results directory it lies in (results/<row>/evaluation)."""
+    if info.get("experiment"):
+        return info["experiment"]
+    checkpoint = results_dir / str(info.get("checkpoint", ""))
+    record = run_record.of_checkpoint(checkpoint) if checkpoint.is_dir() else None
+    if record is None and (results_dir.parent / run_record.RUN_RECORD_FILE).is_file():
+        record = yaml.safe_load((results_dir.parent / run_record.RUN_RECORD_FILE).read_text())
+    return run_record.experiment_name(record) if record else None
+
+
+def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = None) -> Measured:
+    results_dir = pathlib.Path(results_dir)
     info = yaml.safe_load((results_dir / "evaluation.yaml").read_text())
     summary = pd.read_csv(results_dir / "summary.csv").set_index("terrain")
-    row = {}
+    values: dict[str, Any] = {}
     for terrain in ("rough", "flat"):
-        if terrain in summary.index:
-            row[f"{terrain}_success"] = float(summary.loc[terrain, "success_rate"])
-            row[f"{terrain}_falling"] = float(summary.loc[terrain, "falling_rate"])
-            if "finished_rate" in summary.columns:  # not in evaluations made before it existed
-                row[f"{terrain}_finished"] = float(summary.loc[terrain, "finished_rate"])
-            row[f"{terrain}_episodes"] = int(summary.loc[terrain, "episodes"])
+        if terrain not in summary.index:
+            continue
+        for rate in ("success", "falling", "finished"):
+            if f"{rate}_rate" not in summary.columns:  # finished: not in evaluations made before it
+                continue
+            values[f"{terrain}_{rate}"] = float(summary.loc[terrain, f"{rate}_rate"])
+            for bound in ("low", "high"):
+                if f"{rate}_{bound}" in summary.columns:
+                    values[f"{terrain}_{rate}_{bound}"] = float(summary.loc[terrain, f"{rate}_{bound}"])
+        values[f"{terrain}_episodes"] = int(summary.loc[terrain, "episodes"])
     gaits = [summary.loc[t, "gait"] for t in ("rough", "flat") if t in summary.index]
-    row["gait"] = gaits[0] if gaits else None
-    return experiment_name(info["env_config"]), row
+    values["gait"] = gaits[0] if gaits else None
+    name = recorded_experiment(results_dir, info) or matching_experiment(info["env_config"], entries)
+    variant = ""
+    if entries is not None and name in entries:
+        changed = differences(info["env_config"], entries[name]["config"]["env_config"])
+        variant = ", ".join(f"{key}={value}" for key, value in changed.items())
+    evaluated = str(
+        info.get("evaluated") or pd.Timestamp((results_dir / "summary.csv").stat().st_mtime, unit="s")
+    )
+    return Measured(results_dir, name, variant, evaluated, values)
 
 
-def build_table(results_dirs: list[pathlib.Path], table: str = "4.3", paper: bool = False) -> pd.DataFrame:
-    """One row per experiment of the table that has results; --paper adds the thesis's
-    numbers and the differences (measured - thesis)."""
+def choose(measured: list[Measured], duplicates: str) -> list[Measured]:
+    """One evaluation per row: two of the same row are an error unless `duplicates` says
+    to keep the latest or to show all."""
+    if duplicates not in DUPLICATE_POLICIES:
+        raise ValueError(f"duplicates must be one of {DUPLICATE_POLICIES}, got {duplicates!r}")
+    by_label: dict[str, list[Measured]] = {}
+    for row in measured:
+        by_label.setdefault(row.label, []).append(row)
+    chosen = []
+    for label, rows in by_label.items():
+        if len(rows) > 1 and duplicates == "error":
+            sources = ", ".join(str(row.source) for row in rows)
+            raise ValueError(
+                f"{len(rows)} evaluations of {label}: {sources}; "
+                "choose one, or pass --duplicates latest or --duplicates all"
+            )
+        chosen += [max(rows, key=lambda row: row.evaluated)] if duplicates == "latest" else rows
+    return chosen
+
+
+def build_table(
+    results_dirs: list[pathlib.Path], table: str = "4.3", paper: bool = False, duplicates: str = "error"
+) -> pd.DataFrame:
+    """One row per experiment of the table that has results, in the thesis's order, each
+    variant after its experiment; --paper adds the thesis's numbers and the differences
+    (measured - thesis) to the rows that are the thesis's settings."""
     if table not in TABLES:
         raise ValueError(f"table must be one of {', '.join(TABLES)}, got {table!r}")
-    thesis = paper_table(table)
-    measured = dict(measured_row(pathlib.Path(d)) for d in results_dirs)
+    thesis, entries = paper_table(table), thesis_entries()
+    measured = choose([measured_row(pathlib.Path(d), entries) for d in results_dirs], duplicates)
+    for row in measured:
+        if row.experiment not in TABLES[table]:
+            print(
+                f"drs table: {row.source}: {row.label} is not a row of table {table}; left out",
+                file=sys.stderr,
+            )
+    order = {name: index for index, name in enumerate(TABLES[table])}
+    in_table = sorted(
+        (r for r in measured if r.experiment in order), key=lambda r: (order[r.experiment], r.variant)
+    )
+    if not in_table:
+        raise ValueError(f"none of the results belongs to table {table} ({', '.join(TABLES[table])})")
     rows = []
-    for name in TABLES[table]:
-        if name not in measured:
-            continue
-        row = {"Exp.": name, **thesis.loc[name, ["lidar", "target_velocity", "penalty"]].to_dict()}
-        row["gait"] = measured[name]["gait"]
+    for row in in_table:
+        name = row.experiment
+        out = {"Exp.": row.label, **thesis.loc[name, ["lidar", "target_velocity", "penalty"]].to_dict()}
+        out["gait"] = row.values["gait"]
         for column in RATE_COLUMNS:
-            value = measured[name].get(column)
-            row[column] = value
+            value = row.values.get(column)
+            out[column] = value
+            for bound in ("low", "high"):
+                if f"{column}_{bound}" in row.values:
+                    out[f"{column}_{bound}"] = row.values[f"{column}_{bound}"]
             if paper:
-                row[f"{column} (thesis)"] = thesis.loc[name, column]
-                row[f"{column} (diff)"] = (
-                    None
-                    if value is None or pd.isna(thesis.loc[name, column])
-                    else (value - thesis.loc[name, column])
+                reported = None if row.variant else thesis.loc[name, column]
+                out[f"{column} (thesis)"] = reported
+                out[f"{column} (diff)"] = (
+                    None if value is None or reported is None or pd.isna(reported) else value - reported
                 )
         for column in FINISHED_COLUMNS:
-            row[column] = measured[name].get(column)
-        rows.append(row)
-    if not rows:
-        raise ValueError(f"none of the results belongs to table {table} ({', '.join(TABLES[table])})")
+            out[column] = row.values.get(column)
+        if duplicates == "all":
+            out["source"] = str(row.source)
+        rows.append(out)
     return pd.DataFrame(rows)
+
+
+def _percent(value) -> str:
+    return "N/A" if value is None or pd.isna(value) else f"{100 * value:.0f}%"
 
 
 def _cell(column: str, value) -> str:
     if value is None or (isinstance(value, float) and pd.isna(value)):
         return "N/A"
     if isinstance(value, float):
-        return f"{100 * value:+.0f}%" if column.endswith("(diff)") else f"{100 * value:.0f}%"
+        return f"{100 * value:+.0f}%" if column.endswith("(diff)") else _percent(value)
     return str(value)
+
+
+def _displayed(frame: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
+    """Header and cells for markdown and LaTeX: a rate with its 95 % Wilson interval in one
+    cell, "4% (2-10)"; csv keeps the bounds as columns of their own."""
+    bounds = {c for c in frame.columns if c.endswith(("_low", "_high"))}
+    header = [c for c in frame.columns if c not in bounds]
+    cells = []
+    for _, row in frame.iterrows():
+        line = []
+        for column in header:
+            text = _cell(column, row[column])
+            low, high = row.get(f"{column}_low"), row.get(f"{column}_high")
+            if text != "N/A" and low is not None and not pd.isna(low):
+                text += f" ({100 * low:.0f}-{100 * high:.0f})"
+            line.append(text)
+        cells.append(line)
+    return header, cells
 
 
 def render(frame: pd.DataFrame, fmt: str) -> str:
     if fmt == "csv":
         return frame.to_csv(index=False)
-    header = list(frame.columns)
-    cells = [[_cell(c, v) for c, v in zip(header, row)] for row in frame.itertuples(index=False)]
+    header, cells = _displayed(frame)
     if fmt == "markdown":
         lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         lines += ["| " + " | ".join(row) + " |" for row in cells]

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from tests.test_tune_e2e import NO_COMPILE, tiny_exp6
-from tuning.runner import RUN_INFO_FILE
+from tuning.run_record import RUN_RECORD_FILE
 
 WORKER_RESOURCE = "rollout_node"  # a custom resource only the second node has
 
@@ -71,7 +71,7 @@ def test_run_on_a_two_node_cluster_places_env_runners_on_the_worker(two_node_clu
     assert f"drs resume {uri}/exp6" in output
     run_dir = tmp_path / "uri_runs" / "exp6"
     assert _placement(run_dir)["env_runner_nodes"] == worker_id
-    assert yaml.safe_load((run_dir / RUN_INFO_FILE).read_text())["name"] == "exp6"
+    assert yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())["name"] == "exp6"
 
 
 def test_unreachable_cluster_is_one_line_and_exit_2(drs, tmp_path):

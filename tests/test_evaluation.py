@@ -2,6 +2,7 @@
 built (untrained) policy."""
 
 import pathlib
+import shutil
 
 import numpy as np
 import pandas as pd
@@ -128,6 +129,13 @@ def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys):
 
     assert cli.main(["evaluate", str(tmp_path)]) == 2
     assert "not an RLlib checkpoint" in capsys.readouterr().err
+    not_a_directory = tmp_path / "file"
+    not_a_directory.write_text("")
+    checkpoint = "results/exp6/checkpoint_000045"
+    assert cli.main(["evaluate", checkpoint, "--out", str(not_a_directory / "out")]) == 2
+    assert "--out" in capsys.readouterr().err  # before any episode ran
+    assert cli.main(["evaluate", checkpoint, "--workers", "10000"]) == 2
+    assert "CPU cores" in capsys.readouterr().err
     assert cli.main(["evaluate", str(tmp_path), "--episodes", "0"]) == 2
     assert cli.main(["evaluate", str(tmp_path), "--seed", "-1"]) == 2
     assert "--seed must be non-negative" in capsys.readouterr().err
@@ -176,3 +184,34 @@ def test_evaluations_written_before_the_finished_column_still_summarise():
     summary = summarize(episodes).set_index("terrain")
     assert summary.loc["rough", "finished_rate"] == pytest.approx(0.25)
     assert summary.loc["flat", "finished_rate"] == pytest.approx(0.34)
+
+
+def test_evaluation_reads_the_run_record_and_writes_what_it_evaluated(tmp_path):
+    """The experiment, training seed and env come from the run record beside a committed
+    checkpoint; evaluation.yaml's paths are relative, so the results directory can move."""
+    from analysis.evaluation import write
+
+    checkpoint = pathlib.Path("results/exp6/checkpoint_000045")
+    out = tmp_path / "evaluation"
+    *_, info_path = write(checkpoint, out, episodes=1, terrains=("flat",))
+    info = yaml.safe_load(info_path.read_text())
+    record = yaml.safe_load((checkpoint.parent / "drs_run.yaml").read_text())
+    assert info["experiment"] == "exp6" and info["training_seed"] == record["seed"] == 0
+    assert (out / info["run_record"]).resolve() == (checkpoint.parent / "drs_run.yaml").resolve()
+    assert (out / info["checkpoint"]).resolve() == checkpoint.resolve()
+    assert info["env_config"] == record["experiment"]["config"]["env_config"]
+
+
+def test_a_checkpoint_is_evaluated_with_the_env_its_record_names(untrained_checkpoint, tmp_path):
+    from analysis.episode import checkpoint_env_config
+    from tuning import run_record
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(untrained_checkpoint, run_dir / "trial" / "checkpoint_000000")
+    assert run_record.of_checkpoint(run_dir / "trial" / "checkpoint_000000") is None
+    pickled = checkpoint_env_config(run_dir / "trial" / "checkpoint_000000")
+    recorded = {**pickled, "fall_penalty": -123.0}
+    record = {"name": "x_2026-01-02_03-04-05", "seed": 4, "experiment": {"config": {"env_config": recorded}}}
+    (run_dir / "drs_run.yaml").write_text(yaml.safe_dump(record))
+    assert checkpoint_env_config(run_dir / "trial" / "checkpoint_000000")["fall_penalty"] == -123.0
+    assert run_record.experiment_name(record) == "x"  # older records: the run name without its timestamp

@@ -5,19 +5,37 @@ import pandas as pd
 import pytest
 import yaml
 
-from analysis.tables import build_table, experiment_name, paper_table, render
+from analysis import tables
+from analysis.tables import build_table, matching_experiment, paper_table, render
 from tuning import cli, experiment
 
 
 def _results(
-    tmp_path, name: str, rough: tuple[float, float], flat: tuple[float, float], finished: float | None = None
+    tmp_path,
+    name: str,
+    rough: tuple[float, float],
+    flat: tuple[float, float],
+    finished: float | None = None,
+    recorded: str | None = None,
+    evaluated: str | None = None,
+    directory_name: str | None = None,
+    **env_changes,
 ):
     """A fixture evaluation directory for thesis.yaml's entry `name` (with a finished rate,
-    or without, as evaluations made before it existed)."""
-    directory = tmp_path / name
+    or without, as evaluations made before it existed); `recorded` is the experiment its
+    evaluation.yaml names (none: an evaluation from before the run record was read)."""
+    directory = tmp_path / (directory_name or name)
     directory.mkdir()
-    env_config = experiment.load_file("experiments/thesis.yaml")[name]["config"]["env_config"]
-    (directory / "evaluation.yaml").write_text(yaml.safe_dump({"env_config": env_config}))
+    env_config = {
+        **experiment.load_file("experiments/thesis.yaml")[name]["config"]["env_config"],
+        **env_changes,
+    }
+    info = {"env_config": env_config}
+    if recorded:
+        info["experiment"] = recorded
+    if evaluated:
+        info["evaluated"] = evaluated
+    (directory / "evaluation.yaml").write_text(yaml.safe_dump(info))
     summary = pd.DataFrame(
         [
             {
@@ -44,7 +62,7 @@ def _results(
 
 def test_every_thesis_entry_is_recognised_from_its_env_config():
     for name, entry in experiment.load_file("experiments/thesis.yaml").items():
-        assert experiment_name(entry["config"]["env_config"]) == name
+        assert matching_experiment(entry["config"]["env_config"], tables.thesis_entries()) == name
 
 
 def test_table_4_2_layout_and_paper_numbers(tmp_path):
@@ -83,3 +101,89 @@ def test_the_table_shows_finished_without_falling_beside_success(tmp_path):
     old = build_table([_results(tmp_path / "old", "exp5", (0.1, 0.3), (0.2, 0.2))], "4.3")
     assert old.set_index("Exp.").loc["exp5", "rough_finished"] is None  # N/A in the table
     assert "N/A" in render(old, "markdown")
+
+
+def test_rows_are_the_experiments_the_run_records_name(tmp_path):
+    # An evaluation recorded as exp5 is exp5's row, whatever its env (here exp6's) says.
+    frame = build_table([_results(tmp_path, "exp5", (0.5, 0.2), (0.6, 0.1), recorded="exp5")], "4.3")
+    assert list(frame["Exp."]) == ["exp5"]
+
+
+def test_a_variant_is_labelled_with_what_differs_and_not_compared_with_the_thesis(tmp_path):
+    dirs = [
+        _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), recorded="exp6"),
+        _results(
+            tmp_path, "exp6", (0.4, 0.5), (0.5, 0.4), recorded="exp6", directory_name="v", fall_penalty=-100.0
+        ),
+    ]
+    frame = build_table(dirs, "4.3", paper=True).set_index("Exp.")
+    assert list(frame.index) == ["exp6", "exp6 (fall_penalty=-100.0)"]
+    assert frame.loc["exp6", "rough_success (thesis)"] == 0.91
+    assert pd.isna(frame.loc["exp6 (fall_penalty=-100.0)", "rough_success (thesis)"])
+    assert frame.loc["exp6 (fall_penalty=-100.0)", "rough_success"] == 0.4
+
+
+def test_matching_an_env_without_a_record_uses_every_env_setting(tmp_path):
+    entries = tables.thesis_entries()
+    baseline_v4 = {**entries["baseline"]["config"]["env_config"], "target_velocity": 4.0}
+    with pytest.raises(ValueError, match="matches no experiment"):
+        matching_experiment(baseline_v4, entries)  # not the thesis's baseline (v* = 2)
+    table_coefficients = {**entries["exp6"]["config"]["env_config"], "drs_coefficients": "table"}
+    with pytest.raises(ValueError, match="matches no experiment"):
+        matching_experiment(table_coefficients, entries)
+
+
+def test_two_evaluations_of_one_experiment_are_refused_unless_asked_for(tmp_path, capsys):
+    dirs = [
+        _results(
+            tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), recorded="exp6", evaluated="2026-12-01T10:00:00"
+        ),
+        _results(
+            tmp_path,
+            "exp6",
+            (0.2, 0.7),
+            (0.3, 0.6),
+            recorded="exp6",
+            evaluated="2026-12-02T10:00:00",
+            directory_name="b",
+        ),
+    ]
+    for order in (dirs, dirs[::-1]):
+        with pytest.raises(ValueError, match="2 evaluations of exp6"):
+            build_table(order, "4.3")
+        latest = build_table(order, "4.3", duplicates="latest")
+        assert list(latest["rough_success"]) == [0.2]  # the later evaluation, whatever the order
+        shown = build_table(order, "4.3", duplicates="all")
+        assert sorted(shown["rough_success"]) == [0.2, 0.9] and set(shown["source"]) == {str(d) for d in dirs}
+    assert cli.main(["table", *map(str, dirs)]) == 2
+    assert "--duplicates latest" in capsys.readouterr().err
+
+
+def test_an_evaluation_outside_the_table_is_reported_and_left_out(tmp_path, capsys):
+    dirs = [
+        _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), recorded="exp6"),
+        _results(tmp_path, "exp5", (0.5, 0.2), (0.6, 0.1), recorded="my_sweep"),
+    ]
+    frame = build_table(dirs, "4.3")
+    assert list(frame["Exp."]) == ["exp6"]
+    assert "my_sweep is not a row of table 4.3; left out" in capsys.readouterr().err
+
+
+def test_a_recorded_experiment_needs_no_experiments_directory(tmp_path, monkeypatch):
+    # An installed copy (the docker image) may run where experiments/ is not.
+    results = _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), recorded="exp6")
+    monkeypatch.setattr(tables, "THESIS_LOCATIONS", (tmp_path / "nowhere.yaml",))
+    assert list(build_table([results], "4.3")["Exp."]) == ["exp6"]
+    unrecorded = _results(tmp_path, "exp5", (0.5, 0.2), (0.6, 0.1))
+    with pytest.raises(ValueError, match="names no experiment"):
+        build_table([unrecorded], "4.3")
+
+
+def test_committed_evaluations_find_their_run_records():
+    # Written before evaluation.yaml named the experiment: the record beside them does.
+    frame = build_table(["results/exp6/evaluation"], "4.3", paper=True)
+    assert list(frame["Exp."]) == ["exp6"]
+    per_second = build_table(["results/qddot_per_second/evaluation"], "4.3")
+    assert list(per_second["Exp."]) == ["exp6 (joint_acceleration_unit=per_second)"]
+    cells = render(frame, "markdown").splitlines()[2]
+    assert "% (" in cells  # a rate with its Wilson interval

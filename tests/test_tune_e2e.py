@@ -10,7 +10,7 @@ import time
 
 import yaml
 
-from tuning.runner import RUN_INFO_FILE
+from tuning.run_record import RUN_RECORD_FILE
 
 TINY = [
     "--set",
@@ -101,7 +101,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert last["drs"]["torch_threads"] == 1  # pinned
     assert last["drs"]["learner_lr"] == 0.00005 and last["drs"]["learner_clip_param"] == 0.3
     assert last["drs"]["num_nodes"] == 1 and last["drs"]["env_runner_nodes"] == last["drs"]["algorithm_node"]
-    info = yaml.safe_load((run_dir / RUN_INFO_FILE).read_text())
+    info = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())
     assert info["seed"] == 0 and info["packages"]["ray"] == "2.61.0"
     assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry
     (outcome,) = info["outcome"]["trials"].values()
@@ -197,7 +197,7 @@ def test_several_experiments_run_side_by_side_each_as_it_would_alone(tmp_path, d
         assert [r["training_iteration"] for r in results] == [1, 2]
         assert results[-1]["config"]["env_config"]["penalty"] == penalty  # its own entry
         assert (tmp_path / f"{name}.log").is_file()
-        info = yaml.safe_load((tmp_path / name / RUN_INFO_FILE).read_text())  # written before Tune starts
+        info = yaml.safe_load((tmp_path / name / RUN_RECORD_FILE).read_text())  # written before Tune starts
         started = datetime.datetime.fromisoformat(info["started"]).timestamp()
         spans[name] = (started, results[-1]["timestamp"])
     (start_a, end_a), (start_b, end_b) = spans.values()
@@ -233,7 +233,7 @@ def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs):
     assert [r["training_iteration"] for r in results] == [3, 4]  # continues at iteration 3
     assert results[0]["num_env_steps_sampled_lifetime"] >= 3 * 200  # counters carried on
     assert math.isfinite(results[0]["drs"]["entropy_slope"])  # window from learning_curve.csv
-    info = yaml.safe_load((tmp_path / "second" / "exp6" / RUN_INFO_FILE).read_text())
+    info = yaml.safe_load((tmp_path / "second" / "exp6" / RUN_RECORD_FILE).read_text())
     restored = info["experiment"]["config"]["learner_config_dict"]["restore_from"]
     assert restored == str(committed / "checkpoint_000001")  # recorded
 

@@ -8,6 +8,7 @@ drs curve RUN_DIR [--out DIR]
 drs pbt-report RUN_DIR [--out DIR]
 drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--workers N]
 drs table EVALUATION_DIR... [--table 4.1|4.2|4.3] [--format markdown|latex|csv] [--paper]
+          [--duplicates error|latest|all]
 drs plot training|test|episode|velocity-reward|pd-response ... [--out DIR]
 drs render CHECKPOINT|open-loop [--terrain rough|flat] [--seed S] [--out FILE.mp4|.gif]
 drs feasibility [CHECKPOINT|open-loop ...] [--episodes N] [--terrain rough|flat]
@@ -92,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     table.add_argument("--table", choices=["4.1", "4.2", "4.3"], default="4.3")
     table.add_argument("--format", choices=["markdown", "latex", "csv"], default="markdown")
     table.add_argument("--paper", action="store_true", help="add the thesis's numbers and the differences")
+    table.add_argument(
+        "--duplicates",
+        choices=["error", "latest", "all"],
+        default="error",
+        help="two evaluations of one experiment: refuse (default), keep the latest, or show all",
+    )
     _add_plot(commands)
     render = commands.add_parser("render", help="record one episode to MP4 or GIF with an overlay")
     _add_episode_source(render)
@@ -359,21 +366,22 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise ConfigError("--episodes and --workers must be positive")
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
+    cores = os.cpu_count() or 1
+    if args.address is None and args.workers > cores:  # each worker holds a policy and a simulator
+        raise ConfigError(f"--workers {args.workers}: this machine has {cores} CPU cores (more: --address)")
     checkpoint = args.checkpoint.resolve()
     try:
-        evaluation.validate_checkpoint(checkpoint)
-    except FileNotFoundError as error:
+        paths = evaluation.write(
+            checkpoint,
+            args.out or checkpoint.parent / f"evaluation_{checkpoint.name}",
+            episodes=args.episodes,
+            terrains=tuple(args.terrain),
+            seed=evaluation.EVALUATION_SEED if args.seed is None else args.seed,
+            workers=args.workers,
+            address=args.address,
+        )
+    except (FileNotFoundError, PermissionError) as error:  # before any episode ran
         raise ConfigError(str(error)) from None
-    out = args.out or checkpoint.parent / f"evaluation_{checkpoint.name}"
-    paths = evaluation.write(
-        checkpoint,
-        out,
-        episodes=args.episodes,
-        terrains=tuple(args.terrain),
-        seed=evaluation.EVALUATION_SEED if args.seed is None else args.seed,
-        workers=args.workers,
-        address=args.address,
-    )
     summary = evaluation.pd.read_csv(paths[1])  # summary.csv, as written
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     print("drs: wrote " + ", ".join(map(str, paths)))
@@ -388,7 +396,7 @@ def _table(args: argparse.Namespace) -> int:
         if not (directory / "summary.csv").is_file() or not (directory / "evaluation.yaml").is_file():
             raise ConfigError(f"{directory}: not a drs evaluate directory (summary.csv, evaluation.yaml)")
     try:
-        frame = tables.build_table(args.results, args.table, paper=args.paper)
+        frame = tables.build_table(args.results, args.table, paper=args.paper, duplicates=args.duplicates)
     except ValueError as error:
         raise ConfigError(str(error)) from None
     print(tables.render(frame, args.format), end="")

@@ -4,29 +4,22 @@ import datetime
 import os
 import pathlib
 import platform
-import socket
 import subprocess
 import sys
 import warnings
 from importlib import metadata
 from typing import Any
 
-import yaml
+# First: importing tuning.cluster sets the thread variables, before RLlib loads torch.
+from tuning.cluster import THREAD_VARIABLES, check_resources, init_ray
 
-# One torch/OpenMP thread per process unless the user says otherwise: on 2 cores the
-# learner and the env runners oversubscribe the CPU and an iteration grows from 20 s to
-# minutes. Set before torch is imported anywhere in this process; Ray's workers inherit
-# the variables (and get them through the runtime env on a cluster).
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
-for _variable in THREAD_VARIABLES:
-    os.environ.setdefault(_variable, "1")
+# isort: split
+from envs import ENV_ID, QuadrupedWalker
+from tuning import run_record
+from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics
+from tuning.experiment import ConfigError
+from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper
 
-from envs import ENV_ID, QuadrupedWalker  # noqa: E402
-from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics  # noqa: E402
-from tuning.experiment import ConfigError  # noqa: E402
-from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper  # noqa: E402
-
-RUN_INFO_FILE = "drs_run.yaml"
 RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
 
 
@@ -101,56 +94,6 @@ def build_stopper(stop: dict[str, Any]):
     return stoppers[0] if len(stoppers) == 1 else CombinedStopper(*stoppers)
 
 
-def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
-    """Connect to the Ray cluster at `address` (or $RAY_ADDRESS, which ray.init reads when
-    `address` is None), or start a local one with `num_cpus`."""
-    import ray
-
-    if ray.is_initialized():
-        return
-    runtime_env = {"env_vars": {v: os.environ[v] for v in THREAD_VARIABLES}}
-    target = address or os.environ.get("RAY_ADDRESS") or None
-    connecting = target is not None
-    if connecting:
-        check_reachable(target)
-    try:
-        ray.init(
-            address=address,
-            num_cpus=None if connecting else num_cpus,
-            runtime_env=runtime_env,
-            include_dashboard=None if connecting else False,
-            log_to_driver=False,
-        )
-    except ConnectionError as error:
-        raise ConfigError(f"cannot reach the Ray cluster at {target}: {error}") from None
-
-
-def check_resources(name: str, config: Any) -> None:
-    """Refuse a trial that asks for more of a resource than the whole Ray cluster (this
-    machine, or the cluster at --address) has: Tune would leave it pending forever."""
-    import ray
-    from ray.rllib.algorithms.ppo import PPO
-
-    available = ray.cluster_resources()
-    for resource, amount in PPO.default_resource_request(config).required_resources.items():
-        if amount > available.get(resource, 0):
-            raise ConfigError(
-                f"experiment {name!r}: a trial needs {amount:g} {resource}, the Ray cluster has "
-                f"{available.get(resource, 0):g} (num_env_runners x num_cpus_per_env_runner + 1 learner)"
-            )
-
-
-def check_reachable(address: str, timeout: float = 5.0) -> None:
-    """Fail fast on a host:port nobody listens on (ray.init retries for minutes)."""
-    if address in ("auto", "local") or "://" in address or ":" not in address:
-        return
-    host, _, port = address.rpartition(":")
-    try:
-        socket.create_connection((host, int(port)), timeout=timeout).close()
-    except (OSError, ValueError) as error:
-        raise ConfigError(f"cannot reach the Ray cluster at {address}: {error}") from None
-
-
 def storage_location(storage: str | pathlib.Path) -> str:
     """Where Tune writes: a URI Tune accepts (s3://, gs://, file://, ...) as given, or a
     local (possibly shared) directory as an absolute path."""
@@ -158,53 +101,19 @@ def storage_location(storage: str | pathlib.Path) -> str:
     return storage if "://" in storage else str(pathlib.Path(storage).resolve())
 
 
-def _filesystem(location: str):
-    """The pyarrow filesystem and path of a storage location (Tune's own abstraction)."""
-    import pyarrow.fs
-
-    try:
-        return pyarrow.fs.FileSystem.from_uri(location)
-    except (pyarrow.ArrowInvalid, pyarrow.ArrowNotImplementedError) as error:
-        raise ConfigError(f"--storage {location}: {error}") from None
-
-
 def unique_run_name(storage: str, name: str) -> str:
     """`name`, or `name_<timestamp>` if a run of that name is already in storage."""
     import pyarrow.fs
 
-    filesystem, path = _filesystem(storage)
+    filesystem, path = run_record.filesystem(storage)
     if filesystem.get_file_info(f"{path}/{name}").type == pyarrow.fs.FileType.NotFound:
         return name
     return f"{name}_{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}"
 
 
-def write_run_info(run_dir: str, info: dict[str, Any]) -> None:
-    filesystem, path = _filesystem(run_dir)
-    filesystem.create_dir(path, recursive=True)
-    with filesystem.open_output_stream(f"{path}/{RUN_INFO_FILE}") as stream:
-        stream.write(yaml.safe_dump(info, sort_keys=False).encode())
-
-
-def record_outcome(run_dir: str, results: Any) -> None:
-    """Add each trial's outcome to the run record: iterations reached, the first iteration
-    at which algorithm 4 fired (-1: never), the last checkpoint. Rewritten after a resume."""
-    filesystem, path = _filesystem(run_dir)
-    with filesystem.open_input_stream(f"{path}/{RUN_INFO_FILE}") as stream:
-        info = yaml.safe_load(stream.read().decode())
-    trials = {}
-    for result in results:
-        metrics = result.metrics or {}
-        trials[pathlib.PurePosixPath(result.path).name] = {
-            "iterations": metrics.get("training_iteration", 0),
-            "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
-            "checkpoint": result.checkpoint.path if result.checkpoint else None,
-        }
-    info["outcome"] = {"recorded": datetime.datetime.now().isoformat(timespec="seconds"), "trials": trials}
-    write_run_info(run_dir, info)
-
-
-def run_info(entry: dict[str, Any], name: str) -> dict[str, Any]:
-    """What a repeat of this run needs: the resolved entry, seed, versions, commit."""
+def run_info(entry: dict[str, Any], name: str, run_name: str) -> dict[str, Any]:
+    """What a repeat of this run needs: the experiment's name and resolved entry, seed,
+    versions, commit; `run_name` is its directory's name (the name, made unique)."""
     versions = {}
     for package in RECORDED_PACKAGES:
         try:
@@ -222,7 +131,8 @@ def run_info(entry: dict[str, Any], name: str) -> dict[str, Any]:
     except (OSError, subprocess.CalledProcessError):
         commit = None
     return {
-        "name": name,
+        "name": run_name,
+        "experiment_name": name,
         "started": datetime.datetime.now().isoformat(timespec="seconds"),
         "command": sys.argv,
         "seed": entry.get("config", {}).get("seed"),
@@ -290,11 +200,12 @@ def run_experiment(
         ),
     )
     run_dir = f"{storage.rstrip('/')}/{run_name}"
-    write_run_info(run_dir, run_info(entry, run_name))
+    info = run_info(entry, name, run_name)
+    run_record.write(run_dir, info)
     print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
     print(f"drs: follow it with: tensorboard --logdir {run_dir}", flush=True)
     results = tuner.fit()
-    record_outcome(run_dir, results)
+    run_record.record_outcome(run_dir, results, info["started"], info["command"])
     return results, run_dir
 
 
@@ -311,15 +222,8 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None):
     import_rllib_algorithms()
     register_env()
     print(f"drs: resuming {run_dir}", flush=True)
+    started = datetime.datetime.now().isoformat(timespec="seconds")
     tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
     results = tuner.fit()
-    if filesystem_has_run_info(run_dir):
-        record_outcome(run_dir, results)
+    run_record.record_outcome(run_dir, results, started, sys.argv)
     return results
-
-
-def filesystem_has_run_info(run_dir: str) -> bool:
-    import pyarrow.fs
-
-    filesystem, path = _filesystem(run_dir)
-    return filesystem.get_file_info(f"{path}/{RUN_INFO_FILE}").type != pyarrow.fs.FileType.NotFound

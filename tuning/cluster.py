@@ -1,0 +1,67 @@
+"""The Ray cluster a command runs on: this machine or the one at --address, one
+torch/OpenMP thread per process, and what a trial may ask of it. Below training and
+evaluation alike (`drs run`, `drs evaluate --workers`)."""
+
+import os
+import socket
+from typing import Any
+
+from tuning.experiment import ConfigError
+
+# One torch/OpenMP thread per process unless the user says otherwise: on 2 cores the
+# learner and the env runners oversubscribe the CPU and an iteration grows from 20 s to
+# minutes. Set before torch is imported anywhere in this process; Ray's workers inherit
+# the variables (and get them through the runtime env on a cluster).
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
+for _variable in THREAD_VARIABLES:
+    os.environ.setdefault(_variable, "1")
+
+
+def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
+    """Connect to the Ray cluster at `address` (or $RAY_ADDRESS, which ray.init reads when
+    `address` is None), or start a local one with `num_cpus`."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    runtime_env = {"env_vars": {v: os.environ[v] for v in THREAD_VARIABLES}}
+    target = address or os.environ.get("RAY_ADDRESS") or None
+    connecting = target is not None
+    if connecting:
+        check_reachable(target)
+    try:
+        ray.init(
+            address=address,
+            num_cpus=None if connecting else num_cpus,
+            runtime_env=runtime_env,
+            include_dashboard=None if connecting else False,
+            log_to_driver=False,
+        )
+    except ConnectionError as error:
+        raise ConfigError(f"cannot reach the Ray cluster at {target}: {error}") from None
+
+
+def check_resources(name: str, config: Any) -> None:
+    """Refuse a trial that asks for more of a resource than the whole Ray cluster (this
+    machine, or the cluster at --address) has: Tune would leave it pending forever."""
+    import ray
+    from ray.rllib.algorithms.ppo import PPO
+
+    available = ray.cluster_resources()
+    for resource, amount in PPO.default_resource_request(config).required_resources.items():
+        if amount > available.get(resource, 0):
+            raise ConfigError(
+                f"experiment {name!r}: a trial needs {amount:g} {resource}, the Ray cluster has "
+                f"{available.get(resource, 0):g} (num_env_runners x num_cpus_per_env_runner + 1 learner)"
+            )
+
+
+def check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast on a host:port nobody listens on (ray.init retries for minutes)."""
+    if address in ("auto", "local") or "://" in address or ":" not in address:
+        return
+    host, _, port = address.rpartition(":")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except (OSError, ValueError) as error:
+        raise ConfigError(f"cannot reach the Ray cluster at {address}: {error}") from None

@@ -1,0 +1,98 @@
+"""The run record, `drs_run.yaml`: what training writes beside its trials and what
+evaluation and the tables read back, so that nothing downstream reconstructs it.
+
+    <run dir>/drs_run.yaml                      written by `drs run`, updated by `drs resume`
+    <run dir>/<trial>/checkpoint_000045/        a checkpoint finds the record two levels up,
+    results/<row>/checkpoint_000045/            or one level up in a committed results dir
+
+It holds the experiment's name and resolved entry (env_config included), the seed, the
+versions and commit, the outcome of each trial and one line per session that trained it.
+"""
+
+import datetime
+import pathlib
+import re
+from typing import Any
+
+import yaml
+
+from tuning.experiment import ConfigError
+
+RUN_RECORD_FILE = "drs_run.yaml"
+# The timestamp `drs run` appends to a run directory's name when the name is taken.
+UNIQUE_SUFFIX = re.compile(r"_\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}$")
+# How far above a checkpoint its record may be: <run dir>/<trial>/<checkpoint>.
+RECORD_SEARCH_DEPTH = 2
+
+
+def filesystem(location: str):
+    """The pyarrow filesystem and path of a storage location (Tune's own abstraction)."""
+    import pyarrow
+    import pyarrow.fs
+
+    try:
+        return pyarrow.fs.FileSystem.from_uri(location)
+    except (pyarrow.ArrowInvalid, pyarrow.ArrowNotImplementedError) as error:
+        raise ConfigError(f"--storage {location}: {error}") from None
+
+
+def write(run_dir: str, record: dict[str, Any]) -> None:
+    fs, path = filesystem(run_dir)
+    fs.create_dir(path, recursive=True)
+    with fs.open_output_stream(f"{path}/{RUN_RECORD_FILE}") as stream:
+        stream.write(yaml.safe_dump(record, sort_keys=False).encode())
+
+
+def read(run_dir: str) -> dict[str, Any] | None:
+    """The record of a run directory (path or URI), None if it has none."""
+    import pyarrow.fs
+
+    fs, path = filesystem(run_dir)
+    if fs.get_file_info(f"{path}/{RUN_RECORD_FILE}").type == pyarrow.fs.FileType.NotFound:
+        return None
+    with fs.open_input_stream(f"{path}/{RUN_RECORD_FILE}") as stream:
+        return yaml.safe_load(stream.read().decode())
+
+
+def record_path_of(checkpoint: pathlib.Path) -> pathlib.Path | None:
+    """The record of the run a local checkpoint belongs to, found by looking upward."""
+    directory = pathlib.Path(checkpoint).resolve()
+    for _ in range(RECORD_SEARCH_DEPTH):
+        directory = directory.parent
+        if (directory / RUN_RECORD_FILE).is_file():
+            return directory / RUN_RECORD_FILE
+    return None
+
+
+def of_checkpoint(checkpoint: pathlib.Path) -> dict[str, Any] | None:
+    path = record_path_of(checkpoint)
+    return yaml.safe_load(path.read_text()) if path else None
+
+
+def experiment_name(record: dict[str, Any]) -> str:
+    """The experiment's name in its file (records written before `experiment_name` was
+    recorded have only the run directory's name)."""
+    return record.get("experiment_name") or UNIQUE_SUFFIX.sub("", record["name"])
+
+
+def record_outcome(run_dir: str, results: Any, started: str, command: list[str]) -> None:
+    """Add each trial's outcome (iterations reached, the first iteration algorithm 4 fired
+    at, -1 for never, the last checkpoint) and this session's line to the record."""
+    record = read(run_dir)
+    if record is None:
+        return
+    trials, reached = {}, []
+    for result in results:
+        metrics = result.metrics or {}
+        reached.append(metrics.get("training_iteration", 0))
+        trials[pathlib.PurePosixPath(result.path).name] = {
+            "iterations": metrics.get("training_iteration", 0),
+            "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
+            "checkpoint": result.checkpoint.path if result.checkpoint else None,
+        }
+    now = datetime.datetime.now().isoformat(timespec="seconds")
+    record["outcome"] = {"recorded": now, "trials": trials}
+    record.setdefault("sessions", []).append(
+        {"started": started, "ended": now, "command": command, "iterations_reached": max(reached, default=0)}
+    )
+    write(run_dir, record)
