@@ -7,6 +7,7 @@ import re
 
 import numpy as np
 import pytest
+import yaml
 
 from tuning import cli, experiment
 from tuning.learner import LeanPPOTorchLearner
@@ -329,3 +330,11 @@ def test_hostile_or_broken_yaml_is_one_line(tmp_path, capsys, content, expected)
 def test_anchors_and_merge_keys_are_still_fine():
     entries = experiment.load_file(THESIS)  # x- anchors, <<: merges
     assert entries["exp6"]["config"]["lr"] == 0.00005
+
+
+@pytest.mark.parametrize("name", ["../escape", "a/b", ".hidden", "two words", ""])
+def test_an_experiment_name_stays_inside_storage(tmp_path, capsys, name):
+    path = tmp_path / "names.yaml"
+    entry = experiment.load_file(THESIS)["exp6"]
+    path.write_text(yaml.safe_dump({name: entry}))
+    assert "a name is a directory of --storage" in _drs_error(capsys, str(path))

@@ -282,10 +282,19 @@ def _deep_copy(value: Any) -> Any:
 
 
 # --- Validation ------------------------------------------------------------------------
+# A run directory's name under --storage: one path component, never "..".
+EXPERIMENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+
+
 def validate(name: str, entry: dict) -> None:
     """Raise ConfigError for anything that would make Tune or RLlib fail or silently run
     something else than the file says."""
     where = f"experiment {name!r}"
+    if not EXPERIMENT_NAME.fullmatch(name):
+        raise ConfigError(
+            f"{where}: a name is a directory of --storage: letters, digits, '_', '-' and '.', "
+            "starting with a letter or digit"
+        )
     _check_keys(entry, ENTRY_KEYS, where)
     if entry.get("run", "PPO") != "PPO":
         raise ConfigError(f"{where}: run must be 'PPO', got {entry['run']!r}")
