@@ -1,18 +1,33 @@
 # CPU image of the project: `drs` by default; the compose file runs Ray head and worker
 # nodes and TensorBoard from the same image. Build from the repository root:
 #   docker build -f docker/Dockerfile -t drs-quadruped:0.1.0 .
-FROM python:3.11.7-slim-bookworm
+# or, where no registry serves base images, docker/build-image.sh (a Debian base made
+# with debootstrap, this file built with buildah).
+ARG BASE=python:3.11.7-slim-bookworm
+FROM ${BASE}
+# Where torch 2.13.0's CPU build comes from: its wheel index (dependencies too), or with
+# TORCH_INDEX="" the wheel put in docker/wheels/ before the build (dependencies from PyPI).
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+# A CA bundle for pip where HTTPS goes through a proxy with its own certificate (unset: pip's).
+ARG PIP_CERT
 
-# One torch/OpenMP thread per Ray worker process (tuning/runner.py sets the same default).
+# One torch/OpenMP thread per Ray worker process (tuning/cluster.py sets the same default).
+# A virtual environment: Debian's own python3 refuses system-wide pip installs (PEP 668).
 ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PYTHONUNBUFFERED=1 \
     OMP_NUM_THREADS=1 \
-    MKL_NUM_THREADS=1
+    MKL_NUM_THREADS=1 \
+    VIRTUAL_ENV=/opt/venv \
+    PATH=/opt/venv/bin:$PATH
 
 WORKDIR /opt/drs
-# torch first, from the CPU wheel index: the pin of pyproject.toml without the CUDA build.
-RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
+RUN python3 -m venv /opt/venv
+# torch first: the pin of pyproject.toml without the CUDA build.
+COPY docker/wheels/ /tmp/wheels/
+# hadolint ignore=DL3013
+RUN pip install --no-cache-dir torch==2.13.0+cpu --find-links /tmp/wheels ${TORCH_INDEX:+--index-url "$TORCH_INDEX"} \
+    && rm -rf /tmp/wheels
 
 COPY pyproject.toml README.md ./
 COPY envs ./envs

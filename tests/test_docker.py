@@ -15,6 +15,8 @@ import yaml
 REPO = pathlib.Path(__file__).parent.parent
 DOCKERFILE = REPO / "docker" / "Dockerfile"
 COMPOSE = REPO / "docker" / "compose.yaml"
+BUILD_SCRIPT = REPO / "docker" / "build-image.sh"
+DOCKERIGNORE = REPO / ".dockerignore"
 BIN = pathlib.Path(sys.executable).parent
 
 
@@ -67,9 +69,28 @@ def test_image_copies_every_package_and_pins_torch_like_the_project():
     torch_pin = next(
         d for d in project["project"]["optional-dependencies"]["train"] if d.startswith("torch==")
     )
-    assert f"pip install --no-cache-dir {torch_pin} --index-url https://download.pytorch.org/whl/cpu" in (
-        DOCKERFILE.read_text()
-    )
+    assert f"pip install --no-cache-dir {torch_pin}+cpu " in DOCKERFILE.read_text()  # the CPU build
+    assert "ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu" in DOCKERFILE.read_text()
+
+
+def test_build_script_and_dockerfile_agree():
+    """docker/build-image.sh passes only build arguments the Dockerfile declares, builds
+    the tag the docs name, takes the torch wheel the Dockerfile pins, and .dockerignore
+    lets in everything the Dockerfile copies."""
+    script = BUILD_SCRIPT.read_text()
+    declared = {args.split("=")[0] for instruction, args in _instructions() if instruction == "ARG"}
+    passed = set(re.findall(r"--build-arg (\w+)=", script))
+    assert passed and passed <= declared
+    assert re.search(r"^FROM \$\{BASE\}$", DOCKERFILE.read_text(), re.M)  # the base is a build argument
+    assert "IMAGE=drs-quadruped:0.1.0" in script and "-t drs-quadruped:0.1.0" in DOCKERFILE.read_text()
+    torch_pin = re.search(r"torch==([\d.]+)\+cpu", DOCKERFILE.read_text()).group(1)
+    assert f"torch-{torch_pin}+cpu-*.whl" in script
+    subprocess.run(["bash", "-n", str(BUILD_SCRIPT)], check=True)  # parses
+    allowed = [line[1:].rstrip("/") for line in DOCKERIGNORE.read_text().splitlines() if line.startswith("!")]
+    for instruction, args in _instructions():
+        if instruction == "COPY":
+            for source in args.split()[:-1]:
+                assert any(source.rstrip("/") == a or source.startswith(a + "/") for a in allowed), source
 
 
 def _ray_start_parameters(command: list[str]) -> dict:
