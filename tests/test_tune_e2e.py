@@ -263,3 +263,28 @@ def test_a_trial_the_machine_can_never_host_is_refused_not_left_pending(tmp_path
     status, output = tiny_exp6(drs, tmp_path, 1, "--set", "num_cpus_per_env_runner=64").wait(120)
     assert status == 2, output
     assert "a trial needs 129 CPU, the Ray cluster has" in output
+
+
+def test_a_run_that_diverges_fails_at_that_iteration_and_keeps_no_nan_checkpoint(tmp_path, drs):
+    status, output = tiny_exp6(drs, tmp_path, 5, "--set", "lr=1e30", *NO_COMPILE).wait(300)
+    assert status == 1, output  # not 0: the run did not train
+    assert "trial failed: iteration 1: non-finite losses" in output or "NaN or infinite" in output, output
+    assert "fix its cause" in output and "drs resume" not in output.split("trial failed")[-1]
+    assert not list((tmp_path / "exp6").glob("PPO_*/checkpoint_*"))  # nothing NaN was saved
+
+
+def test_what_is_not_training_is_named():
+    from tuning.callbacks import training_failure
+
+    healthy = {
+        "env_runners": {"num_env_steps_sampled": 4000},
+        "fault_tolerance": {"num_healthy_workers": 2},
+        "learners": {"default_policy": {"total_loss": 1.5, "vf_loss": 2.0, "policy_loss": -0.1}},
+    }
+    assert training_failure(healthy, 0, 2) is None
+    dead = {**healthy, "fault_tolerance": {"num_healthy_workers": 0}}
+    assert "all 2 env runners died" in training_failure(dead, 0, 2)
+    assert "no env steps" in training_failure({**healthy, "env_runners": {"num_env_steps_sampled": 0}}, 0, 2)
+    nan_loss = {**healthy, "learners": {"default_policy": {"total_loss": float("nan"), "vf_loss": 1.0}}}
+    assert "total_loss=nan" in training_failure(nan_loss, 0, 2)
+    assert "7 network weights" in training_failure(healthy, 7, 2)

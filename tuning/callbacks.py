@@ -4,6 +4,7 @@ Logged by the env runners as `env_runners/<name>`, averaged over the last
 METRICS_WINDOW episodes (RLlib's own window for episode_return_mean)."""
 
 import json
+import math
 import pathlib
 from typing import Any
 
@@ -83,6 +84,46 @@ def _learner_hyperparameters(learner: Any) -> dict[str, float]:
     }
 
 
+class TrainingFailure(RuntimeError):
+    """A trial that trains on nothing or on non-finite numbers: it fails at the iteration
+    where it happens, before that iteration's checkpoint is written."""
+
+
+def _non_finite_weights(learner: Any) -> int:
+    """How many of the learner's module parameters are NaN or infinite."""
+    import torch
+
+    return sum(
+        int((~torch.isfinite(parameter)).sum())
+        for module in learner.module.values()
+        for parameter in module.parameters()
+    )
+
+
+def training_failure(result: dict, non_finite_weights: int, expected_env_runners: int) -> str | None:
+    """Why this iteration's result is not training (None when it is)."""
+    runners = result.get("env_runners", {})
+    healthy = result.get("fault_tolerance", {}).get("num_healthy_workers", expected_env_runners)
+    if expected_env_runners > 0 and healthy == 0:
+        return f"all {expected_env_runners} env runners died (their errors are in the trial's log)"
+    if not runners.get("num_env_steps_sampled", 0):
+        return "no env steps were sampled"
+    losses = {
+        name: value
+        for module in result.get("learners", {}).values()
+        if isinstance(module, dict)
+        for name, value in module.items()
+        if name in ("total_loss", "policy_loss", "vf_loss")
+        and isinstance(value, (int, float))
+        and not math.isfinite(value)
+    }
+    if losses:
+        return "non-finite losses " + ", ".join(f"{name}={value}" for name, value in losses.items())
+    if non_finite_weights:
+        return f"{non_finite_weights} network weights are NaN or infinite"
+    return None
+
+
 def _apply_config_lr(learner: Any) -> dict[str, float]:
     """Set every optimizer's lr to the config's; return the lr found before and after."""
     found = _learner_hyperparameters(learner)["lr"]
@@ -111,6 +152,9 @@ class ThesisMetrics(RLlibCallback):
     `drs run --restore CHECKPOINT` (learner_config_dict's restore_from): a new run starts
     from a checkpoint of another run, e.g. one committed under results/ (weights, optimizer
     state, iteration count and env-step counters).
+
+    A trial that sampled nothing, whose env runners all died, or whose losses or weights
+    are not finite fails with TrainingFailure at that iteration (training_failure).
 
     Also, in each training result, under `drs/`: torch_threads (the learner process's torch
     thread count, to show the pinning at work), learner_lr, learner_clip_param and
@@ -158,6 +202,11 @@ class ThesisMetrics(RLlibCallback):
     def on_train_result(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
         import torch
 
+        problem = training_failure(
+            result, _on_first_learner(algorithm, _non_finite_weights), algorithm.config.num_env_runners
+        )
+        if problem:
+            raise TrainingFailure(f"iteration {result['training_iteration']}: {problem}")
         learner = _on_first_learner(algorithm, _learner_hyperparameters)
         extra = {
             "torch_threads": torch.get_num_threads(),

@@ -18,6 +18,7 @@ drs critic CHECKPOINT... [--episodes N] [--terrain rough|flat]
 import argparse
 import os
 import pathlib
+import re
 import subprocess
 import sys
 import time
@@ -332,13 +333,29 @@ def _report(name: str, results, run_dir: str) -> int:
             f"checkpoint {result.checkpoint.path if result.checkpoint else None}"
         )
     if errors:
+        for error in errors:
+            print(f"drs: {name}: trial failed: {_failure_reason(error)}", file=sys.stderr)
         print(f"drs: {name}: {len(errors)} trial(s) failed; see {run_dir}", file=sys.stderr)
-        print(f"drs: continue with: drs resume {run_dir}", file=sys.stderr)
+        if all("TrainingFailure" in str(error) for error in errors):  # resuming would repeat it
+            print(f"drs: {name}: fix its cause (a smaller lr?) and run again", file=sys.stderr)
+        else:
+            print(f"drs: continue with: drs resume {run_dir}", file=sys.stderr)
         return 1
     if unfinished:
         print(f"drs: {name}: interrupted; continue with: drs resume {run_dir}", file=sys.stderr)
         return INTERRUPTED
     return 0
+
+
+def _failure_reason(error: BaseException) -> str:
+    """One line for a failed trial: a TrainingFailure's message (tuning/callbacks.py), else
+    the last line of the error Tune kept (its traceback is in the trial's error.txt)."""
+    text = str(error)
+    reasons = re.findall(r"TrainingFailure: (.+)", text)
+    if reasons:
+        return reasons[-1].strip()
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return lines[-1] if lines else type(error).__name__
 
 
 def _report_files(args: argparse.Namespace) -> int:
