@@ -8,6 +8,7 @@ import shutil
 import signal
 import time
 
+import pytest
 import yaml
 
 from tuning.run_record import RUN_RECORD_FILE
@@ -140,6 +141,9 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
             break
         time.sleep(0.2)
     assert process.running(), "the run ended before it could be interrupted"
+    status, output = drs("resume", str(run_dir)).wait(120)  # one writer per run directory
+    assert status == 2 and "is being written by another drs process (pid" in output, output
+    assert process.running()
     process.send_signal(signal.SIGINT)  # as Ctrl-C would
     status, output = process.wait(120)
     assert status == 130, output  # not 0: `drs run ... && drs evaluate ...` must not go on
@@ -160,6 +164,9 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
     assert after == list(range(after[0], 31))
     first_resumed = json.loads((trial / "result.json").read_text().splitlines()[len(before)])
     assert after[0] >= 3 and math.isfinite(first_resumed["drs"]["entropy_slope"])
+    sessions = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())["sessions"]
+    assert [s["iterations_reached"] for s in sessions] == [before[-1], 30]  # which session trained what
+    assert sessions[1]["command"][-2:] == ["resume", str(run_dir)]
 
 
 def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
@@ -288,3 +295,24 @@ def test_what_is_not_training_is_named():
     nan_loss = {**healthy, "learners": {"default_policy": {"total_loss": float("nan"), "vf_loss": 1.0}}}
     assert "total_loss=nan" in training_failure(nan_loss, 0, 2)
     assert "7 network weights" in training_failure(healthy, 7, 2)
+
+
+def test_a_run_directory_has_one_writer(tmp_path):
+    from tuning import run_record
+
+    held = run_record.exclusive(str(tmp_path / "run"))
+    with held, pytest.raises(run_record.RunInUse, match="another drs process"):
+        with run_record.exclusive(str(tmp_path / "run")):
+            pass
+    with run_record.exclusive(str(tmp_path / "run")):  # free again once the holder is done
+        pass
+
+
+def test_two_runs_of_one_name_started_together_get_a_directory_each(tmp_path):
+    import contextlib
+
+    from tuning.runner import claim_run_name
+
+    with contextlib.ExitStack() as first, contextlib.ExitStack() as second:
+        names = {claim_run_name(str(tmp_path), "exp6", first), claim_run_name(str(tmp_path), "exp6", second)}
+    assert len(names) == 2 and "exp6" in names

@@ -9,9 +9,14 @@ It holds the experiment's name and resolved entry (env_config included), the see
 versions and commit, the outcome of each trial and one line per session that trained it.
 """
 
+import contextlib
 import datetime
+import fcntl
+import os
 import pathlib
+import platform
 import re
+from collections.abc import Iterator
 from typing import Any
 
 import yaml
@@ -21,6 +26,9 @@ from tuning.experiment import ConfigError
 RUN_RECORD_FILE = "drs_run.yaml"
 # The timestamp `drs run` appends to a run directory's name when the name is taken.
 UNIQUE_SUFFIX = re.compile(r"_\d{4}-\d{2}-\d{2}_\d{2}-\d{2}-\d{2}$")
+# Held (flock) by the one drs process that writes a local run directory; the kernel
+# releases it when that process ends, however it ends.
+LOCK_FILE = ".drs.lock"
 # How far above a checkpoint its record may be: <run dir>/<trial>/<checkpoint>.
 RECORD_SEARCH_DEPTH = 2
 
@@ -96,3 +104,33 @@ def record_outcome(run_dir: str, results: Any, started: str, command: list[str])
         {"started": started, "ended": now, "command": command, "iterations_reached": max(reached, default=0)}
     )
     write(run_dir, record)
+
+
+class RunInUse(ConfigError):
+    """Another drs process is writing this run directory."""
+
+
+@contextlib.contextmanager
+def exclusive(run_dir: str) -> Iterator[None]:
+    """Hold a local run directory for this process: a second `drs run` of the same
+    directory, or `drs resume` of a run that is still going, gets RunInUse. (A run on a
+    URI, s3:// and the like, is not locked: there is no shared lock to take.)"""
+    if "://" in run_dir:
+        yield
+        return
+    directory = pathlib.Path(run_dir)
+    directory.mkdir(parents=True, exist_ok=True)
+    with open(directory / LOCK_FILE, "a+") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.seek(0)
+            holder = handle.read().strip() or "a process"
+            raise RunInUse(f"{run_dir} is being written by another drs process ({holder})") from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(
+            f"pid {os.getpid()} on {platform.node()}, since {datetime.datetime.now():%Y-%m-%d %H:%M:%S}"
+        )
+        handle.flush()
+        yield

@@ -1,5 +1,6 @@
 """Run validated experiment entries through Ray Tune with RLlib PPO, and resume them."""
 
+import contextlib
 import datetime
 import os
 import pathlib
@@ -111,6 +112,22 @@ def unique_run_name(storage: str, name: str) -> str:
     return f"{name}_{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}"
 
 
+def claim_run_name(storage: str, name: str, held: contextlib.ExitStack) -> str:
+    """A run directory that this process alone writes until `held` closes: `name`, or
+    `name_<timestamp>` when that is taken (also by a second drs run started at the same
+    moment, which loses the race for the lock)."""
+    for attempt in range(3):
+        run_name = unique_run_name(storage, name)
+        if attempt == 2:
+            run_name += f"_{os.getpid()}"
+        try:
+            held.enter_context(run_record.exclusive(f"{storage.rstrip('/')}/{run_name}"))
+            return run_name
+        except run_record.RunInUse:
+            continue
+    raise ConfigError(f"no free run directory for {name!r} in {storage}")
+
+
 def run_info(entry: dict[str, Any], name: str, run_name: str) -> dict[str, Any]:
     """What a repeat of this run needs: the experiment's name and resolved entry, seed,
     versions, commit; `run_name` is its directory's name (the name, made unique)."""
@@ -160,53 +177,54 @@ def run_experiment(
     from tuning.progress import ProgressLines
 
     storage = storage_location(storage)
-    run_name = unique_run_name(storage, name)
-    param_space, scheduler, num_samples = build_ppo_config(entry), None, entry.get("num_samples", 1)
-    if "scheduler" in entry:
-        from tuning.pbt import build_scheduler
+    with contextlib.ExitStack() as held:
+        run_name = claim_run_name(storage, name, held)
+        run_dir = f"{storage.rstrip('/')}/{run_name}"
+        param_space, scheduler, num_samples = build_ppo_config(entry), None, entry.get("num_samples", 1)
+        if "scheduler" in entry:
+            from tuning.pbt import build_scheduler
 
-        scheduler = build_scheduler(entry["scheduler"])
-        # PBT samples each trial's start from hyperparam_mutations for keys not in the config.
-        param_space = param_space.to_dict()
-        for key in entry["scheduler"]["hyperparam_mutations"]:
-            param_space.pop(key, None)
-        # One trial per seed, seed, seed + 1, ...: a population that samples the same
-        # episodes would learn in lockstep. num_samples stays the population size.
-        base_seed = param_space.get("seed") or 0
-        param_space["seed"] = tune.grid_search([base_seed + i for i in range(num_samples)])
-        num_samples = 1
-    checkpoints = entry.get("checkpoint_config", {})
-    init_ray(address)
-    check_resources(name, build_ppo_config(entry))
-    import_rllib_algorithms()
-    register_env()
-    tuner = tune.Tuner(
-        entry.get("run", "PPO"),
-        param_space=param_space,
-        tune_config=tune.TuneConfig(
-            num_samples=num_samples,
-            scheduler=scheduler,
-            max_concurrent_trials=entry.get("max_concurrent_trials"),
-            reuse_actors=False,  # RLlib's Algorithm has no reset_config
-        ),
-        run_config=tune.RunConfig(
-            name=run_name,
-            storage_path=storage,
-            stop=build_stopper(entry.get("stop", {})),
-            checkpoint_config=tune.CheckpointConfig(**checkpoints),
-            failure_config=tune.FailureConfig(max_failures=entry.get("max_failures", 0)),
-            callbacks=[ProgressLines(name, entry.get("stop", {}).get("training_iteration"))],
-            verbose=1 if verbose else 0,
-        ),
-    )
-    run_dir = f"{storage.rstrip('/')}/{run_name}"
-    info = run_info(entry, name, run_name)
-    run_record.write(run_dir, info)
-    print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
-    print(f"drs: follow it with: tensorboard --logdir {run_dir}", flush=True)
-    results = tuner.fit()
-    run_record.record_outcome(run_dir, results, info["started"], info["command"])
-    return results, run_dir
+            scheduler = build_scheduler(entry["scheduler"])
+            # PBT samples each trial's start from hyperparam_mutations for keys not in the config.
+            param_space = param_space.to_dict()
+            for key in entry["scheduler"]["hyperparam_mutations"]:
+                param_space.pop(key, None)
+            # One trial per seed, seed, seed + 1, ...: a population that samples the same
+            # episodes would learn in lockstep. num_samples stays the population size.
+            base_seed = param_space.get("seed") or 0
+            param_space["seed"] = tune.grid_search([base_seed + i for i in range(num_samples)])
+            num_samples = 1
+        checkpoints = entry.get("checkpoint_config", {})
+        init_ray(address)
+        check_resources(name, build_ppo_config(entry))
+        import_rllib_algorithms()
+        register_env()
+        tuner = tune.Tuner(
+            entry.get("run", "PPO"),
+            param_space=param_space,
+            tune_config=tune.TuneConfig(
+                num_samples=num_samples,
+                scheduler=scheduler,
+                max_concurrent_trials=entry.get("max_concurrent_trials"),
+                reuse_actors=False,  # RLlib's Algorithm has no reset_config
+            ),
+            run_config=tune.RunConfig(
+                name=run_name,
+                storage_path=storage,
+                stop=build_stopper(entry.get("stop", {})),
+                checkpoint_config=tune.CheckpointConfig(**checkpoints),
+                failure_config=tune.FailureConfig(max_failures=entry.get("max_failures", 0)),
+                callbacks=[ProgressLines(name, entry.get("stop", {}).get("training_iteration"))],
+                verbose=1 if verbose else 0,
+            ),
+        )
+        info = run_info(entry, name, run_name)
+        run_record.write(run_dir, info)
+        print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
+        print(f"drs: follow it with: tensorboard --logdir {run_dir}", flush=True)
+        results = tuner.fit()
+        run_record.record_outcome(run_dir, results, info["started"], info["command"])
+        return results, run_dir
 
 
 def resume(run_dir: str | pathlib.Path, address: str | None = None):
@@ -221,9 +239,10 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None):
     init_ray(address)
     import_rllib_algorithms()
     register_env()
-    print(f"drs: resuming {run_dir}", flush=True)
-    started = datetime.datetime.now().isoformat(timespec="seconds")
-    tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
-    results = tuner.fit()
-    run_record.record_outcome(run_dir, results, started, sys.argv)
+    with run_record.exclusive(run_dir):  # refused while the run is still going
+        print(f"drs: resuming {run_dir}", flush=True)
+        started = datetime.datetime.now().isoformat(timespec="seconds")
+        tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
+        results = tuner.fit()
+        run_record.record_outcome(run_dir, results, started, sys.argv)
     return results
