@@ -300,10 +300,9 @@ def test_what_is_not_training_is_named():
 def test_a_run_directory_has_one_writer(tmp_path):
     from tuning import run_record
 
-    held = run_record.exclusive(str(tmp_path / "run"))
-    with held, pytest.raises(run_record.RunInUse, match="another drs process"):
-        with run_record.exclusive(str(tmp_path / "run")):
-            pass
+    second = run_record.exclusive(str(tmp_path / "run"))
+    with run_record.exclusive(str(tmp_path / "run")), pytest.raises(run_record.RunInUse, match="another drs"):
+        second.__enter__()
     with run_record.exclusive(str(tmp_path / "run")):  # free again once the holder is done
         pass
 
