@@ -315,3 +315,74 @@ def test_two_runs_of_one_name_started_together_get_a_directory_each(tmp_path):
     with contextlib.ExitStack() as first, contextlib.ExitStack() as second:
         names = {claim_run_name(str(tmp_path), "exp6", first), claim_run_name(str(tmp_path), "exp6", second)}
     assert len(names) == 2 and "exp6" in names
+
+
+def _wait_for(path_glob: str, directory: pathlib.Path, process, timeout: float = 240) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.running() and not list(directory.glob(path_glob)):
+        time.sleep(0.05)
+    assert process.running(), "the run ended before it could be stopped"
+
+
+def test_sigterm_stops_like_ctrl_c(tmp_path, drs):
+    process = tiny_exp6(drs, tmp_path, 300, *NO_COMPILE)
+    _wait_for("PPO_*/checkpoint_000001", tmp_path / "exp6", process)
+    process.send_signal(signal.SIGTERM)  # a scheduler's stop, `kill`
+    status, output = process.wait(120)
+    assert status == 143, output  # not Ray's abort (134), not 0
+    assert f"continue with: drs resume {tmp_path / 'exp6'}" in output
+
+
+def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_path, drs):
+    from tuning import checkpoints
+
+    process = tiny_exp6(drs, tmp_path, 12, *NO_COMPILE)
+    _wait_for("PPO_*/checkpoint_000005", tmp_path / "exp6", process)
+    process.process.kill()  # SIGKILL, just after a checkpoint: Tune's state may lag behind
+    process.wait(30)
+    trial = _trial_dir(tmp_path / "exp6")
+    before = len(_iterations(trial))
+    saved = sorted(trial.glob("checkpoint_*"))
+    newest = saved[-1] if checkpoints.is_complete(saved[-1]) else saved[-2]  # the kill may cut one short
+    state = newest / "learner_group" / "learner" / "state.pkl"
+    state.write_bytes(state.read_bytes()[:100])  # damaged, as a kill during its write would leave it
+    assert not checkpoints.is_complete(newest)
+    intact = max(c for c in saved if c < newest and checkpoints.is_complete(c))
+    first = checkpoints.training_iteration(intact) + 1
+
+    status, output = drs("resume", str(tmp_path / "exp6")).wait(300)
+    assert status == 0, output  # the lock died with the killed process
+    assert f"{newest}: incomplete or damaged" in output
+    # Tune continues in the trial if its state names `intact`, else a new run does.
+    continued = _iterations(trial)[before:] + [
+        i for run in tmp_path.glob("exp6_*") for i in _iterations(_trial_dir(run))
+    ]
+    assert continued == list(range(first, 13)), continued  # nothing lost, nothing from the damaged one
+
+
+def test_resume_picks_the_newest_complete_checkpoint_over_an_older_one_tune_names(tmp_path, capsys):
+    from types import SimpleNamespace
+
+    from tuning import checkpoints
+    from tuning.runner import _checkpoint_to_restart_from
+
+    trial = tmp_path / "exp6" / "PPO_trial"
+    for index in (3, 4, 5):
+        shutil.copytree("results/exp6/checkpoint_000045", trial / f"checkpoint_00000{index}")
+    record = {"name": "exp6", "experiment": {"config": {}}}
+
+    def restart(known: int | None):
+        checkpoint = SimpleNamespace(path=str(trial / f"checkpoint_00000{known}")) if known else None
+        return _checkpoint_to_restart_from(
+            str(tmp_path / "exp6"), [SimpleNamespace(path=str(trial), checkpoint=checkpoint)], record
+        )
+
+    assert restart(5) is None  # Tune's state is up to date: its own resume
+    assert restart(3) == trial / "checkpoint_000005"  # its state lagged behind the kill
+    assert restart(None) == trial / "checkpoint_000005"
+    (trial / "checkpoint_000005" / "algorithm_state.pkl").write_bytes(b"\x80\x04cut")
+    assert not checkpoints.is_complete(trial / "checkpoint_000005")
+    assert restart(5) == trial / "checkpoint_000004"  # the newest is damaged
+    assert "checkpoint_000005: incomplete or damaged" in capsys.readouterr().out
+    population = {**record, "experiment": {"scheduler": {}}}
+    assert _checkpoint_to_restart_from(str(tmp_path / "exp6"), [None, None], population) is None

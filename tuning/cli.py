@@ -16,12 +16,15 @@ drs critic CHECKPOINT... [--episodes N] [--terrain rough|flat]
 """
 
 import argparse
+import contextlib
 import os
 import pathlib
 import re
+import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from typing import Any
 
 DEFAULT_STORAGE = "runs"
@@ -295,6 +298,7 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
                 ]
                 with log.open("w") as output:
                     running[name] = (subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT), log)
+                _children.append(running[name][0])
                 print(f"drs: {name}: started, output in {log}", flush=True)
             time.sleep(1)
             for name, (process, log) in list(running.items()):
@@ -315,6 +319,33 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
 
 
 INTERRUPTED = 130  # the shell's status for Ctrl-C
+TERMINATED = 143  # ... and for SIGTERM
+_terminated = False
+_children: list[subprocess.Popen] = []  # side-by-side runs, told to stop on SIGTERM
+
+
+@contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a scheduler's or `kill`'s stop) does what Ctrl-C does: Tune stops the
+    trials, saves the experiment state and returns, so that `drs resume` continues."""
+
+    def handler(signum: int, frame: Any) -> None:
+        global _terminated
+        _terminated = True
+        for child in _children:
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+        signal.raise_signal(signal.SIGINT)  # Tune's Ctrl-C handler, or KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _terminated_status(status: int) -> int:
+    return TERMINATED if _terminated and status == INTERRUPTED else status
 
 
 def _report(name: str, results, run_dir: str) -> int:
@@ -549,7 +580,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"drs: {args.file}: {name}: ok")
             return 0
         if args.command == "run":
-            return _run(args)
+            with _terminate_as_interrupt():
+                return _terminated_status(_run(args))
         if args.command in ("curve", "pbt-report"):
             return _report_files(args)
         if args.command == "evaluate":
@@ -566,14 +598,15 @@ def main(argv: list[str] | None = None) -> int:
             return _critic(args)
         from tuning import runner
 
-        results = runner.resume(args.run_dir, args.address)
-        return _report(args.run_dir.rstrip("/").rsplit("/", 1)[-1], results, args.run_dir)
+        with _terminate_as_interrupt():
+            results, run_dir = runner.resume(args.run_dir, args.address)
+            return _terminated_status(_report(run_dir.rstrip("/").rsplit("/", 1)[-1], results, run_dir))
     except ConfigError as error:
         print(f"drs: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("drs: interrupted; resume with: drs resume <run directory>", file=sys.stderr)
-        return 130
+        return TERMINATED if _terminated else INTERRUPTED
 
 
 if __name__ == "__main__":

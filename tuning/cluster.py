@@ -3,7 +3,9 @@ torch/OpenMP thread per process, and what a trial may ask of it. Below training 
 evaluation alike (`drs run`, `drs evaluate --workers`)."""
 
 import os
+import signal
 import socket
+import threading
 from typing import Any
 
 from tuning.experiment import ConfigError
@@ -29,6 +31,9 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     connecting = target is not None
     if connecting:
         check_reachable(target)
+    # Ray's core installs a C-level SIGTERM handler that aborts the process; the one the
+    # command installed (tuning/cli.py: SIGTERM stops like Ctrl-C) is put back after it.
+    sigterm_handler = signal.getsignal(signal.SIGTERM)
     try:
         ray.init(
             address=address,
@@ -39,6 +44,8 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
         )
     except ConnectionError as error:
         raise ConfigError(f"cannot reach the Ray cluster at {target}: {error}") from None
+    if callable(sigterm_handler) and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, sigterm_handler)
 
 
 def check_resources(name: str, config: Any) -> None:

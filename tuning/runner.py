@@ -16,8 +16,8 @@ from tuning.cluster import THREAD_VARIABLES, check_resources, init_ray
 
 # isort: split
 from envs import ENV_ID, QuadrupedWalker
-from tuning import run_record
-from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics
+from tuning import checkpoints, run_record
+from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, RESTORE_KEY, ThesisMetrics
 from tuning.experiment import ConfigError
 from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper
 
@@ -227,8 +227,15 @@ def run_experiment(
         return results, run_dir
 
 
-def resume(run_dir: str | pathlib.Path, address: str | None = None):
-    """Continue an interrupted run (a path or URI) from its last checkpoint."""
+def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: bool = False) -> tuple[Any, str]:
+    """Continue an interrupted run (a path or URI) from its newest complete checkpoint;
+    returns Tune's ResultGrid and the run directory it continued in.
+
+    Tune continues from the checkpoint its experiment state names. After a kill that
+    state can name an older checkpoint than the newest on disk (it is written every few
+    seconds), and the newest can be damaged (cut short by the kill); Tune would start
+    from the older one and overwrite the newer. Then a single-trial run continues instead
+    as a new run from the newest complete checkpoint (like `drs run --restore`), saying so."""
     from ray import tune
 
     run_dir = storage_location(run_dir)
@@ -240,9 +247,40 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None):
     import_rllib_algorithms()
     register_env()
     with run_record.exclusive(run_dir):  # refused while the run is still going
-        print(f"drs: resuming {run_dir}", flush=True)
-        started = datetime.datetime.now().isoformat(timespec="seconds")
         tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
-        results = tuner.fit()
-        run_record.record_outcome(run_dir, results, started, sys.argv)
-    return results
+        record = run_record.read(run_dir)
+        restart = _checkpoint_to_restart_from(run_dir, tuner.get_results(), record)
+        if restart is None:
+            print(f"drs: resuming {run_dir}", flush=True)
+            started = datetime.datetime.now().isoformat(timespec="seconds")
+            results = tuner.fit()
+            run_record.record_outcome(run_dir, results, started, sys.argv)
+            return results, run_dir
+    entry = record["experiment"]
+    entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(restart)
+    storage = run_dir.rstrip("/").rsplit("/", 1)[0]
+    return run_experiment(run_record.experiment_name(record), entry, storage, address, verbose)
+
+
+def _checkpoint_to_restart_from(run_dir: str, results: Any, record: dict | None) -> pathlib.Path | None:
+    """The newest complete checkpoint where Tune would resume from another one (see
+    `resume`); None where Tune's own resume is right, or cannot be bettered (a URI, a
+    run without its record, a population of trials)."""
+    if "://" in run_dir or record is None or len(results) != 1 or "scheduler" in record["experiment"]:
+        return None
+    result = results[0]
+    known = pathlib.Path(result.checkpoint.path) if result.checkpoint else None
+    newest, damaged = checkpoints.newest_complete(pathlib.Path(result.path))
+    for checkpoint in damaged:
+        print(
+            f"drs: {checkpoint}: incomplete or damaged (cut short by the interruption?); skipped", flush=True
+        )
+    if newest is None or newest == known:
+        return None
+    iteration = checkpoints.training_iteration(newest)
+    print(
+        f"drs: Tune's state names {known.name if known else 'no checkpoint'}, the newest complete one is "
+        f"{newest.name} (iteration {iteration}): continuing from it in a new run",
+        flush=True,
+    )
+    return newest
