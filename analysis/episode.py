@@ -17,7 +17,7 @@ import numpy as np
 
 from envs.open_loop import SinusoidalGait
 from envs.quadruped_walker import QuadrupedWalker
-from tuning import run_record
+from tuning import checkpoints, run_record
 
 OPEN_LOOP = "open-loop"  # the policy name that means "no checkpoint: the open-loop trot"
 
@@ -29,10 +29,13 @@ def module_path(checkpoint: pathlib.Path) -> pathlib.Path:
 
 
 def validate_checkpoint(checkpoint: pathlib.Path) -> None:
+    """One line for what is not a checkpoint, or one that a kill or a copy cut short."""
     if not (checkpoint / "class_and_ctor_args.pkl").is_file() or not module_path(checkpoint).is_dir():
         raise FileNotFoundError(
             f"{checkpoint}: not an RLlib checkpoint (no learner_group/.../default_policy)"
         )
+    if not checkpoints.is_complete(checkpoint):
+        raise FileNotFoundError(f"{checkpoint}: a damaged checkpoint (files missing or cut short)")
 
 
 def checkpoint_config(checkpoint: pathlib.Path) -> dict[str, Any]:

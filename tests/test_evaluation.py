@@ -215,3 +215,22 @@ def test_a_checkpoint_is_evaluated_with_the_env_its_record_names(untrained_check
     (run_dir / "drs_run.yaml").write_text(yaml.safe_dump(record))
     assert checkpoint_env_config(run_dir / "trial" / "checkpoint_000000")["fall_penalty"] == -123.0
     assert run_record.experiment_name(record) == "x"  # older records: the run name without its timestamp
+
+
+def test_a_damaged_checkpoint_is_one_line_for_every_command(tmp_path, capsys):
+    from tuning import cli
+
+    damaged = tmp_path / "checkpoint_000045"
+    shutil.copytree("results/exp6/checkpoint_000045", damaged)
+    weights = damaged / "learner_group/learner/rl_module/default_policy/module_state.pkl"
+    weights.write_bytes(weights.read_bytes()[:50])  # cut short, as by a kill or a broken copy
+    for argv in (
+        ["evaluate", str(damaged), "--episodes", "1"],
+        ["render", str(damaged), "--out", str(tmp_path / "x.gif")],
+        ["critic", str(damaged)],
+    ):
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert (
+            err.strip().endswith("a damaged checkpoint (files missing or cut short)") and err.count("\n") == 1
+        )

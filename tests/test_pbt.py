@@ -286,3 +286,14 @@ def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
         pytest.skip("the actors started too far apart: no exploit during a save to test")
     assert scheduler._num_perturbations >= 1
     assert sorted(result.metrics["training_iteration"] for result in results) == [4, 4]
+
+
+def test_pbt_report_of_a_run_that_is_not_pbt_is_one_line(tmp_path, capsys):
+    import yaml
+
+    from tuning import cli
+
+    record = {"name": "exp6", "experiment": {"config": {}, "stop": {"training_iteration": 2}}}
+    (tmp_path / "drs_run.yaml").write_text(yaml.safe_dump(record))
+    assert cli.main(["pbt-report", str(tmp_path)]) == 2
+    assert "not a PBT run (experiment 'exp6' has no scheduler)" in capsys.readouterr().err
