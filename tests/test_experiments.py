@@ -10,9 +10,9 @@ import pytest
 import yaml
 
 from tuning import cli, experiment
+from tuning.entropy import NOT_CONVERGED, EntropyConvergence, entropy_has_converged
 from tuning.learner import LeanPPOTorchLearner
 from tuning.runner import build_ppo_config, build_stopper
-from tuning.stoppers import NOT_CONVERGED, EntropyConvergence, entropy_has_converged
 
 THESIS = pathlib.Path(__file__).parent.parent / "experiments" / "thesis.yaml"
 

@@ -10,7 +10,7 @@ from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
-from tuning.stoppers import EntropyConvergence, result_entropy
+from tuning.entropy import EntropyConvergence, result_entropy
 
 METRICS_WINDOW = 100
 ENTROPY_CONVERGENCE_KEY = "entropy_convergence"  # algorithm 4's parameters, in learner_config_dict
@@ -144,7 +144,7 @@ class ThesisMetrics(RLlibCallback):
     """success_rate, falling_rate, distance, mean_x_velocity and reward/<term> (each reward
     term's sum over the episode, unscaled), logged by the env runners.
 
-    Algorithm 4 after every iteration (tuning/stoppers.py): drs/entropy_slope and
+    Algorithm 4 after every iteration (tuning/entropy.py): drs/entropy_slope and
     drs/entropy_converged_at, the first iteration at which it fired (-1 until then). After
     a restore its window is rebuilt from the trial's result.json (and from the history of
     the run it continues, see below).

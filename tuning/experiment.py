@@ -14,6 +14,7 @@ import inspect
 import math
 import pathlib
 import re
+from collections.abc import Callable
 from typing import Any
 
 import yaml
@@ -317,8 +318,6 @@ def validate(name: str, entry: dict) -> None:
         if key in entry:
             _require_type(entry[key], int, f"{where}: {key}")
     if "scheduler" in entry:
-        from tuning.pbt import validate_scheduler
-
         validate_scheduler(entry["scheduler"], f"{where}: scheduler", _validate_config)
         interval = entry["scheduler"].get("perturbation_interval")
         frequency = checkpoints.get("checkpoint_frequency", 0)
@@ -382,8 +381,8 @@ def _validate_stop(stop: Any, where: str) -> None:
 
 
 def _validate_entropy_convergence(convergence: Any, where: str) -> None:
-    """Algorithm 4's parameters (tuning/stoppers.py), evaluated every iteration."""
-    from tuning.stoppers import EntropyConvergence
+    """Algorithm 4's parameters (tuning/entropy.py), evaluated every iteration."""
+    from tuning.entropy import EntropyConvergence
 
     _require_type(convergence, dict, where)
     _check_keys(convergence, ("window", "threshold"), where)
@@ -469,3 +468,71 @@ def validate_env_config(env_config: Any, where: str) -> None:
         QuadrupedWalker(**env_config).close()
     except (TypeError, ValueError) as error:
         raise ConfigError(f"{where}: {error}") from None
+
+
+# --- The PBT scheduler block (section 4.4; tuning/pbt.py builds the scheduler) --------
+SCHEDULER_KEYS = (
+    "type",
+    "time_attr",
+    "metric",
+    "mode",
+    "perturbation_interval",
+    "burn_in_period",
+    "quantile_fraction",
+    "resample_probability",
+    "perturbation_factors",
+    "synch",
+    "hyperparam_mutations",
+)
+SPACE_KINDS = ("uniform", "loguniform", "randint", "choice")
+
+
+def validate_scheduler(block: Any, where: str, validate_config: Callable[[dict, str], None]) -> None:
+    """The `scheduler` block of a PBT experiment (tuning/pbt.py builds it)."""
+    _require_type(block, dict, where)
+    _check_keys(block, SCHEDULER_KEYS, where)
+    if block.get("type", "PopulationBasedTraining") != "PopulationBasedTraining":
+        raise ConfigError(f"{where}.type: only 'PopulationBasedTraining' is supported, got {block['type']!r}")
+    for key in ("metric", "hyperparam_mutations"):
+        if key not in block:
+            raise ConfigError(f"{where}: {key!r} is required")
+    if block.get("mode", "max") not in ("min", "max"):
+        raise ConfigError(f"{where}.mode: must be 'min' or 'max', got {block['mode']!r}")
+    for key in ("quantile_fraction", "resample_probability"):
+        if key in block:
+            _require_type(block[key], (int, float), f"{where}.{key}")
+            if not 0 <= block[key] <= (0.5 if key == "quantile_fraction" else 1):
+                raise ConfigError(f"{where}.{key}: out of range, got {block[key]}")
+    if "perturbation_interval" in block:
+        _require_type(block["perturbation_interval"], (int, float), f"{where}.perturbation_interval")
+    mutations = block["hyperparam_mutations"]
+    _require_type(mutations, dict, f"{where}.hyperparam_mutations")
+    if not mutations:
+        raise ConfigError(f"{where}.hyperparam_mutations: give at least one hyperparameter")
+    samples = {}
+    for key, space in mutations.items():
+        samples[key] = _sample_of(space, f"{where}.hyperparam_mutations.{key}")
+    validate_config(samples, f"{where}.hyperparam_mutations")  # names and types of the keys
+
+
+def _sample_of(space: Any, where: str) -> Any:
+    """A representative value of a space spec (validating the spec on the way)."""
+    _require_type(space, dict, where)
+    if len(space) != 1 or next(iter(space)) not in SPACE_KINDS:
+        raise ConfigError(
+            f"{where}: expected one of {{{', '.join(k + ': ...' for k in SPACE_KINDS)}}}, got {space!r}"
+        )
+    kind, args = next(iter(space.items()))
+    _require_type(args, list, f"{where}.{kind}")
+    if kind == "choice":
+        if not args:
+            raise ConfigError(f"{where}.choice: give at least one value")
+        return args[0]
+    if len(args) != 2:
+        raise ConfigError(f"{where}.{kind}: expected [low, high], got {args!r}")
+    low, high = args
+    for bound in args:
+        _require_type(bound, int if kind == "randint" else (int, float), f"{where}.{kind}")
+    if not low < high or (kind == "loguniform" and low <= 0):
+        raise ConfigError(f"{where}.{kind}: need 0 < low < high (loguniform) or low < high, got {args!r}")
+    return low
