@@ -34,9 +34,11 @@ PLANT_DT = 1e-4  # s, integration step of the mass-spring-damper of figure 3.6
 PLOT_HZ = 250  # figure 3.6 is "plotted in 250 Hz"
 
 
-def save(figure: plt.Figure, out_dir: pathlib.Path, name: str) -> list[pathlib.Path]:
+def save(
+    figure: plt.Figure, out_dir: pathlib.Path, name: str, suffixes: tuple[str, ...] = (".png", ".pdf")
+) -> list[pathlib.Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = [out_dir / f"{name}.png", out_dir / f"{name}.pdf"]
+    paths = [out_dir / f"{name}{suffix}" for suffix in suffixes]
     figure.tight_layout()
     for path in paths:
         figure.savefig(path, dpi=120)
@@ -73,9 +75,7 @@ def training_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.F
         linewidth=2,
         label=f"mean (smoothed, {window} iterations)",
     )
-    returns.axhline(
-        C.SUCCESS_THRESHOLD, color=THRESHOLD, linestyle=":", linewidth=2, label="success threshold"
-    )
+    returns.axhline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
     returns.set(title="(a) episode return", xlabel="training iteration", ylabel="return")
     returns.legend(fontsize=8, loc="lower right")
     if "entropy" in curves:
@@ -91,13 +91,50 @@ def training_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.F
     return figure
 
 
-def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
-    """A run directory (TensorBoard event files) or the CSV `drs curve` wrote."""
-    from analysis.learning_curve import read_curves
+# drs curve's panels: the training figure's return and entropy, and what else a run logs.
+CURVE_PANELS = (
+    ("episode_return_mean", "mean episode return"),
+    ("distance", "distance (m)"),
+    ("mean_x_velocity", "mean x-velocity (m/s)"),
+    ("falling_rate", "falling rate"),
+    ("success_rate", "success rate"),
+    ("entropy", "policy entropy"),
+    ("vf_explained_var_batch", "critic: explained variance (batch)"),
+    ("vf_clipped_fraction", "critic: share of samples clipped"),
+)
 
-    if source.is_file():
-        return pd.read_csv(source, index_col="training_iteration")
-    return read_curves(source)
+
+def curves_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.Figure:
+    """Every logged curve of a run in the training figure's style: raw and smoothed, the
+    min-max band and the success threshold on the return."""
+    figure, axes = plt.subplots(2, 4, figsize=(17, 6.5), sharex=True)
+    for axis, (column, label) in zip(axes.flat, CURVE_PANELS):
+        if column in curves:
+            axis.plot(curves.index, curves[column], color=RAW, linewidth=1)
+            axis.plot(curves.index, smooth(curves[column], window), color=SMOOTH, linewidth=2)
+        if column == "episode_return_mean" and {"episode_return_min", "episode_return_max"} <= set(curves):
+            axis.fill_between(
+                curves.index,
+                curves["episode_return_min"],
+                curves["episode_return_max"],
+                color=BAND,
+                alpha=0.35,
+                linewidth=0,
+                label="min-max",
+            )
+            axis.axhline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
+            axis.legend(loc="lower right", fontsize=8)
+            # The worst episodes (a fall after minutes at the wrong speed) reach -10,000: show
+            # the band's typical range, not its outliers.
+            low = min(curves["episode_return_min"].quantile(0.05), curves[column].min())
+            high = max(curves["episode_return_max"].max(), C.SUCCESS_THRESHOLD)
+            axis.set_ylim(bottom=low - 50, top=high + 50)
+        axis.set_title(label, fontsize=10)
+        axis.grid(alpha=0.3)
+    for axis in axes[-1]:
+        axis.set_xlabel("training iteration")
+    figure.suptitle(title, fontsize=11)
+    return figure
 
 
 COMPARED = (
@@ -168,9 +205,7 @@ def evaluation_figure(episodes: pd.DataFrame, title: str) -> plt.Figure:
             color=TERRAIN_COLOURS.get(terrain),
             label=f"{terrain}: min {returns.min():.0f}, mean {returns.mean():.1f}, max {returns.max():.0f}",
         )
-    histogram.axvline(
-        C.SUCCESS_THRESHOLD, color=THRESHOLD, linestyle=":", linewidth=2, label="success threshold"
-    )
+    histogram.axvline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
     histogram.set(title="(b) test returns", xlabel="episode return", ylabel="episodes")
     histogram.legend(fontsize=7)
 

@@ -7,6 +7,8 @@ import pathlib
 
 import pandas as pd
 
+from analysis import figures
+
 TAG_PREFIX = "ray/tune/"
 # Column name -> TensorBoard tag (without the ray/tune/ prefix).
 CURVE_TAGS = {
@@ -32,16 +34,6 @@ CURVE_TAGS = {
     "time_this_iter_s": "time_this_iter_s",
 }
 REWARD_TERM_PREFIX = "env_runners/reward/"  # each term's sum per episode, as reward/<term>
-PANELS = (
-    ("episode_return_mean", "mean episode return"),
-    ("distance", "distance (m)"),
-    ("mean_x_velocity", "mean x-velocity (m/s)"),
-    ("falling_rate", "falling rate"),
-    ("success_rate", "success rate"),
-    ("entropy", "policy entropy"),
-    ("vf_explained_var_batch", "critic: explained variance (batch)"),
-    ("vf_clipped_fraction", "critic: share of samples clipped"),
-)
 
 
 def read_curves(run_dir: pathlib.Path) -> pd.DataFrame:
@@ -70,35 +62,11 @@ def read_curves(run_dir: pathlib.Path) -> pd.DataFrame:
     return frame
 
 
-def plot_curves(frame: pd.DataFrame, title: str, path: pathlib.Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(2, 4, figsize=(17, 6.5), sharex=True)
-    for axis, (column, label) in zip(axes.flat, PANELS):
-        if column in frame:
-            axis.plot(frame.index, frame[column], color="tab:blue", linewidth=1)
-            if column == "episode_return_mean" and {"episode_return_min", "episode_return_max"} <= set(frame):
-                axis.fill_between(
-                    frame.index,
-                    frame["episode_return_min"],
-                    frame["episode_return_max"],
-                    color="gold",
-                    alpha=0.3,
-                    linewidth=0,
-                    label="min-max",
-                )
-                axis.legend(loc="lower right", fontsize=8)
-        axis.set_title(label, fontsize=10)
-        axis.grid(alpha=0.3)
-    for axis in axes[-1]:
-        axis.set_xlabel("training iteration")
-    figure.suptitle(title, fontsize=11)
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
+    """A run directory (TensorBoard event files) or the CSV `drs curve` wrote."""
+    if source.is_file():
+        return pd.read_csv(source, index_col="training_iteration")
+    return read_curves(source)
 
 
 def export(
@@ -108,5 +76,6 @@ def export(
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = out_dir / "learning_curve.csv", out_dir / "learning_curve.png"
     frame.to_csv(csv_path)
-    plot_curves(frame, title or pathlib.Path(run_dir).name, png_path)
+    figure = figures.curves_figure(frame, title or pathlib.Path(run_dir).name)
+    figures.save(figure, out_dir, "learning_curve", suffixes=(".png",))
     return csv_path, png_path

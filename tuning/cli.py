@@ -27,6 +27,8 @@ import time
 from collections.abc import Iterator
 from typing import Any
 
+from envs.constants import TARGET_VELOCITY
+
 DEFAULT_STORAGE = "runs"
 DEFAULT_FIGURES = pathlib.Path("figures")  # drs plot's output for figures without a source directory
 
@@ -154,7 +156,12 @@ def _add_plot(commands) -> None:
     episode = kinds.add_parser("episode", help="figures 4.7-4.8, 3.7-3.8: joints, torques, PD errors")
     _add_episode_source(episode)
     reward = kinds.add_parser("velocity-reward", help="figure 4.9: the velocity reward and its zeros")
-    reward.add_argument("--target", type=float, default=4.0, help="target x-velocity, m/s")
+    reward.add_argument(
+        "--target",
+        type=float,
+        default=TARGET_VELOCITY,
+        help=f"target x-velocity, m/s (default {TARGET_VELOCITY:g})",
+    )
     response = kinds.add_parser("pd-response", help="figure 3.6: PD response per control frequency")
     response.add_argument("--frequencies", type=float, nargs="+", default=[25, 50, 100, 200], metavar="HZ")
     for parser in (training, compare, test, episode, reward, response):
@@ -453,6 +460,7 @@ def _table(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from analysis import figures
+    from analysis.learning_curve import read_training_curves
     from tuning.experiment import ConfigError
 
     out = args.out or DEFAULT_FIGURES
@@ -460,7 +468,7 @@ def _plot(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.source}: no such file or directory")
     try:
         if args.figure == "training":
-            curves = figures.read_training_curves(args.source)
+            curves = read_training_curves(args.source)
             run_dir = args.source.parent if args.source.is_file() else args.source
             figure = figures.training_figure(curves, run_dir.resolve().name, args.window)
             paths = figures.save(figure, args.out or run_dir, "training")
@@ -479,7 +487,7 @@ def _plot(args: argparse.Namespace) -> int:
             if min(args.frequencies) < 1:
                 raise ConfigError("--frequencies must be at least 1 Hz")
             paths = figures.save(figures.pd_response_figure(args.frequencies), out, "pd_response")
-    except (FileNotFoundError, ValueError, KeyError) as error:
+    except (FileNotFoundError, ValueError) as error:
         raise ConfigError(str(error)) from None
     print("drs: wrote " + ", ".join(map(str, paths)))
     return 0
@@ -487,6 +495,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 def _plot_compare(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.Path]:
     from analysis import figures
+    from analysis.learning_curve import read_training_curves
     from tuning.experiment import ConfigError
 
     labels = args.labels or [_run_label(source) for source in args.sources]
@@ -495,7 +504,7 @@ def _plot_compare(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.P
     for source in args.sources:
         if not source.exists():
             raise ConfigError(f"{source}: no such file or directory")
-    curves = {label: figures.read_training_curves(source) for label, source in zip(labels, args.sources)}
+    curves = {label: read_training_curves(source) for label, source in zip(labels, args.sources)}
     return figures.save(figures.comparison_figure(curves, args.window), out, args.name)
 
 
