@@ -18,7 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers QuadrupedWalker-v0)
-from envs import quadruped_walker
+from envs import quadruped_walker, robot
 
 
 def steps_per_second(env: gym.Env, actions: np.ndarray) -> tuple[float, float]:
@@ -49,11 +49,11 @@ def breakdown(steps: int) -> dict[str, float]:
 
         return wrapper
 
-    walker, module = quadruped_walker.QuadrupedWalker, quadruped_walker
+    walker = quadruped_walker.QuadrupedWalker
     parts = {
-        (module, "STEP_SPACE"): "Chipmunk steps (8)",
-        (walker, "_read_joints"): "joint reads + velocity clip (4)",
-        (walker, "_apply_torques"): "motor writes (4)",
+        (robot, "STEP_SPACE"): "Chipmunk steps (8)",
+        (robot.Robot, "read_joints"): "joint reads + velocity clip (4)",
+        (robot.Robot, "apply_torques"): "motor writes (4)",
         (walker, "_observe"): "observation incl. LIDAR",
         (walker, "reset"): "resets",
     }

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from envs.constants import NUM_JOINTS, POLICY_HZ
-from envs.quadruped_walker import targets_to_action
+from envs.robot import targets_to_action
 
 # Phase of each leg (front-left, front-right, rear-left, rear-right): diagonal pairs.
 TROT = (0.0, np.pi, np.pi, 0.0)

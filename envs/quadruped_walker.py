@@ -2,12 +2,12 @@
 
 A descendant of Gymnasium's BipedalWalker: a vertical slice of the world, a 93 m terrain
 with 4 obstacles, an 8-joint robot whose policy sets joint position targets at 25 Hz that
-a PD controller tracks at 100 Hz, and a 44-D observation normalised to [-1, 1].
+a PD controller tracks at 100 Hz (envs/robot.py), and a 44-D observation normalised to
+[-1, 1].
 
-Joint angles (figure 3.5): the hip angle alpha is the upper leg's angle to the body,
-positive when the foot swings forward (+x); the knee angle beta is the bend between the
-upper and lower leg, positive when the lower leg folds backward. Both are 0 with the leg
-straight down.
+A step, in phases: the PD ticks (Robot.pd_control), the ground streamed ahead of the body,
+the step's measurements, termination, the reward terms (envs/rewards.py, the fall among
+them), the observation, and the diagnostics in `info`.
 """
 
 import math
@@ -16,39 +16,24 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import pymunk
-import pymunk.batch
 from gymnasium import spaces
-from pymunk._chipmunk_cffi import lib as chipmunk
 
 from envs import constants as C
 from envs.rewards import RewardConfig, StepMeasurements, reward_terms, robot_shaping, term_names
+from envs.robot import (
+    BODY_HALF_HEIGHT,
+    COLLISION_BODY,
+    COLLISION_FOOT,
+    COLLISION_GROUND,
+    JOINT_LOW,
+    JOINT_SPAN,
+    JOINT_SPEED_LIMIT,
+    LEG_LENGTH,
+    LIDAR_ORIGINS_LOCAL,
+    Robot,
+    action_to_targets,
+)
 from envs.terrain import TERRAIN_KINDS, Terrain, cast_rays, generate_terrain
-
-# Joint tables, joint index = 2 * leg + (0 hip, 1 knee). Bodies: 0 body, 1 + 2 * leg upper
-# leg, 2 + 2 * leg lower leg. JOINT_MATRIX @ body angles = joint angles: a hip is upper leg
-# minus body, a knee (beta, positive when folded) is upper leg minus lower leg.
-JOINT_MATRIX = np.zeros((C.NUM_JOINTS, 1 + C.NUM_JOINTS))
-for _leg in range(C.NUM_LEGS):
-    _upper, _lower = 1 + 2 * _leg, 2 + 2 * _leg
-    JOINT_MATRIX[2 * _leg, [_upper, 0]] = (1.0, -1.0)
-    JOINT_MATRIX[2 * _leg + 1, [_upper, _lower]] = (1.0, -1.0)
-JOINT_MATRIX_T = np.ascontiguousarray(JOINT_MATRIX.T)  # (angles, velocities) @ this: per joint
-# Sign of a joint angle in pymunk's (child - parent) convention: +1 hip, -1 knee.
-JOINT_SIGN = np.array([1.0, -1.0] * C.NUM_LEGS)
-JOINT_LOW = np.array([C.HIP_RANGE[0], C.KNEE_RANGE[0]] * C.NUM_LEGS)
-JOINT_HIGH = np.array([C.HIP_RANGE[1], C.KNEE_RANGE[1]] * C.NUM_LEGS)
-JOINT_SPAN = JOINT_HIGH - JOINT_LOW
-JOINT_HALF_SPAN = 0.5 * JOINT_SPAN
-JOINT_SPEED_LIMIT = np.array([C.HIP_SPEED_LIMIT, C.KNEE_SPEED_LIMIT] * C.NUM_LEGS)
-KP = np.array([C.KP_HIP, C.KP_KNEE] * C.NUM_LEGS)
-KD = np.array([C.KD_HIP, C.KD_KNEE] * C.NUM_LEGS)
-PHYSICS_DT = C.PD_DT / C.PHYSICS_SUBSTEPS
-# A joint motor drives towards the speed limit in the torque's direction. pymunk's motor
-# rate is minus the (child - parent) angular velocity it drives to. Indexed [torque >= 0].
-MOTOR_RATE = {
-    positive: (-JOINT_SIGN * (1.0 if positive else -1.0) * JOINT_SPEED_LIMIT).tolist()
-    for positive in (False, True)
-}
 
 # Observation layout (section 3.2).
 OBS_BODY_ANGLE, OBS_BODY_ANGULAR_VELOCITY = 0, 1
@@ -59,56 +44,11 @@ OBS_FOOT_CONTACTS = slice(20, 24)
 OBS_LIDAR = slice(24, 44)
 OBS_SIZE = 44
 
-COLLISION_GROUND, COLLISION_BODY, COLLISION_UPPER_LEG, COLLISION_FOOT = 1, 2, 3, 10  # feet: 10 + leg
-ROBOT_GROUP = 1  # shapes in one group never collide: no self-collision
-NUM_LINKS = 1 + C.NUM_JOINTS
-# One batch read per PD tick gets every link's angle and angular velocity: reading the 18
-# values one property at a time cost twice as much. pymunk lists the dynamic bodies in the
-# order they were added (body, then upper and lower leg of legs 0..3), the static body last.
-LINK_FIELDS = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.ANGULAR_VELOCITY
-assert pymunk.batch.get_body_layout(LINK_FIELDS).float_stride == 2
-# The PD ticks call Chipmunk (pymunk's C library) directly on the objects' handles, 8
-# writes and 2 steps per tick: a pymunk property adds a Python call to each write, and
-# Space.step ~1.5 us to each ~16 us step for deferred add/remove and post-step callbacks
-# that this env does not use. pymunk is pinned in pyproject.toml.
-SET_RATE = chipmunk.cpSimpleMotorSetRate
-SET_MAX_FORCE = chipmunk.cpConstraintSetMaxForce
-SET_ANGULAR_VELOCITY = chipmunk.cpBodySetAngularVelocity
-STEP_SPACE = chipmunk.cpSpaceStep
 SET_FRICTION = pymunk.Shape.friction.fset
 SET_COLLISION_TYPE = pymunk.Shape.collision_type.fset
 # Ground shapes exist at least this far ahead of the body (m): past the reach of the legs
 # and LIDAR, and more than one step of travel.
 GROUND_LOOKAHEAD = 12.0
-
-
-def px(x: float, y: float = 0.0) -> tuple[float, float]:
-    return (x * C.SCALE, y * C.SCALE)
-
-
-BODY_HALF_LENGTH, BODY_HALF_HEIGHT = px(C.BODY_LENGTH_PX / 2, C.BODY_HEIGHT_PX / 2)
-# Body outline in its own frame (origin at the centre of its bounding box).
-_cut_x, _cut_y = C.BODY_CUTOUT_PX
-_hl, _hh = C.BODY_LENGTH_PX / 2, C.BODY_HEIGHT_PX / 2
-BODY_POLY = [px(-_hl, -_hh), px(_hl, -_hh), px(_hl, _hh - _cut_y), px(_hl - _cut_x, _hh), px(-_hl, _hh)]
-HIP_ANCHORS = [px(C.HIP_X_PX[leg // 2] - _hl, -_hh) for leg in range(C.NUM_LEGS)]
-UPPER_SIZE, LOWER_SIZE = px(*C.UPPER_LEG_PX), px(*C.LOWER_LEG_PX)
-LEG_LENGTH = UPPER_SIZE[1] + LOWER_SIZE[1]
-LIDAR_ORIGINS_LOCAL = np.repeat(  # one row per ray: 10 front, then 10 rear
-    [px(x - _hl, y - _hh) for x, y in (C.LIDAR_MOUNTS_PX[side] for side in ("front", "rear"))],
-    C.LIDAR_RAYS_PER_SENSOR,
-    axis=0,
-)
-
-
-def action_to_targets(action: np.ndarray) -> np.ndarray:
-    """Actions in [-1, 1] map linearly onto each joint's range (rad)."""
-    return JOINT_LOW + (np.minimum(np.maximum(action, -1.0), 1.0) + 1.0) * JOINT_HALF_SPAN
-
-
-def targets_to_action(targets: np.ndarray) -> np.ndarray:
-    """The inverse of action_to_targets: joint targets (rad) to actions in [-1, 1]."""
-    return np.clip(2.0 * (np.asarray(targets) - JOINT_LOW) / JOINT_SPAN - 1.0, -1.0, 1.0)
 
 
 def lidar_angles(preset: str) -> np.ndarray:
@@ -190,7 +130,6 @@ class QuadrupedWalker(gym.Env):
         self.action_space = spaces.Box(-1.0, 1.0, shape=(C.NUM_JOINTS,), dtype=np.float32)
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(OBS_SIZE,), dtype=np.float32)
         self.terrain: Terrain | None = None
-        self._link_buffer = pymunk.batch.Buffer()  # reused by every PD tick's batch read
         self._renderer = None
 
     # --- World construction ------------------------------------------------------------
@@ -221,7 +160,8 @@ class QuadrupedWalker(gym.Env):
         start_y = self.terrain.ground_height(self.start_x) + LEG_LENGTH + BODY_HALF_HEIGHT + 0.02
         if hold:
             start_y += LEG_LENGTH  # high enough for the legs to swing freely
-        self._build_robot(self.start_x, start_y, hold=hold)
+        self._robot = Robot(self._space, self.start_x, start_y, hold=hold)
+        self._body = self._robot.body
         self._foot_contact_count = [0] * C.NUM_LEGS
         self._body_touched_ground = False
         for leg in range(C.NUM_LEGS):
@@ -236,8 +176,7 @@ class QuadrupedWalker(gym.Env):
 
         self._steps = 0
         self._episode_return = 0.0
-        self._torque_positive = [None] * C.NUM_JOINTS  # every motor's rate gets set
-        self._q, self._qd = self._read_joints()
+        self._q, self._qd = self._robot.read_joints()
         self._previous_shaping = 0.0
         foot_contact = self.foot_contacts
         return self._observe(foot_contact, np.array(self._body.velocity)), {
@@ -266,74 +205,6 @@ class QuadrupedWalker(gym.Env):
             self._space.add(*shapes)
         self._ground_built_until = x
 
-    def _build_robot(self, x: float, y: float, hold: bool) -> None:
-        body_type = pymunk.Body.KINEMATIC if hold else pymunk.Body.DYNAMIC
-        body = pymunk.Body(body_type=body_type)
-        body.position = (x, y)
-        hull = pymunk.Poly(body, BODY_POLY)
-        hull.density = C.BODY_DENSITY
-        hull.collision_type = COLLISION_BODY
-        hull.filter = pymunk.ShapeFilter(group=ROBOT_GROUP)
-        self._space.add(body, hull)
-        self._body, self._hull = body, hull
-        bodies = [body]
-        self._leg_shapes: list[tuple[pymunk.Shape, pymunk.Shape]] = []
-        self._motors: list[pymunk.SimpleMotor] = []  # joint order
-        for leg, (hx, hy) in enumerate(HIP_ANCHORS):
-            hip = (x + hx, y + hy)
-            upper, upper_shape = self._leg_segment(hip, UPPER_SIZE, COLLISION_UPPER_LEG)
-            knee = (hip[0], hip[1] - UPPER_SIZE[1])
-            lower, lower_shape = self._leg_segment(knee, LOWER_SIZE, COLLISION_FOOT + leg)
-            bodies += [upper, lower]
-            self._leg_shapes.append((upper_shape, lower_shape))
-            hip_motor = pymunk.SimpleMotor(body, upper, 0.0)
-            knee_motor = pymunk.SimpleMotor(upper, lower, 0.0)
-            for motor in (hip_motor, knee_motor):
-                motor.max_force = 0.0
-            self._motors += [hip_motor, knee_motor]
-            self._space.add(
-                pymunk.PivotJoint(body, upper, hip),
-                pymunk.RotaryLimitJoint(body, upper, *C.HIP_RANGE),
-                pymunk.PivotJoint(upper, lower, knee),
-                # pymunk limits lower - upper = -beta.
-                pymunk.RotaryLimitJoint(upper, lower, -C.KNEE_RANGE[1], -C.KNEE_RANGE[0]),
-                hip_motor,
-                knee_motor,
-            )
-        self._links = bodies
-        self._bind_chipmunk_handles()
-
-    def _bind_chipmunk_handles(self) -> None:
-        """Chipmunk's cpBody and cpConstraint pointers, for the PD ticks' direct calls."""
-        self._link_handles = [link._body for link in self._links]
-        self._motor_handles = [motor._constraint for motor in self._motors]
-
-    # --- Pickling: the pointers and the read buffer are rebuilt, the world is pickled -----
-    UNPICKLABLE = ("_link_buffer", "_link_handles", "_motor_handles", "_renderer")
-
-    def __getstate__(self) -> dict[str, Any]:
-        return {key: value for key, value in self.__dict__.items() if key not in self.UNPICKLABLE}
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._link_buffer, self._renderer = pymunk.batch.Buffer(), None
-        if "_links" in state:  # reset() has built a robot
-            self._bind_chipmunk_handles()
-
-    def _leg_segment(
-        self, top: tuple[float, float], size: tuple[float, float], collision_type: int
-    ) -> tuple[pymunk.Body, pymunk.Shape]:
-        width, length = size
-        segment = pymunk.Body()
-        segment.position = (top[0], top[1] - length / 2)
-        shape = pymunk.Poly.create_box(segment, (width, length))
-        shape.density = C.LEG_DENSITY
-        shape.friction = C.FRICTION
-        shape.collision_type = collision_type
-        shape.filter = pymunk.ShapeFilter(group=ROBOT_GROUP)
-        self._space.add(segment, shape)
-        return segment, shape
-
     # --- Contact detector --------------------------------------------------------------
     # A replaced space (after reset, or an unpickled copy's) that is freed late still calls
     # its separate callbacks: only the current space's events count.
@@ -353,92 +224,23 @@ class QuadrupedWalker(gym.Env):
     def foot_contacts(self) -> np.ndarray:
         return np.array([count > 0 for count in self._foot_contact_count])
 
-    # --- Control -----------------------------------------------------------------------
-    def _read_joints(self) -> tuple[np.ndarray, np.ndarray]:
-        """Joint angles and velocities, with algorithm 2's velocity clip applied."""
-        buffer = self._link_buffer
-        buffer.clear()
-        pymunk.batch.get_space_bodies(self._space, LINK_FIELDS, buffer)
-        links = np.frombuffer(buffer.float_buf(), dtype=np.float64, count=2 * NUM_LINKS)
-        q, qd = links.reshape(NUM_LINKS, 2).T @ JOINT_MATRIX_T
-        if (np.abs(qd) > JOINT_SPEED_LIMIT).any():
-            qd = self._clip_joint_velocities(qd, float(links[1]))
-        return q, qd
+    # --- Pickling: the robot rebuilds its Chipmunk pointers, the renderer is not kept ----
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_renderer": None}
 
-    def _apply_torques(self, torque: np.ndarray) -> None:
-        """Algorithm 2 with pymunk's solver: each joint motor drives its joint towards the
-        velocity limit in the torque's direction with at most |torque|, so the joint gets
-        the torque unless that would push it past the limit, which the motor then holds."""
-        directions = self._torque_positive
-        for joint, (motor, value) in enumerate(zip(self._motor_handles, torque.tolist())):
-            positive = value >= 0.0
-            if positive is not directions[joint]:
-                SET_RATE(motor, MOTOR_RATE[positive][joint])
-                directions[joint] = positive
-            SET_MAX_FORCE(motor, abs(value))
-
-    def _clip_joint_velocities(self, qd: np.ndarray, body_angular_velocity: float) -> np.ndarray:
-        """The clip of algorithm 2 on the simulated joints, after each PD tick: a joint
-        faster than its limit (pushed by a collision, or by the joint it hangs from) is
-        set back to the limit by changing its child link's angular velocity."""
-        clipped = np.minimum(np.maximum(qd, -JOINT_SPEED_LIMIT), JOINT_SPEED_LIMIT)
-        upper_w = body_angular_velocity + clipped[0::2]  # hip: upper - body
-        lower_w = upper_w - clipped[1::2]  # knee: upper - lower
-        legs_clipped = (clipped != qd).reshape(C.NUM_LEGS, 2).any(axis=1).tolist()
-        links = self._link_handles
-        for leg, (upper, lower) in enumerate(zip(upper_w.tolist(), lower_w.tolist())):
-            if legs_clipped[leg]:
-                SET_ANGULAR_VELOCITY(links[1 + 2 * leg], upper)
-                SET_ANGULAR_VELOCITY(links[2 + 2 * leg], lower)
-        return clipped
-
+    # --- The step, in phases -----------------------------------------------------------
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        if self.terrain is None:
-            raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (C.NUM_JOINTS,) or not np.isfinite(action).all():
-            # Chipmunk aborts the process on a NaN torque ("maxForce must be positive").
-            raise ValueError(f"action must be {C.NUM_JOINTS} finite numbers, got {action!r}")
-        targets = action_to_targets(action)
+        targets = self._joint_targets(action)
         previous_qd = self._qd
-        q, qd = self._q, self._qd
-        space = self._space._space  # Chipmunk's cpSpace pointer
-        torques = np.empty((C.PD_TICKS, C.NUM_JOINTS))
-        errors = np.empty((C.PD_TICKS, C.NUM_JOINTS))
-        for tick in range(C.PD_TICKS):
-            errors[tick] = error = targets - q
-            torque = np.minimum(np.maximum(KP * error - KD * qd, -C.TORQUE_LIMIT), C.TORQUE_LIMIT)
-            self._apply_torques(torque)
-            for _ in range(C.PHYSICS_SUBSTEPS):
-                STEP_SPACE(space, PHYSICS_DT)
-            torques[tick] = torque
-            q, qd = self._read_joints()
-        self._q, self._qd = q, qd
+        self._q, self._qd, torques, errors = self._robot.pd_control(targets, self._q, self._qd)
         self._steps += 1
-
         x = self._body.position.x
-        if x + GROUND_LOOKAHEAD > self._ground_built_until:
-            self._build_ground_until(x + GROUND_LOOKAHEAD + C.TERRAIN_STEP)
+        self._stream_ground(x)
         velocity = np.array(self._body.velocity)
         foot_contact = self.foot_contacts
-        distance = x - self.start_x
-        fallen = self._body_touched_ground or x < 0.0
-        finished = x >= C.FINISH_X
-        measurements = StepMeasurements(
-            x=distance,
-            body_angle=self._body.angle,
-            velocity=velocity,
-            joint_torque=np.add.reduce(np.abs(torques), axis=0) / C.PD_TICKS,  # mean over ticks
-            joint_acceleration=(qd - previous_qd) * C.POLICY_HZ,
-            foot_contact=foot_contact,
-        )
-        if fallen:
-            terms = dict.fromkeys(self.reward_term_names, 0.0)
-            terms["fall"] = self.reward_config.fall_penalty
-        else:
-            terms = reward_terms(self.reward_config, measurements, self._previous_shaping)
-            terms["fall"] = 0.0
-            self._previous_shaping = robot_shaping(measurements)
+        measurements = self._measure(x, velocity, foot_contact, torques, previous_qd)
+        fallen, finished = self._check_termination(x)
+        terms = self._compute_reward(measurements, fallen)
         unscaled = sum(terms.values())
         self._episode_return += unscaled
         terminated = fallen or finished
@@ -447,17 +249,58 @@ class QuadrupedWalker(gym.Env):
             "success": bool(finished and not fallen and self._episode_return > self.success_threshold),
             "fallen": bool(fallen),
             "finished": bool(finished),
-            "distance": float(distance),
+            "distance": float(measurements.x),
             "x_velocity": float(velocity[0]),
             "foot_contacts": foot_contact,
             "reward_terms": terms,
             "joint_targets": targets,
-            "joint_positions": q,
+            "joint_positions": self._q,
             "torques": torques,  # (PD_TICKS, 8): the 100 Hz torque commands of this step
             "pd_errors": errors,  # (PD_TICKS, 8): target - angle that each PD tick acted on
         }
         observation = self._observe(foot_contact, velocity)
         return observation, unscaled * self.reward_config.scale, terminated, truncated, info
+
+    def _joint_targets(self, action: np.ndarray) -> np.ndarray:
+        if self.terrain is None:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (C.NUM_JOINTS,) or not np.isfinite(action).all():
+            # Chipmunk aborts the process on a NaN torque ("maxForce must be positive").
+            raise ValueError(f"action must be {C.NUM_JOINTS} finite numbers, got {action!r}")
+        return action_to_targets(action)
+
+    def _stream_ground(self, x: float) -> None:
+        if x + GROUND_LOOKAHEAD > self._ground_built_until:
+            self._build_ground_until(x + GROUND_LOOKAHEAD + C.TERRAIN_STEP)
+
+    def _measure(
+        self,
+        x: float,
+        velocity: np.ndarray,
+        foot_contact: np.ndarray,
+        torques: np.ndarray,
+        previous_qd: np.ndarray,
+    ) -> StepMeasurements:
+        return StepMeasurements(
+            x=x - self.start_x,
+            body_angle=self._body.angle,
+            velocity=velocity,
+            joint_torque=np.add.reduce(np.abs(torques), axis=0) / C.PD_TICKS,  # mean over ticks
+            joint_acceleration=(self._qd - previous_qd) * C.POLICY_HZ,
+            foot_contact=foot_contact,
+        )
+
+    def _check_termination(self, x: float) -> tuple[bool, bool]:
+        """(fallen, finished): the body touched the ground or left the world to the left;
+        the body passed the finish line."""
+        return self._body_touched_ground or x < 0.0, x >= C.FINISH_X
+
+    def _compute_reward(self, measurements: StepMeasurements, fallen: bool) -> dict[str, float]:
+        terms = reward_terms(self.reward_config, measurements, self._previous_shaping, fallen)
+        if not fallen:
+            self._previous_shaping = robot_shaping(measurements)
+        return terms
 
     # --- Observation -------------------------------------------------------------------
     def lidar_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -489,22 +332,16 @@ class QuadrupedWalker(gym.Env):
 
     @property
     def hull_shape(self) -> pymunk.Poly:
-        return self._hull
+        return self._robot.hull
 
     @property
     def leg_shapes(self) -> list[tuple[pymunk.Shape, pymunk.Shape]]:
         """(upper, lower) leg shapes of legs 0..3."""
-        return self._leg_shapes
+        return self._robot.leg_shapes
 
     @property
     def masses(self) -> dict[str, float]:
-        upper, lower = self._leg_shapes[0]
-        return {
-            "body": self._hull.mass,
-            "upper_leg": upper.mass,
-            "lower_leg": lower.mass,
-            "total": self._hull.mass + sum(u.mass + lo.mass for u, lo in self._leg_shapes),
-        }
+        return self._robot.masses
 
     @property
     def joint_state(self) -> tuple[np.ndarray, np.ndarray]:

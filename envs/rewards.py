@@ -5,7 +5,9 @@ terms are on and with which coefficients, so every row of tables 4.1-4.3 is a
 configuration. Terms return their signed contribution (penalties are negative).
 """
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -110,24 +112,44 @@ def joint_acceleration_penalty(m: StepMeasurements, k2: np.ndarray, unit: str = 
     return -float(weighted @ weighted)
 
 
-def reward_terms(config: RewardConfig, m: StepMeasurements, previous_shaping: float) -> dict[str, float]:
-    """The unscaled reward terms of one step that did not end in a fall."""
-    if config.kind == "baseline":
-        return {
-            "progress": C.BASELINE_C1 * (robot_shaping(m) - previous_shaping),
-            "torque": baseline_torque(m),
-            "velocity_error": baseline_velocity_error(m, config.target_velocity),
-        }
-    k1, k2 = config.penalty_coefficients(m.foot_contact)
-    return {
-        "velocity": velocity_reward(m.velocity, config.target_velocity, config.velocity_dims),
-        "torque": torque_penalty(m, k1),
-        "joint_acceleration": joint_acceleration_penalty(m, k2, config.acceleration_unit),
-    }
+# --- The terms of each reward kind: one table computes them and names them ----------
+# Each term: (name, f(config, measurements, previous robot shaping, (k1, k2) or None)).
+TermFunction = Callable[[RewardConfig, StepMeasurements, float, Any], float]
+REWARD_TERMS: dict[str, tuple[tuple[str, TermFunction], ...]] = {
+    "baseline": (
+        ("progress", lambda c, m, shaping, k: C.BASELINE_C1 * (robot_shaping(m) - shaping)),
+        ("torque", lambda c, m, shaping, k: baseline_torque(m)),
+        ("velocity_error", lambda c, m, shaping, k: baseline_velocity_error(m, c.target_velocity)),
+    ),
+    "velocity": (
+        (
+            "velocity",
+            lambda c, m, previous, k: velocity_reward(m.velocity, c.target_velocity, c.velocity_dims),
+        ),
+        ("torque", lambda c, m, previous, k: torque_penalty(m, k[0])),
+        (
+            "joint_acceleration",
+            lambda c, m, previous, k: joint_acceleration_penalty(m, k[1], c.acceleration_unit),
+        ),
+    ),
+}
+FALL = "fall"  # eq. 4.1 / 4.5's first case: P_falling instead of every other term
+
+
+def reward_terms(
+    config: RewardConfig, m: StepMeasurements, previous_shaping: float, fallen: bool = False
+) -> dict[str, float]:
+    """The unscaled reward terms of one step, "fall" last: P_falling and zeros if the
+    agent fell, else the kind's terms and a zero fall term."""
+    table = REWARD_TERMS[config.kind]
+    if fallen:
+        return {**dict.fromkeys((name for name, _ in table), 0.0), FALL: config.fall_penalty}
+    coefficients = config.penalty_coefficients(m.foot_contact) if config.kind == "velocity" else None
+    terms = {name: term(config, m, previous_shaping, coefficients) for name, term in table}
+    terms[FALL] = 0.0
+    return terms
 
 
 def term_names(config: RewardConfig) -> tuple[str, ...]:
-    """Names of the terms `reward_terms` returns for this config, plus "fall"."""
-    if config.kind == "baseline":
-        return ("progress", "torque", "velocity_error", "fall")
-    return ("velocity", "torque", "joint_acceleration", "fall")
+    """The names `reward_terms` returns for this config, in its order."""
+    return (*(name for name, _ in REWARD_TERMS[config.kind]), FALL)

@@ -12,14 +12,8 @@ from gymnasium.utils.env_checker import check_env
 import envs
 from envs import constants as C
 from envs.open_loop import SinusoidalGait
-from envs.quadruped_walker import (
-    JOINT_HIGH,
-    JOINT_LOW,
-    JOINT_SPEED_LIMIT,
-    OBS_FOOT_CONTACTS,
-    QuadrupedWalker,
-    targets_to_action,
-)
+from envs.quadruped_walker import OBS_FOOT_CONTACTS, QuadrupedWalker
+from envs.robot import JOINT_HIGH, JOINT_LOW, JOINT_SPEED_LIMIT, targets_to_action
 
 # pymunk's limit joint acts once a joint is past its limit, so a joint arriving at speed v
 # overshoots by about v * dt (6 rad/s * 5 ms = 0.03 rad) before the solver stops it and
