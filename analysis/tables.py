@@ -11,7 +11,6 @@ Evaluations written before the record was read fall back on the record beside th
 then on matching their env_config against thesis.yaml.
 """
 
-import inspect
 import pathlib
 import sys
 from dataclasses import dataclass
@@ -21,7 +20,7 @@ import pandas as pd
 import yaml
 
 from analysis.episode import DEFAULTS_OF_OLDER_CHECKPOINTS
-from envs.quadruped_walker import QuadrupedWalker
+from envs.config import EnvConfig
 from tuning import run_record
 from tuning.experiment import load_file
 
@@ -75,12 +74,7 @@ def thesis_entries() -> dict[str, dict] | None:
 
 def full_env_config(env_config: dict) -> dict:
     """Every env parameter, defaults filled in (the env's own signature), terrain aside."""
-    defaults = {
-        name: parameter.default
-        for name, parameter in inspect.signature(QuadrupedWalker.__init__).parameters.items()
-        if parameter.default is not inspect.Parameter.empty and name != "render_mode"
-    }
-    full = {**defaults, **DEFAULTS_OF_OLDER_CHECKPOINTS, **env_config}
+    full = {**EnvConfig.defaults(), **DEFAULTS_OF_OLDER_CHECKPOINTS, **env_config}
     return {key: value for key, value in full.items() if key not in NOT_A_VARIANT}
 
 

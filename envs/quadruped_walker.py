@@ -19,7 +19,8 @@ import pymunk
 from gymnasium import spaces
 
 from envs import constants as C
-from envs.rewards import RewardConfig, StepMeasurements, reward_terms, robot_shaping, term_names
+from envs.config import EnvConfig
+from envs.rewards import StepMeasurements, reward_terms, robot_shaping, term_names
 from envs.robot import (
     BODY_HALF_HEIGHT,
     COLLISION_BODY,
@@ -33,7 +34,7 @@ from envs.robot import (
     Robot,
     action_to_targets,
 )
-from envs.terrain import TERRAIN_KINDS, Terrain, cast_rays, generate_terrain
+from envs.terrain import Terrain, cast_rays, generate_terrain
 
 # Observation layout (section 3.2).
 OBS_BODY_ANGLE, OBS_BODY_ANGULAR_VELOCITY = 0, 1
@@ -62,69 +63,28 @@ def lidar_angles(preset: str) -> np.ndarray:
 
 
 class QuadrupedWalker(gym.Env):
-    """See the module docstring and docs/fidelity.md. Parameters select the experiment:
-
-    reward: "baseline" (eq. 4.1) or "velocity" (eq. 4.5); target_velocity: v_x* in m/s;
-    velocity_dims: "xy" tracks [v_x, v_y] against [v_x*, 0] (experiments 1-4), "x" tracks
-    v_x alone (5-6); penalty: "static" or "drs" (algorithm 5); drs_coefficients: "text"
-    (contact gets the smaller coefficient) or "table" (table B.1 as printed);
-    joint_acceleration_unit: q-double-dot of eq. 4.5 as the change of joint velocity per
-    policy step ("per_step", docs/fidelity.md) or in rad/s^2 ("per_second"); lidar: "old"
-    or "new" (section 4.3.4); terrain: "rough" or "flat"; reward_scale multiplies the reward.
-    """
+    """See the module docstring and docs/fidelity.md. The keyword parameters select the
+    experiment; they are envs/config.py's EnvConfig fields (reward, target_velocity,
+    velocity_dims, penalty, drs_coefficients, joint_acceleration_unit, lidar, terrain,
+    fall_penalty, reward_scale, success_threshold, max_episode_steps), documented there."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": C.POLICY_HZ}
 
-    def __init__(
-        self,
-        render_mode: str | None = None,
-        reward: str = "velocity",
-        target_velocity: float = C.TARGET_VELOCITY,
-        velocity_dims: str = "x",
-        penalty: str = "drs",
-        drs_coefficients: str = "text",
-        joint_acceleration_unit: str = "per_step",
-        lidar: str = "new",
-        terrain: str = "rough",
-        fall_penalty: float = C.FALL_PENALTY,
-        reward_scale: float = 1.0,
-        success_threshold: float = C.SUCCESS_THRESHOLD,
-        max_episode_steps: int = C.MAX_EPISODE_STEPS,
-    ) -> None:
+    def __init__(self, render_mode: str | None = None, **env_config: Any) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if terrain not in TERRAIN_KINDS:
-            raise ValueError(f"terrain must be one of {TERRAIN_KINDS}, got {terrain!r}")
-        if max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be positive, got {max_episode_steps}")
-        for name, value in (
-            ("target_velocity", target_velocity),
-            ("fall_penalty", fall_penalty),
-            ("reward_scale", reward_scale),
-            ("success_threshold", success_threshold),
-        ):
-            if isinstance(value, bool) or not math.isfinite(float(value)):
-                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        self.config = config = EnvConfig(**env_config)
         self.render_mode = render_mode
-        self.reward_config = RewardConfig(
-            kind=reward,
-            target_velocity=float(target_velocity),
-            velocity_dims=velocity_dims,
-            penalty=penalty,
-            drs_coefficients=drs_coefficients,
-            acceleration_unit=joint_acceleration_unit,
-            fall_penalty=float(fall_penalty),
-            scale=float(reward_scale),
-        )
-        self.lidar = lidar
-        self.lidar_angles = lidar_angles(lidar)
+        self.reward_config = config.reward_config
+        self.lidar = config.lidar
+        self.lidar_angles = lidar_angles(config.lidar)
         # Body-frame direction (sin a, -cos a): a = 0 looks along the body's downward normal.
         self._lidar_directions_local = np.stack(
             [np.sin(self.lidar_angles), -np.cos(self.lidar_angles)], axis=1
         )
-        self.terrain_kind = terrain
-        self.success_threshold = float(success_threshold)
-        self.max_episode_steps = int(max_episode_steps)
+        self.terrain_kind = config.terrain
+        self.success_threshold = float(config.success_threshold)
+        self.max_episode_steps = int(config.max_episode_steps)
         self.reward_term_names = term_names(self.reward_config)
 
         self.action_space = spaces.Box(-1.0, 1.0, shape=(C.NUM_JOINTS,), dtype=np.float32)

@@ -340,3 +340,15 @@ def test_a_non_finite_or_misshaped_action_is_a_python_error_not_an_abort(action)
     with pytest.raises(ValueError, match="action must be 8 finite numbers"):
         env.step(action)
     env.step(np.zeros(8))  # the env is still usable
+
+
+def test_the_env_config_is_the_one_place_of_the_env_defaults():
+    from envs.config import EnvConfig
+    from envs.rewards import RewardConfig
+
+    assert QuadrupedWalker().config == EnvConfig()
+    assert EnvConfig().reward_config == RewardConfig()  # the reward's defaults are the env's
+    made = gym.make("QuadrupedWalker-v0", penalty="static", lidar="old").unwrapped
+    assert made.config == EnvConfig(penalty="static", lidar="old") and made.reward_config.penalty == "static"
+    with pytest.raises(TypeError, match="hold_body"):
+        QuadrupedWalker(hold_body=True)  # a reset option, not a parameter

@@ -10,7 +10,6 @@ ConfigError naming the key and, for a misspelling, the closest valid name.
 
 import dataclasses
 import difflib
-import inspect
 import math
 import pathlib
 import re
@@ -20,6 +19,7 @@ from typing import Any
 import yaml
 
 from envs import ENV_ID, QuadrupedWalker
+from envs.config import EnvConfig
 
 ENTRY_KEYS = (
     "run",
@@ -454,16 +454,10 @@ def _check_range(value: float, low: float, high: float | None, low_allowed: bool
         raise ConfigError(f"{where} must be {bounds}, got {value}")
 
 
-def env_parameters() -> list[str]:
-    return [
-        p for p in inspect.signature(QuadrupedWalker.__init__).parameters if p not in ("self", "render_mode")
-    ]
-
-
 def validate_env_config(env_config: Any, where: str) -> None:
     """Build the environment once: every parameter is checked by the env itself."""
     _require_type(env_config, dict, where)
-    _check_keys(env_config, env_parameters(), where)
+    _check_keys(env_config, EnvConfig.parameters(), where)
     try:
         QuadrupedWalker(**env_config).close()
     except (TypeError, ValueError) as error:

@@ -1,0 +1,74 @@
+"""The env's parameters as one typed, validated config: what an experiment's `env_config`
+holds and what `gym.make("QuadrupedWalker-v0", **env_config)` passes on. Each default is
+here once (the reward's own come from envs/rewards.py's RewardConfig)."""
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from envs import constants as C
+from envs.rewards import RewardConfig
+from envs.terrain import TERRAIN_KINDS
+
+LIDAR_KINDS = tuple(C.LIDAR_PRESETS)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """reward: "baseline" (eq. 4.1) or "velocity" (eq. 4.5); target_velocity: v_x* in m/s;
+    velocity_dims: "xy" tracks [v_x, v_y] against [v_x*, 0] (experiments 1-4), "x" tracks
+    v_x alone (5-6); penalty: "static" or "drs" (algorithm 5); drs_coefficients: "text"
+    (contact gets the smaller coefficient) or "table" (table B.1 as printed);
+    joint_acceleration_unit: q-double-dot of eq. 4.5 as the change of joint velocity per
+    policy step ("per_step", docs/fidelity.md) or in rad/s^2 ("per_second"); lidar: "old"
+    or "new" (section 4.3.4); terrain: "rough" or "flat"; fall_penalty: P_falling;
+    reward_scale multiplies the reward; success_threshold: the return a finished episode
+    must beat; max_episode_steps: the time limit in policy steps."""
+
+    reward: str = RewardConfig.kind
+    target_velocity: float = RewardConfig.target_velocity
+    velocity_dims: str = RewardConfig.velocity_dims
+    penalty: str = RewardConfig.penalty
+    drs_coefficients: str = RewardConfig.drs_coefficients
+    joint_acceleration_unit: str = RewardConfig.acceleration_unit
+    lidar: str = "new"
+    terrain: str = "rough"
+    fall_penalty: float = RewardConfig.fall_penalty
+    reward_scale: float = RewardConfig.scale
+    success_threshold: float = C.SUCCESS_THRESHOLD
+    max_episode_steps: int = C.MAX_EPISODE_STEPS
+
+    def __post_init__(self) -> None:
+        if self.terrain not in TERRAIN_KINDS:
+            raise ValueError(f"terrain must be one of {TERRAIN_KINDS}, got {self.terrain!r}")
+        if self.lidar not in LIDAR_KINDS:
+            raise ValueError(f"lidar must be one of {LIDAR_KINDS}, got {self.lidar!r}")
+        if self.max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps}")
+        for name in ("target_velocity", "fall_penalty", "reward_scale", "success_threshold"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not math.isfinite(float(value)):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+        self.reward_config  # noqa: B018 - the reward's own checks (kinds, units)
+
+    @property
+    def reward_config(self) -> RewardConfig:
+        return RewardConfig(
+            kind=self.reward,
+            target_velocity=float(self.target_velocity),
+            velocity_dims=self.velocity_dims,
+            penalty=self.penalty,
+            drs_coefficients=self.drs_coefficients,
+            acceleration_unit=self.joint_acceleration_unit,
+            fall_penalty=float(self.fall_penalty),
+            scale=float(self.reward_scale),
+        )
+
+    @classmethod
+    def parameters(cls) -> tuple[str, ...]:
+        return tuple(field.name for field in dataclasses.fields(cls))
+
+    @classmethod
+    def defaults(cls) -> dict[str, Any]:
+        return dataclasses.asdict(cls())
