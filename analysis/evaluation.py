@@ -25,6 +25,7 @@ import yaml
 from analysis.episode import checkpoint_env_config, checkpoint_policy, run_episode, validate_checkpoint
 from envs import constants as C
 from envs.constants import LEG_NAMES
+from envs.terrain import TERRAIN_KINDS
 from tuning import run_record
 
 CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
@@ -98,7 +99,7 @@ def run_episodes(checkpoint: str, env_config: dict, jobs: list[tuple[str, int]])
 def evaluate(
     checkpoint: pathlib.Path,
     episodes: int = 100,
-    terrains: tuple[str, ...] = ("rough", "flat"),
+    terrains: tuple[str, ...] = TERRAIN_KINDS,
     seed: int = EVALUATION_SEED,
     workers: int = 1,
     address: str | None = None,
@@ -225,7 +226,7 @@ def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> li
         **{key: relative(value) if key == "run_record" else value for key, value in run.items()},
         "checkpoint": relative(checkpoint),
         "env_config": checkpoint_env_config(checkpoint),
-        "terrains": list(options.get("terrains", ("rough", "flat"))),
+        "terrains": list(options.get("terrains", TERRAIN_KINDS)),
         "episodes_per_terrain": options.get("episodes", 100),
         "seeds": f"{seed}..{seed + options.get('episodes', 100) - 1}",
         "policy": "deterministic (the Gaussian's mean)",

@@ -21,6 +21,7 @@ import yaml
 
 from analysis.episode import DEFAULTS_OF_OLDER_CHECKPOINTS
 from envs.config import EnvConfig
+from envs.terrain import TERRAIN_KINDS
 from tuning import run_record
 from tuning.experiment import load_file
 
@@ -118,7 +119,7 @@ def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = No
     info = yaml.safe_load((results_dir / "evaluation.yaml").read_text())
     summary = pd.read_csv(results_dir / "summary.csv").set_index("terrain")
     values: dict[str, Any] = {}
-    for terrain in ("rough", "flat"):
+    for terrain in TERRAIN_KINDS:
         if terrain not in summary.index:
             continue
         for rate in ("success", "falling", "finished"):
@@ -129,7 +130,7 @@ def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = No
                 if f"{rate}_{bound}" in summary.columns:
                     values[f"{terrain}_{rate}_{bound}"] = float(summary.loc[terrain, f"{rate}_{bound}"])
         values[f"{terrain}_episodes"] = int(summary.loc[terrain, "episodes"])
-    gaits = [summary.loc[t, "gait"] for t in ("rough", "flat") if t in summary.index]
+    gaits = [summary.loc[t, "gait"] for t in TERRAIN_KINDS if t in summary.index]
     values["gait"] = gaits[0] if gaits else None
     name = recorded_experiment(results_dir, info) or matching_experiment(info["env_config"], entries)
     variant = ""

@@ -28,6 +28,7 @@ from collections.abc import Iterator
 from typing import Any
 
 from envs.constants import TARGET_VELOCITY
+from envs.terrain import TERRAIN_KINDS
 
 DEFAULT_STORAGE = "runs"
 DEFAULT_FIGURES = pathlib.Path("figures")  # drs plot's output for figures without a source directory
@@ -89,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate = commands.add_parser("evaluate", help="deterministic policy over fixed terrain seeds: CSVs")
     evaluate.add_argument("checkpoint", type=pathlib.Path)
     evaluate.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind (100)")
-    evaluate.add_argument("--terrain", nargs="+", choices=["rough", "flat"], default=["rough", "flat"])
+    evaluate.add_argument("--terrain", nargs="+", choices=TERRAIN_KINDS, default=list(TERRAIN_KINDS))
     evaluate.add_argument("--seed", type=int, help="first terrain seed, seeds S .. S+N-1 (default 1000)")
     evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
     _add_address(evaluate)
@@ -118,11 +119,11 @@ def build_parser() -> argparse.ArgumentParser:
         "sources", nargs="*", default=["open-loop"], help='gaits to measure: checkpoints or "open-loop"'
     )
     feasibility.add_argument("--episodes", type=int, default=5, help="episodes per gait (seeds 0..N-1)")
-    feasibility.add_argument("--terrain", choices=["rough", "flat"], default="flat")
+    feasibility.add_argument("--terrain", choices=TERRAIN_KINDS, default="flat")
     critic = commands.add_parser("critic", help="a checkpoint's value predictions on its own episodes")
     critic.add_argument("checkpoints", type=pathlib.Path, nargs="+")
     critic.add_argument("--episodes", type=int, default=5, help="episodes per checkpoint (seeds 0..N-1)")
-    critic.add_argument("--terrain", choices=["rough", "flat"], default="rough")
+    critic.add_argument("--terrain", choices=TERRAIN_KINDS, default="rough")
     return parser
 
 
@@ -135,7 +136,7 @@ def _add_address(parser: argparse.ArgumentParser) -> None:
 
 def _add_episode_source(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", help='a checkpoint directory, or "open-loop" for the untrained trot')
-    parser.add_argument("--terrain", choices=["rough", "flat"], default="rough")
+    parser.add_argument("--terrain", choices=TERRAIN_KINDS, default="rough")
     parser.add_argument("--seed", type=int, default=0, help="terrain seed")
     parser.add_argument("--max-steps", type=int, help="cut the episode after N policy steps")
 
@@ -232,9 +233,8 @@ def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[st
     """The entry, set to start from `checkpoint`, which must hold a policy for the same env
     and network as the entry builds."""
     from analysis.episode import checkpoint_config, validate_checkpoint
-    from envs import ENV_ID
     from tuning.callbacks import RESTORE_KEY
-    from tuning.experiment import ConfigError
+    from tuning.experiment import ConfigError, with_defaults
 
     if len(entries) != 1:
         raise ConfigError(
@@ -247,7 +247,7 @@ def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[st
         raise ConfigError(str(error)) from None
     ((name, entry),) = entries.items()
     saved = checkpoint_config(checkpoint)
-    if saved.get("env") != entry.get("env", ENV_ID):
+    if saved.get("env") != with_defaults(entry)["env"]:
         raise ConfigError(
             f"--restore {checkpoint}: a checkpoint of {saved.get('env')!r}, not of {name}'s env"
         )

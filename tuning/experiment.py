@@ -283,6 +283,15 @@ def _deep_copy(value: Any) -> Any:
 
 
 # --- Validation ------------------------------------------------------------------------
+# What an entry that leaves them out gets, for the validator and the runner alike.
+ENTRY_DEFAULTS = {"run": "PPO", "learner": "lean", "vf_clip": "ray", "model_init": "torch", "env": ENV_ID}
+
+
+def with_defaults(entry: dict) -> dict:
+    """The entry with ENTRY_DEFAULTS filled in where it leaves them out (a shallow copy)."""
+    return {**ENTRY_DEFAULTS, **entry}
+
+
 # A run directory's name under --storage: one path component, never "..".
 EXPERIMENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -297,14 +306,15 @@ def validate(name: str, entry: dict) -> None:
             "starting with a letter or digit"
         )
     _check_keys(entry, ENTRY_KEYS, where)
-    if entry.get("run", "PPO") != "PPO":
+    entry = with_defaults(entry)
+    if entry["run"] != "PPO":
         raise ConfigError(f"{where}: run must be 'PPO', got {entry['run']!r}")
-    if entry.get("learner", "lean") not in LEARNERS:
+    if entry["learner"] not in LEARNERS:
         raise ConfigError(f"{where}: learner must be one of {LEARNERS}, got {entry['learner']!r}")
     _validate_vf_clip(entry, where)
-    if entry.get("model_init", "torch") not in MODEL_INITS:
+    if entry["model_init"] not in MODEL_INITS:
         raise ConfigError(f"{where}: model_init must be one of {MODEL_INITS}, got {entry['model_init']!r}")
-    _validate_env_id(entry.get("env", ENV_ID), where)
+    _validate_env_id(entry["env"], where)
     _validate_stop(entry.get("stop", {}), f"{where}: stop")
     _validate_entropy_convergence(entry.get("entropy_convergence", {}), f"{where}: entropy_convergence")
     checkpoints = entry.get("checkpoint_config", {})
@@ -331,15 +341,15 @@ def validate(name: str, entry: dict) -> None:
     config = entry.get("config", {})
     _require_type(config, dict, f"{where}: config")
     _validate_config(config, f"{where}: config")
-    if entry.get("env", ENV_ID) == ENV_ID:
+    if entry["env"] == ENV_ID:
         validate_env_config(config.get("env_config", {}), f"{where}: config.env_config")
 
 
 def _validate_vf_clip(entry: dict, where: str) -> None:
-    mode = entry.get("vf_clip", "ray")
+    mode = entry["vf_clip"]
     if mode not in VF_CLIP_MODES:
         raise ConfigError(f"{where}: vf_clip must be one of {VF_CLIP_MODES}, got {mode!r}")
-    if mode == "ppo2" and entry.get("learner", "lean") != "lean":
+    if mode == "ppo2" and entry["learner"] != "lean":
         raise ConfigError(f"{where}: vf_clip 'ppo2' needs learner 'lean' (RLlib's learner only clamps)")
 
 

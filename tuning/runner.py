@@ -18,7 +18,7 @@ from tuning.cluster import THREAD_VARIABLES, check_resources, init_ray
 from envs import ENV_ID, QuadrupedWalker
 from tuning import checkpoints, run_record
 from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, RESTORE_KEY, ThesisMetrics
-from tuning.experiment import ConfigError
+from tuning.experiment import ConfigError, with_defaults
 from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper
 
 RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
@@ -53,23 +53,24 @@ def build_ppo_config(entry: dict[str, Any]):
     """The PPOConfig an entry describes (RLlib config-dict names, new API stack)."""
     from ray.rllib.algorithms.ppo import PPOConfig
 
+    entry = with_defaults(entry)
     config = dict(entry.get("config", {}))
     env_config = config.pop("env_config", {})
     ppo = (
         PPOConfig()
-        .environment(entry.get("env", ENV_ID), env_config=env_config)
+        .environment(entry["env"], env_config=env_config)
         .update_from_dict(config)
         .callbacks(ThesisMetrics)
         .learners(learner_config_dict={ENTROPY_CONVERGENCE_KEY: entry.get("entropy_convergence", {})})
     )
-    if entry.get("learner", "lean") == "lean":
+    if entry["learner"] == "lean":
         from tuning.learner import VF_CLIP_KEY, LeanPPOTorchLearner
 
         ppo = ppo.learners(
             learner_class=LeanPPOTorchLearner,
-            learner_config_dict={VF_CLIP_KEY: entry.get("vf_clip", "ray")},
+            learner_config_dict={VF_CLIP_KEY: entry["vf_clip"]},
         )
-    if entry.get("model_init", "torch") == "normc":
+    if entry["model_init"] == "normc":
         from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
         from tuning.model import NormcPPOCatalog
@@ -200,7 +201,7 @@ def run_experiment(
         import_rllib_algorithms()
         register_env()
         tuner = tune.Tuner(
-            entry.get("run", "PPO"),
+            with_defaults(entry)["run"],
             param_space=param_space,
             tune_config=tune.TuneConfig(
                 num_samples=num_samples,
