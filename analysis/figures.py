@@ -52,21 +52,28 @@ def smooth(values: pd.Series, window: int) -> pd.Series:
 
 
 # --- Training curves (figures 4.1, 4.16a-b) ---------------------------------------------
+def _return_band(axis: plt.Axes, curves: pd.DataFrame) -> bool:
+    """The min-max band of the episode returns, where the curves have it."""
+    if not {"episode_return_min", "episode_return_max"} <= set(curves):
+        return False
+    axis.fill_between(
+        curves.index,
+        curves["episode_return_min"],
+        curves["episode_return_max"],
+        color=BAND,
+        alpha=0.35,
+        linewidth=0,
+        label="min-max",
+    )
+    return True
+
+
 def training_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.Figure:
     """(a) raw and smoothed mean return, the min-max band, the success threshold;
     (b) the policy entropy. `curves` is `drs curve`'s table (one row per iteration)."""
     figure, (returns, entropy) = plt.subplots(1, 2, figsize=(12, 4.2))
     iterations = curves.index
-    if {"episode_return_min", "episode_return_max"} <= set(curves):
-        returns.fill_between(
-            iterations,
-            curves["episode_return_min"],
-            curves["episode_return_max"],
-            color=BAND,
-            alpha=0.35,
-            linewidth=0,
-            label="min-max",
-        )
+    _return_band(returns, curves)
     returns.plot(iterations, curves["episode_return_mean"], color=RAW, linewidth=1, label="mean (raw)")
     returns.plot(
         iterations,
@@ -112,16 +119,7 @@ def curves_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.Fig
         if column in curves:
             axis.plot(curves.index, curves[column], color=RAW, linewidth=1)
             axis.plot(curves.index, smooth(curves[column], window), color=SMOOTH, linewidth=2)
-        if column == "episode_return_mean" and {"episode_return_min", "episode_return_max"} <= set(curves):
-            axis.fill_between(
-                curves.index,
-                curves["episode_return_min"],
-                curves["episode_return_max"],
-                color=BAND,
-                alpha=0.35,
-                linewidth=0,
-                label="min-max",
-            )
+        if column == "episode_return_mean" and _return_band(axis, curves):
             axis.axhline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
             axis.legend(loc="lower right", fontsize=8)
             # The worst episodes (a fall after minutes at the wrong speed) reach -10,000: show
