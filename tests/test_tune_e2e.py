@@ -115,6 +115,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
             assert part in line, (part, line)
     assert "precision lowered" not in output and "not within the observation space" not in output
     assert "Trial status" not in output and "Tuner.restore" not in output
+    assert "Configuration for experiment" not in output and "/tmp/ray" not in output  # Tune's box, its path
 
     status, curve_output = drs("curve", str(run_dir), "--out", str(tmp_path / "curve")).wait(120)
     assert status == 0, curve_output
@@ -147,7 +148,7 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
     process.send_signal(signal.SIGINT)  # as Ctrl-C would
     status, output = process.wait(120)
     assert status == 130, output  # not 0: `drs run ... && drs evaluate ...` must not go on
-    assert f"continue with: drs resume {run_dir}" in output
+    assert f"continue with: drs resume {run_dir}" in output and "Tuner.restore" not in output
     trial = _trial_dir(run_dir)
     before = _iterations(trial)
     assert 2 <= before[-1] < 30

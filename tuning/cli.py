@@ -2,7 +2,7 @@
 
 drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR|URI] [--address ADDR]
         [--max-concurrent N] [--restore CHECKPOINT] [--verbose]
-drs resume DIR|URI [--address ADDR]
+drs resume DIR|URI [--address ADDR] [--verbose]
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
 drs pbt-report RUN_DIR [--out DIR]
@@ -79,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
     resume.add_argument("run_dir", help="the run directory (or URI) drs run printed")
     _add_address(resume)
+    resume.add_argument("--verbose", action="store_true", help="Tune's own output too")
     validate = commands.add_parser("validate", help="check an experiment file without running it")
     _add_selection(validate)
     curve = commands.add_parser("curve", help="learning curves of a run (TensorBoard data) to CSV and PNG")
@@ -608,7 +609,7 @@ def main(argv: list[str] | None = None) -> int:
         from tuning import runner
 
         with _terminate_as_interrupt():
-            results, run_dir = runner.resume(args.run_dir, args.address)
+            results, run_dir = runner.resume(args.run_dir, args.address, args.verbose)
             return _terminated_status(_report(run_dir.rstrip("/").rsplit("/", 1)[-1], results, run_dir))
     except ConfigError as error:
         print(f"drs: error: {error}", file=sys.stderr)

@@ -2,6 +2,7 @@
 
 import contextlib
 import datetime
+import logging
 import os
 import pathlib
 import platform
@@ -41,6 +42,26 @@ def import_rllib_algorithms() -> None:
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=DREAMERV3_IMPORT_WARNINGS, category=UserWarning)
         import ray.rllib.algorithms.dreamerv3.utils.debugging  # noqa: F401
+
+
+class _NotTunesResumeHint(logging.Filter):
+    """Tune's "Resume experiment with: Tuner.restore(path=..., trainable=...)" after an
+    interruption: drs prints the command that works, `drs resume <run dir>`."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "Resume experiment with: Tuner.restore" not in record.getMessage()
+
+
+def quiet_tune(verbose: bool) -> None:
+    """Without --verbose, drs's progress lines only: Tune's output engine prints its
+    configuration box and a TensorBoard path into /tmp/ray even at verbosity 0, so the
+    older reporter (silent at 0) is used; and Tune's resume hint names an API, not drs."""
+    if verbose:
+        return
+    os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
+    tune_logger = logging.getLogger("ray.tune.tune")
+    if not any(isinstance(f, _NotTunesResumeHint) for f in tune_logger.filters):
+        tune_logger.addFilter(_NotTunesResumeHint())
 
 
 def register_env() -> None:
@@ -219,6 +240,7 @@ def run_experiment(
                 verbose=1 if verbose else 0,
             ),
         )
+        quiet_tune(verbose)
         info = run_info(entry, name, run_name)
         run_record.write(run_dir, info)
         print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
@@ -247,6 +269,7 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
     init_ray(address)
     import_rllib_algorithms()
     register_env()
+    quiet_tune(verbose)
     with run_record.exclusive(run_dir):  # refused while the run is still going
         tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
         record = run_record.read(run_dir)
