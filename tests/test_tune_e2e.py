@@ -277,7 +277,7 @@ def test_a_run_that_diverges_fails_at_that_iteration_and_keeps_no_nan_checkpoint
     status, output = tiny_exp6(drs, tmp_path, 5, "--set", "lr=1e30", *NO_COMPILE).wait(300)
     assert status == 1, output  # not 0: the run did not train
     assert "trial failed: iteration 1: non-finite losses" in output or "NaN or infinite" in output, output
-    assert "fix its cause" in output and "drs resume" not in output.split("trial failed")[-1]
+    assert "fix what the line above names" in output and "drs resume" not in output.split("trial failed")[-1]
     assert not list((tmp_path / "exp6").glob("PPO_*/checkpoint_*"))  # nothing NaN was saved
 
 

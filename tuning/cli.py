@@ -376,7 +376,7 @@ def _report(name: str, results, run_dir: str) -> int:
             print(f"drs: {name}: trial failed: {_failure_reason(error)}", file=sys.stderr)
         print(f"drs: {name}: {len(errors)} trial(s) failed; see {run_dir}", file=sys.stderr)
         if all("TrainingFailure" in str(error) for error in errors):  # resuming would repeat it
-            print(f"drs: {name}: fix its cause (a smaller lr?) and run again", file=sys.stderr)
+            print(f"drs: {name}: fix what the line above names and run again", file=sys.stderr)
         else:
             print(f"drs: continue with: drs resume {run_dir}", file=sys.stderr)
         return 1
