@@ -218,3 +218,20 @@ def test_without_a_working_compiler_the_update_runs_eagerly_with_the_same_result
     fallback = _first_iteration("lean", vf_clip="ppo2", compile_update=True)
     assert not fallback[0]["compiled"]
     _assert_same_update(eager_ppo2, fallback, relative=0.0)  # the eager code path, bit for bit
+
+
+def test_a_checkpoint_restores_the_adapted_kl_coefficient(tmp_path):
+    import ray
+
+    entry = experiment.apply_overrides(experiment.load_file("experiments/thesis.yaml")["exp6"], SMALL)
+    register_env()
+    algorithm = build_ppo_config(entry).build_algo()
+    algorithm.learner_group._learner.curr_kl_coeffs_per_module["default_policy"].data.fill_(3.375)
+    algorithm.save_to_path(str(tmp_path / "checkpoint"))
+    algorithm.stop()
+    restored = build_ppo_config(entry).build_algo()
+    assert float(restored.learner_group._learner.curr_kl_coeffs_per_module["default_policy"]) == 1.0
+    restored.restore_from_path(str(tmp_path / "checkpoint"))
+    assert float(restored.learner_group._learner.curr_kl_coeffs_per_module["default_policy"]) == 3.375
+    restored.stop()
+    ray.shutdown()

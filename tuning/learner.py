@@ -218,6 +218,9 @@ def _loss_inputs(batch: Any) -> dict[str, Any]:
     }
 
 
+KL_COEFF_STATE = "curr_kl_coeffs"  # in the learner's state: module id -> coefficient
+
+
 class LeanPPOTorchLearner(PPOTorchLearner):
     _off_policyness_logged_at: int | None = None
     _planned_minibatches: tuple[int, int, bool] | None = None  # size, count, shuffle
@@ -234,6 +237,21 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             self._learner_connector.append(
                 KeepValuePredictions(gamma=self.config.gamma, lambda_=self.config.lambda_)
             )
+
+    # The adaptive KL coefficient is part of what a checkpoint restores: Ray 2.61's PPO
+    # learner leaves it out of its state, so every resume or --restore started again at
+    # kl_coeff (1.0) where the run had adapted it (e.g. to 3.4 at exp6's iteration 420).
+    def get_state(self, components: Any = None, *, not_components: Any = None, **kwargs: Any) -> dict:
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        state[KL_COEFF_STATE] = {
+            module_id: float(coefficient) for module_id, coefficient in self.curr_kl_coeffs_per_module.items()
+        }
+        return state
+
+    def set_state(self, state: dict) -> None:
+        super().set_state(state)
+        for module_id, coefficient in state.get(KL_COEFF_STATE, {}).items():  # absent: older checkpoints
+            self.curr_kl_coeffs_per_module[module_id].data.fill_(coefficient)
 
     def compute_loss_for_module(self, *, module_id: str, config: Any, batch: dict, fwd_out: dict) -> Any:
         """RLlib's path (one call per minibatch; `_update_all_minibatches` is the fast one):
