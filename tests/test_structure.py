@@ -33,6 +33,7 @@ LAYERS = {
     "analysis.figures": (3, "reports"),
     "analysis.learning_curve": (3, "reports"),
     "analysis.pbt_report": (3, "reports"),
+    "analysis.results": (3, "reports"),
     "tuning.cli": (4, "cli"),
 }
 

@@ -9,6 +9,7 @@ drs pbt-report RUN_DIR [--out DIR]
 drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--workers N]
 drs table EVALUATION_DIR... [--table 4.1|4.2|4.3] [--format markdown|latex|csv] [--paper]
           [--duplicates error|latest|all]
+drs results [--results DIR] [--out RESULTS.md]
 drs plot training|test|episode|velocity-reward|pd-response ... [--out DIR]
 drs render CHECKPOINT|open-loop [--terrain rough|flat] [--seed S] [--out FILE.mp4|.gif]
 drs feasibility [CHECKPOINT|open-loop ...] [--episodes N] [--terrain rough|flat]
@@ -107,6 +108,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="error",
         help="two evaluations of one experiment: refuse (default), keep the latest, or show all",
     )
+    results = commands.add_parser(
+        "results", help="RESULTS.md: tables 4.1-4.3 and the conclusions, from results/"
+    )
+    results.add_argument(
+        "--results", type=pathlib.Path, default=pathlib.Path("results"), help="the rows' directory"
+    )
+    results.add_argument("--out", type=pathlib.Path, default=pathlib.Path("RESULTS.md"))
     _add_plot(commands)
     render = commands.add_parser("render", help="record one episode to MP4 or GIF with an overlay")
     _add_episode_source(render)
@@ -459,6 +467,16 @@ def _table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _results(args: argparse.Namespace) -> int:
+    from analysis import results
+    from tuning.experiment import ConfigError
+
+    if not args.results.is_dir():
+        raise ConfigError(f"--results {args.results}: no such directory")
+    print(f"drs: wrote {results.write(args.results, args.out)}")
+    return 0
+
+
 def _plot(args: argparse.Namespace) -> int:
     from analysis import figures
     from analysis.learning_curve import read_training_curves
@@ -598,6 +616,8 @@ def main(argv: list[str] | None = None) -> int:
             return _evaluate(args)
         if args.command == "table":
             return _table(args)
+        if args.command == "results":
+            return _results(args)
         if args.command == "plot":
             return _plot(args)
         if args.command == "render":

@@ -1,0 +1,197 @@
+"""RESULTS.md from the committed rows: tables 4.1-4.3 beside the thesis's numbers (drs
+table --paper), what trained each row, and the thesis's conclusions checked against the
+measured rates and their 95 % Wilson intervals.
+
+    drs results [--results results] [--out RESULTS.md]
+
+A row's result is `results/<row>/` for the rows of table 4.3 (baseline, exp1 ... exp6):
+its evaluation/ (drs evaluate), drs_run.yaml and learning_curve.csv. Rows not there yet
+are reported as missing, and a conclusion that needs them as not yet checked.
+"""
+
+import datetime
+import pathlib
+from collections.abc import Callable
+
+import pandas as pd
+import yaml
+
+from analysis import tables
+from envs.terrain import TERRAIN_KINDS
+from tuning import checkpoints
+
+Rows = dict[str, tables.Measured]
+TABLE_TITLES = {
+    "4.1": "Table 4.1: target velocity (experiments 1-3)",
+    "4.2": "Table 4.2: old against new LIDAR (experiments 2 and 4)",
+    "4.3": "Table 4.3: the final evaluation (baseline, experiments 1-6)",
+}
+
+
+def row_directories(results: pathlib.Path) -> dict[str, pathlib.Path]:
+    """The evaluation directory of each row of table 4.3 that results/ holds."""
+    return {
+        row: results / row / "evaluation"
+        for row in tables.TABLES["4.3"]
+        if (results / row / "evaluation" / "summary.csv").is_file()
+    }
+
+
+def _rate(row: tables.Measured, column: str) -> str:
+    value, low, high = (row.values.get(f"{column}{suffix}") for suffix in ("", "_low", "_high"))
+    interval = f" ({100 * low:.0f}-{100 * high:.0f})" if low is not None else ""
+    return f"{100 * value:.0f} %{interval}"
+
+
+def _above(row: tables.Measured, column: str, other: tables.Measured) -> str:
+    """How `row`'s rate compares with `other`'s: beyond the intervals, in the point
+    estimates only, or not at all."""
+    value, other_value = row.values[column], other.values[column]
+    if row.values.get(f"{column}_low", value) > other.values.get(f"{column}_high", other_value):
+        return "higher beyond the 95 % intervals"
+    if value > other_value:
+        return "higher in the point estimate, within the intervals"
+    return "not higher"
+
+
+def _needs(rows: Rows, names: tuple[str, ...]) -> str | None:
+    missing = [name for name in names if name not in rows]
+    return f"Not checked yet: {', '.join(missing)} not evaluated." if missing else None
+
+
+def _drs_is_best(rows: Rows) -> str:
+    others = [name for name in ("exp1", "exp2", "exp4", "exp5") if name in rows]
+    if "exp6" not in rows or not others:
+        return _needs(rows, ("exp6", "exp1", "exp2", "exp4", "exp5")) or ""
+    lines = []
+    for terrain in TERRAIN_KINDS:
+        success, falling = f"{terrain}_success", f"{terrain}_falling"
+        exp6 = rows["exp6"]
+        verdicts = [
+            f"{name} {_rate(rows[name], success)}: {_above(exp6, success, rows[name])}" for name in others
+        ]
+        lowest = all(exp6.values[falling] <= rows[name].values[falling] for name in others if name != "exp1")
+        lines.append(
+            f"{terrain.capitalize()}: exp6 succeeds in {_rate(exp6, success)} of episodes; against "
+            + "; ".join(verdicts)
+            + f". Its falling rate {_rate(exp6, falling)} is "
+            + ("the lowest" if lowest else "not the lowest")
+            + " of the experiments with a high target (2, 4, 5)."
+        )
+    missing = _needs(rows, ("exp1", "exp2", "exp4", "exp5"))
+    return " ".join(lines) + (f" {missing}" if missing else "")
+
+
+def _v5_fails(rows: Rows) -> str:
+    if "exp3" not in rows:
+        return _needs(rows, ("exp3",)) or ""
+    exp3 = rows["exp3"]
+    rates = ", ".join(f"{t} {_rate(exp3, f'{t}_success')}" for t in TERRAIN_KINDS)
+    fails = all(exp3.values[f"{t}_success"] == 0 for t in TERRAIN_KINDS)
+    return f"exp3 (v* = 5 m/s) succeeds in {rates}: the claim {'holds' if fails else 'does not hold'}."
+
+
+def _new_lidar_helps(rows: Rows) -> str:
+    missing = _needs(rows, ("exp2", "exp4"))
+    if missing:
+        return missing
+    exp2, exp4 = rows["exp2"], rows["exp4"]
+    parts = [
+        f"{t}: exp4 {_rate(exp4, f'{t}_success')} against exp2 {_rate(exp2, f'{t}_success')}, "
+        f"{_above(exp4, f'{t}_success', exp2)}"
+        for t in TERRAIN_KINDS
+    ]
+    return "; ".join(parts) + " (thesis: +6 points on both terrains)."
+
+
+def _drs_cuts_falling(rows: Rows) -> str:
+    missing = _needs(rows, ("exp5", "exp6"))
+    if missing:
+        return missing
+    parts = []
+    for t in TERRAIN_KINDS:
+        exp5, exp6 = rows["exp5"].values[f"{t}_falling"], rows["exp6"].values[f"{t}_falling"]
+        ratio = "no falls in exp6" if exp6 == 0 else f"{exp5 / exp6:.1f}x"
+        parts.append(
+            f"{t}: exp5 falls in {_rate(rows['exp5'], f'{t}_falling')}, exp6 in "
+            f"{_rate(rows['exp6'], f'{t}_falling')} ({ratio})"
+        )
+    return "; ".join(parts) + " (thesis: 25 % / 17 % against 7 % / 5 %, about 3.5x)."
+
+
+CONCLUSIONS: tuple[tuple[str, Callable[[Rows], str]], ...] = (
+    ("DRS (exp6) has the best success rate and the lowest falling rate", _drs_is_best),
+    ("A target of v* = 5 m/s (exp3) fails", _v5_fails),
+    ("The new LIDAR (exp4) helps against the old (exp2)", _new_lidar_helps),
+    ("DRS cuts the falling rate of exp5 by about 3.5x", _drs_cuts_falling),
+)
+
+
+def training_budget(row_dir: pathlib.Path) -> str:
+    """Iterations and env steps of a row's learning curve, and the sessions of its record."""
+    curve, record_path = row_dir / "learning_curve.csv", row_dir / "drs_run.yaml"
+    parts = []
+    if curve.is_file():
+        last = pd.read_csv(curve).iloc[-1]
+        parts.append(
+            f"{int(last['training_iteration'])} iterations, {last['env_steps'] / 1e6:.2f}M env steps"
+        )
+    if record_path.is_file():
+        record = yaml.safe_load(record_path.read_text())
+        parts.append(f"seed {record.get('seed')}")
+        sessions = record.get("sessions")
+        if sessions:
+            parts.append(f"{len(sessions)} recorded sessions")
+    return ", ".join(parts) or "no learning curve committed"
+
+
+def evaluated_checkpoint(evaluation_dir: pathlib.Path) -> str:
+    """The checkpoint an evaluation ran and its training iteration."""
+    named = pathlib.Path(yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())["checkpoint"])
+    for candidate in (evaluation_dir / named, evaluation_dir.parent / named.name):  # relative, or moved
+        if (candidate / "algorithm_state.pkl").is_file():
+            return f"{candidate.name} (iteration {checkpoints.training_iteration(candidate)})"
+    return named.name
+
+
+def report(results: pathlib.Path) -> str:
+    directories = row_directories(results)
+    rows = {name: tables.measured_row(path, tables.thesis_entries()) for name, path in directories.items()}
+    lines = [
+        "# Results: tables 4.1-4.3 reproduced",
+        "",
+        f"Generated by `drs results` on {datetime.date.today():%Y-%m-%d} from `{results}/<row>/`. Every "
+        "rate is measured by `drs evaluate` (deterministic policy, 100 episodes per terrain, terrain seeds "
+        "1000-1099) with its 95 % Wilson interval in brackets; `(thesis)` columns are the thesis's numbers, "
+        "`(diff)` ours minus the thesis's. Success: reached the end, never fell, return above 300.",
+        "",
+        "## What was trained",
+        "",
+        "| row | budget | evaluated |",
+        "| --- | --- | --- |",
+    ]
+    for name in tables.TABLES["4.3"]:
+        if name in directories:
+            evaluated = evaluated_checkpoint(directories[name])
+            lines.append(f"| {name} | {training_budget(directories[name].parent)} | {evaluated} |")
+        else:
+            lines.append(f"| {name} | not trained yet | - |")
+    for table, title in TABLE_TITLES.items():
+        lines += ["", f"## {title}", ""]
+        present = [directories[name] for name in tables.TABLES[table] if name in directories]
+        if present:
+            frame = tables.build_table(present, table, paper=True)
+            lines.append(tables.render(frame, "markdown").rstrip())
+        else:
+            lines.append(f"No row of table {table} has been evaluated yet.")
+        if present:
+            lines += ["", f"Regenerate: `drs table {' '.join(map(str, present))} --table {table} --paper`"]
+    lines += ["", "## The thesis's conclusions, checked", ""]
+    for title, check in CONCLUSIONS:
+        lines += [f"**{title}.** {check(rows)}", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write(results: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
+    out.write_text(report(results))
+    return out

@@ -1,0 +1,52 @@
+"""`drs results`: RESULTS.md from results/<row>/, the thesis's conclusions checked from the
+measured rates and their intervals."""
+
+import pandas as pd
+import yaml
+
+from analysis import results
+from analysis.evaluation import wilson_interval
+from tuning import cli, experiment
+
+
+def _row(results_dir, name: str, rough: tuple[int, int], flat: tuple[int, int]) -> None:
+    """results/<name>/evaluation with (successes, falls) out of 100 episodes per terrain."""
+    directory = results_dir / name / "evaluation"
+    directory.mkdir(parents=True)
+    env_config = experiment.load_file("experiments/thesis.yaml")[name]["config"]["env_config"]
+    info = {"experiment": name, "env_config": env_config, "checkpoint": "../checkpoint_000099"}
+    (directory / "evaluation.yaml").write_text(yaml.safe_dump(info))
+    rows = []
+    for terrain, (successes, falls) in (("rough", rough), ("flat", flat)):
+        row = {"terrain": terrain, "episodes": 100, "gait": "trotting"}
+        for rate, count in (("success", successes), ("falling", falls)):
+            low, high = wilson_interval(count, 100)
+            row.update({f"{rate}_rate": count / 100, f"{rate}_low": low, f"{rate}_high": high})
+        rows.append(row)
+    pd.DataFrame(rows).to_csv(directory / "summary.csv", index=False)
+
+
+def test_results_checks_the_conclusions_it_has_rows_for(tmp_path):
+    _row(tmp_path, "exp5", rough=(70, 25), flat=(80, 17))
+    _row(tmp_path, "exp6", rough=(91, 7), flat=(92, 5))
+    text = results.report(tmp_path)
+    assert "| exp6 | not trained yet" not in text and "| exp1 | not trained yet | - |" in text
+    assert "No row of table 4.1 has been evaluated yet." in text
+    assert "| exp5 | new | v_x* = 4 | static |" in text and "| exp6 | new | v_x* = 4 | DRS |" in text
+    # DRS against exp5: the falling rates and their ratio, from the rows.
+    assert "rough: exp5 falls in 25 % (18-34), exp6 in 7 % (3-14) (3.6x)" in text
+    assert "flat: exp5 falls in 17 % (11-26), exp6 in 5 % (2-11) (3.4x)" in text
+    assert "exp5 70 % (60-78): higher beyond the 95 % intervals" in text  # exp6's 91 % (84-95)
+    assert "Not checked yet: exp3 not evaluated." in text
+    assert f"drs table {tmp_path}/exp5/evaluation {tmp_path}/exp6/evaluation --table 4.3 --paper" in text
+
+
+def test_results_command_writes_the_file(tmp_path, capsys):
+    _row(tmp_path, "exp3", rough=(0, 19), flat=(0, 17))
+    out = tmp_path / "RESULTS.md"
+    assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0
+    assert (
+        "exp3 (v* = 5 m/s) succeeds in rough 0 % (0-4), flat 0 % (0-4): the claim holds." in out.read_text()
+    )
+    assert cli.main(["results", "--results", str(tmp_path / "nowhere")]) == 2
+    assert "no such directory" in capsys.readouterr().err
