@@ -294,6 +294,37 @@ def pd_error_figure(episode: Episode, title: str) -> plt.Figure:
     return figure
 
 
+def velocity_figure(episode: Episode, title: str, target: float = C.TARGET_VELOCITY) -> plt.Figure:
+    """Figure 4.17a: the x-velocity along the course, against v* and the band where the
+    velocity reward is positive; below it the return so far against the success threshold."""
+    distance, velocity = np.asarray(episode.distances), np.asarray(episode.x_velocities)
+    figure, (speed, gained) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+    low, high = velocity_reward_zeros(target)
+    speed.axhspan(low, high, color=BAND, alpha=0.25, label="velocity reward > 0")
+    speed.plot(distance, velocity, color=SMOOTH, linewidth=0.9, label="x-velocity")
+    speed.axhline(target, color=THRESHOLD, linestyle=":", label=f"$v^*$ = {target:g} m/s")
+    speed.set(
+        ylabel="x-velocity (m/s)", title=f"mean {velocity.mean():.2f} m/s, std {velocity.std():.2f} m/s"
+    )
+    speed.legend(fontsize=8, loc="lower right")
+    gained.plot(distance, np.cumsum(episode.rewards), color=SMOOTH, linewidth=1.2, label="return so far")
+    gained.axhline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
+    gained.set(xlabel="distance (m)", ylabel="return", title=_terms_title(episode.reward_terms))
+    gained.legend(fontsize=8, loc="upper left")
+    for axis in (speed, gained):
+        axis.grid(alpha=0.3)
+    figure.suptitle(f"{title}: x-velocity and return")
+    return figure
+
+
+def _terms_title(terms: dict[str, float]) -> str:
+    return (
+        "return "
+        + f"{sum(terms.values()):.0f} = "
+        + " + ".join(f"{name} {value:.0f}" for name, value in terms.items())
+    )
+
+
 # --- The velocity reward (figure 4.9) ---------------------------------------------------
 def velocity_reward_zeros(target: float) -> tuple[float, float]:
     """Where c1 (c2 - c3 (v - v*)^2) = 0: v* -+ sqrt(c2 / c3)."""

@@ -88,13 +88,13 @@ def test_success_batches_in_the_test_figure_follow_the_episodes():
 def test_plot_episode_of_the_open_loop_trot(tmp_path):
     args = ["plot", "episode", OPEN_LOOP, "--terrain", "flat", "--max-steps", "80", "--out", str(tmp_path)]
     assert main(args) == 0
-    _assert_images(tmp_path, ["joints_25hz", "torques_100hz", "pd_error"])
+    _assert_images(tmp_path, ["joints_25hz", "torques_100hz", "pd_error", "velocity"])
 
 
 def test_plot_episode_of_a_checkpoint(tmp_path):
     args = ["plot", "episode", str(CHECKPOINT), "--seed", "3", "--max-steps", "60", "--out", str(tmp_path)]
     assert main(args) == 0
-    _assert_images(tmp_path, ["joints_25hz", "torques_100hz", "pd_error"])
+    _assert_images(tmp_path, ["joints_25hz", "torques_100hz", "pd_error", "velocity"])
 
 
 def test_episode_record_has_25_hz_and_100_hz_rows():
@@ -168,3 +168,13 @@ def test_render_gif_keeps_one_frame_in_every(tmp_path):
     out = tmp_path / "episode.gif"
     assert main(["render", OPEN_LOOP, "--max-steps", "20", "--every", "4", "--out", str(out)]) == 0
     assert len(imageio.mimread(out)) == 6  # frames 0, 4, ..., 20
+
+
+def test_the_velocity_figure_states_the_episode_return_by_term():
+    episode = run_episode(*load_policy(OPEN_LOOP), "flat", seed=0, max_steps=60)
+    figure = figures.velocity_figure(episode, "trot")
+    speed, gained = figure.axes
+    title = gained.get_title()
+    assert title.startswith(f"return {sum(episode.reward_terms.values()):.0f} = velocity ")
+    np.testing.assert_allclose(gained.lines[0].get_ydata(), np.cumsum(episode.rewards))
+    assert f"std {np.std(episode.x_velocities):.2f} m/s" in speed.get_title()

@@ -542,6 +542,7 @@ def _plot_episode(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.P
     paths = figures.save(figures.joints_figure(episode, title), out, "joints_25hz")
     paths += figures.save(figures.torques_figure(episode, title), out, "torques_100hz")
     paths += figures.save(figures.pd_error_figure(episode, title), out, "pd_error")
+    paths += figures.save(figures.velocity_figure(episode, title), out, "velocity")
     return paths
 
 
