@@ -11,6 +11,7 @@ import time
 import pytest
 import yaml
 
+from tuning import checkpoints
 from tuning.run_record import RUN_RECORD_FILE
 
 TINY = [
@@ -152,22 +153,26 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
     trial = _trial_dir(run_dir)
     before = _iterations(trial)
     assert 2 <= before[-1] < 30
-    checkpoints = sorted(trial.glob("checkpoint_*"))
-    last_checkpoint_iteration = (
-        int(checkpoints[-1].name.split("_")[1]) + 1
-    )  # checkpoint_00000k after iteration k+1
+    newest = max(trial.glob("checkpoint_*"))
+    newest_iteration = checkpoints.training_iteration(newest)
 
     status, output = drs("resume", str(run_dir)).wait(300)
     assert status == 0, output
-    after = _iterations(trial)[len(before) :]
-    assert after[0] == last_checkpoint_iteration + 1, (before, after)  # not from zero
-    assert after[-1] == 30
-    assert after == list(range(after[0], 31))
-    first_resumed = json.loads((trial / "result.json").read_text().splitlines()[len(before)])
+    # Tune continues the trial; or, where its state was written before the trial's last
+    # save finished (it names the checkpoint before `newest`), a new run continues `newest`.
+    forked = "continuing from it in a new run" in output
+    continued_run = next(tmp_path.glob("exp6_*")) if forked else run_dir
+    continued = _trial_dir(continued_run)
+    after = _iterations(continued)[0 if forked else len(before) :]
+    assert after == list(range(newest_iteration + 1, 31)), (before, after)  # not from zero, nothing lost
+    first_resumed = json.loads(
+        (continued / "result.json").read_text().splitlines()[0 if forked else len(before)]
+    )
     assert after[0] >= 3 and math.isfinite(first_resumed["drs"]["entropy_slope"])
-    sessions = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())["sessions"]
-    assert [s["iterations_reached"] for s in sessions] == [before[-1], 30]  # which session trained what
-    assert sessions[1]["command"][-2:] == ["resume", str(run_dir)]
+    sessions = yaml.safe_load((continued_run / RUN_RECORD_FILE).read_text())["sessions"]
+    reached = [30] if forked else [before[-1], 30]
+    assert [s["iterations_reached"] for s in sessions] == reached  # which session trained what
+    assert sessions[-1]["command"][-2:] == ["resume", str(run_dir)]
 
 
 def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
@@ -335,7 +340,6 @@ def test_sigterm_stops_like_ctrl_c(tmp_path, drs):
 
 
 def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_path, drs):
-    from tuning import checkpoints
 
     process = tiny_exp6(drs, tmp_path, 12, *NO_COMPILE)
     _wait_for("PPO_*/checkpoint_000005", tmp_path / "exp6", process)
@@ -364,7 +368,6 @@ def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_
 def test_resume_picks_the_newest_complete_checkpoint_over_an_older_one_tune_names(tmp_path, capsys):
     from types import SimpleNamespace
 
-    from tuning import checkpoints
     from tuning.runner import _checkpoint_to_restart_from
 
     trial = tmp_path / "exp6" / "PPO_trial"
