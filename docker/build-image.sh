@@ -79,8 +79,9 @@ step "in the image: drs run, one iteration"
 run_in_image drs run experiments/thesis.yaml --only exp6 --storage /runs --stop-iters 1 \
     --set num_env_runners=1 --set train_batch_size=400 --set rollout_fragment_length=200 \
     --set num_envs_per_env_runner=1 --set num_epochs=1 --set minibatch_size=200
-step "in the image: drs evaluate results/exp6/checkpoint_000045, 3 episodes per terrain"
-run_in_image drs evaluate results/exp6/checkpoint_000045 --episodes 3 --out /runs/evaluation
+committed=$(cd "$REPO" && ls -d results/exp6/checkpoint_* | sort | tail -1)
+step "in the image: drs evaluate $committed, 3 episodes per terrain"
+run_in_image drs evaluate "$committed" --episodes 3 --out /runs/evaluation
 step "in the image: drs table"
 run_in_image drs table /runs/evaluation --paper
 step "checked; the run and evaluation are in $out"

@@ -56,3 +56,9 @@ def drs(tmp_path):
         if process.running():
             process.process.kill()
             process.process.wait()
+
+
+@pytest.fixture
+def committed_checkpoint() -> pathlib.Path:
+    """The newest checkpoint committed under results/exp6/ (with its run record beside it)."""
+    return max((REPO / "results" / "exp6").glob("checkpoint_*"))

@@ -124,14 +124,14 @@ def test_same_seeds_same_results_in_process_and_on_ray_workers(untrained_checkpo
     assert summarize(first)["episodes"].iloc[0] == 2
 
 
-def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys):
+def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys, committed_checkpoint):
     from tuning import cli
 
     assert cli.main(["evaluate", str(tmp_path)]) == 2
     assert "not an RLlib checkpoint" in capsys.readouterr().err
     not_a_directory = tmp_path / "file"
     not_a_directory.write_text("")
-    checkpoint = "results/exp6/checkpoint_000045"
+    checkpoint = str(committed_checkpoint)
     assert cli.main(["evaluate", checkpoint, "--out", str(not_a_directory / "out")]) == 2
     assert "--out" in capsys.readouterr().err  # before any episode ran
     assert cli.main(["evaluate", checkpoint, "--workers", "10000"]) == 2
@@ -186,12 +186,12 @@ def test_evaluations_written_before_the_finished_column_still_summarise():
     assert summary.loc["flat", "finished_rate"] == pytest.approx(0.34)
 
 
-def test_evaluation_reads_the_run_record_and_writes_what_it_evaluated(tmp_path):
+def test_evaluation_reads_the_run_record_and_writes_what_it_evaluated(tmp_path, committed_checkpoint):
     """The experiment, training seed and env come from the run record beside a committed
     checkpoint; evaluation.yaml's paths are relative, so the results directory can move."""
     from analysis.evaluation import write
 
-    checkpoint = pathlib.Path("results/exp6/checkpoint_000045")
+    checkpoint = committed_checkpoint
     out = tmp_path / "evaluation"
     *_, info_path = write(checkpoint, out, episodes=1, terrains=("flat",))
     info = yaml.safe_load(info_path.read_text())
@@ -217,11 +217,11 @@ def test_a_checkpoint_is_evaluated_with_the_env_its_record_names(untrained_check
     assert run_record.experiment_name(record) == "x"  # older records: the run name without its timestamp
 
 
-def test_a_damaged_checkpoint_is_one_line_for_every_command(tmp_path, capsys):
+def test_a_damaged_checkpoint_is_one_line_for_every_command(tmp_path, capsys, committed_checkpoint):
     from tuning import cli
 
-    damaged = tmp_path / "checkpoint_000045"
-    shutil.copytree("results/exp6/checkpoint_000045", damaged)
+    damaged = tmp_path / committed_checkpoint.name
+    shutil.copytree(committed_checkpoint, damaged)
     weights = damaged / "learner_group/learner/rl_module/default_policy/module_state.pkl"
     weights.write_bytes(weights.read_bytes()[:50])  # cut short, as by a kill or a broken copy
     for argv in (

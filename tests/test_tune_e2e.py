@@ -365,14 +365,16 @@ def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_
     assert continued == list(range(first, 13)), continued  # nothing lost, nothing from the damaged one
 
 
-def test_resume_picks_the_newest_complete_checkpoint_over_an_older_one_tune_names(tmp_path, capsys):
+def test_resume_picks_the_newest_complete_checkpoint_over_an_older_one_tune_names(
+    tmp_path, capsys, committed_checkpoint
+):
     from types import SimpleNamespace
 
     from tuning.runner import _checkpoint_to_restart_from
 
     trial = tmp_path / "exp6" / "PPO_trial"
     for index in (3, 4, 5):
-        shutil.copytree("results/exp6/checkpoint_000045", trial / f"checkpoint_00000{index}")
+        shutil.copytree(committed_checkpoint, trial / f"checkpoint_00000{index}")
     record = {"name": "exp6", "experiment": {"config": {}}}
 
     def restart(known: int | None):

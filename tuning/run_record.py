@@ -2,8 +2,8 @@
 evaluation and the tables read back, so that nothing downstream reconstructs it.
 
     <run dir>/drs_run.yaml                      written by `drs run`, updated by `drs resume`
-    <run dir>/<trial>/checkpoint_000045/        a checkpoint finds the record two levels up,
-    results/<row>/checkpoint_000045/            or one level up in a committed results dir
+    <run dir>/<trial>/checkpoint_000099/        a checkpoint finds the record two levels up,
+    results/<row>/checkpoint_000099/            or one level up in a committed results dir
 
 It holds the experiment's name and resolved entry (env_config included), the seed, the
 versions and commit, the outcome of each trial and one line per session that trained it.

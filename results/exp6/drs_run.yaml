@@ -71,9 +71,58 @@ experiment:
       terrain: rough
       joint_acceleration_unit: per_step
 outcome:
-  recorded: '2026-12-14T20:44:40'
+  recorded: '2026-12-14T23:16:27'
   trials:
     PPO_QuadrupedWalker-v0_53fa1_00000_0_2026-12-14_18-08-13:
-      iterations: 460
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/cmp_per_step/exp6/PPO_QuadrupedWalker-v0_53fa1_00000_0_2026-12-14_18-08-13/checkpoint_000045
+      iterations: 1000
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/cmp_per_step/exp6/PPO_QuadrupedWalker-v0_53fa1_00000_0_2026-12-14_18-08-13/checkpoint_000099
+experiment_name: exp6
+sessions:
+- started: '2026-12-14T18:08:50'
+  ended: '2026-12-14T18:30:41'
+  command:
+  - drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp6
+  - --storage
+  - runs/cmp_per_step
+  - --set
+  - env_config.joint_acceleration_unit=per_step
+  iterations: 1-50
+  learner: rllib per-minibatch path (0751202)
+- started: '2026-12-14T18:32:58'
+  ended: '2026-12-14T19:30:59'
+  command:
+  - drs
+  - resume
+  - runs/cmp_per_step/exp6
+  iterations: 51-250
+  learner: own minibatch loop (042fa76)
+- started: '2026-12-14T19:40:22'
+  ended: '2026-12-14T20:30:11'
+  command:
+  - drs
+  - resume
+  - runs/cmp_per_step/exp6
+  iterations: 251-420
+- started: '2026-12-14T20:34:20'
+  ended: '2026-12-14T20:44:27'
+  command:
+  - drs
+  - resume
+  - runs/cmp_per_step/exp6
+  iterations: 421-460
+- started: '2026-12-14T21:08:39'
+  ended: '2026-12-14T23:16:25'
+  command:
+  - drs
+  - resume
+  - runs/cmp_per_step/exp6
+  iterations: 461-1000
+  session: fifth
+sessions_note: derived from the trial result.json (restarts and gaps of over 60 s
+  between iterations); the KL coefficient restarted at 1.0 at iterations 51, 251,
+  421 and 461 (it was not in the learner state then)

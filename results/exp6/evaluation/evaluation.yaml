@@ -1,4 +1,7 @@
-checkpoint: /work/main/results/exp6/checkpoint_000041
+experiment: exp6
+training_seed: 0
+run_record: ../drs_run.yaml
+checkpoint: ../checkpoint_000099
 env_config:
   joint_acceleration_unit: per_step
   reward: velocity
@@ -13,3 +16,4 @@ terrains:
 episodes_per_terrain: 100
 seeds: 1000..1099
 policy: deterministic (the Gaussian's mean)
+evaluated: '2026-12-14T23:18:14'
