@@ -41,9 +41,10 @@ def _trial_dir(run_dir: pathlib.Path) -> pathlib.Path:
 
 
 def _iterations(trial: pathlib.Path) -> list[int]:
-    return [
-        json.loads(line)["training_iteration"] for line in (trial / "result.json").read_text().splitlines()
-    ]
+    """The iterations in result.json; after a SIGKILL its last line may be cut short (drs
+    resume drops it before Tune appends), and is not counted."""
+    lines = (trial / "result.json").read_text().splitlines(keepends=True)
+    return [json.loads(line)["training_iteration"] for line in lines if line.endswith("\n")]
 
 
 def tiny_exp6(drs, storage: pathlib.Path | str, iterations: int, *extra: str, env: dict | None = None):
@@ -355,8 +356,10 @@ def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_
     intact = max(c for c in saved if c < newest and checkpoints.is_complete(c))
     first = checkpoints.training_iteration(intact) + 1
 
+    cut = not (trial / "result.json").read_bytes().endswith(b"\n")
     status, output = drs("resume", str(tmp_path / "exp6")).wait(300)
     assert status == 0, output  # the lock died with the killed process
+    assert ("dropped a line cut short" in output) == cut
     assert f"{newest}: incomplete or damaged" in output
     # Tune continues in the trial if its state names `intact`, else a new run does.
     continued = _iterations(trial)[before:] + [
@@ -392,3 +395,16 @@ def test_resume_picks_the_newest_complete_checkpoint_over_an_older_one_tune_name
     assert "checkpoint_000005: incomplete or damaged" in capsys.readouterr().out
     population = {**record, "experiment": {"scheduler": {}}}
     assert _checkpoint_to_restart_from(str(tmp_path / "exp6"), [None, None], population) is None
+
+
+def test_resume_drops_a_result_line_a_kill_cut_short(tmp_path, capsys):
+    from tuning.runner import _drop_cut_lines
+
+    trial = tmp_path / "PPO_trial"
+    trial.mkdir()
+    (trial / "result.json").write_text('{"training_iteration": 1}\n{"training_iteration": 2}\n{"train')
+    (trial / "progress.csv").write_text("a,b\n1,2\n")
+    _drop_cut_lines(tmp_path)
+    assert (trial / "result.json").read_text() == '{"training_iteration": 1}\n{"training_iteration": 2}\n'
+    assert (trial / "progress.csv").read_text() == "a,b\n1,2\n"  # whole: untouched
+    assert "result.json: dropped a line cut short" in capsys.readouterr().out

@@ -271,6 +271,8 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
     register_env()
     quiet_tune(verbose)
     with run_record.exclusive(run_dir):  # refused while the run is still going
+        if "://" not in run_dir:
+            _drop_cut_lines(pathlib.Path(run_dir))
         tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
         record = run_record.read(run_dir)
         restart = _checkpoint_to_restart_from(run_dir, tuner.get_results(), record)
@@ -284,6 +286,17 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
     entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(restart)
     storage = run_dir.rstrip("/").rsplit("/", 1)[0]
     return run_experiment(run_record.experiment_name(record), entry, storage, address, verbose)
+
+
+def _drop_cut_lines(run_dir: pathlib.Path) -> None:
+    """A kill while a trial appended its result leaves half a line at the end of
+    result.json / progress.csv; Tune would append the next result to it, and both lines
+    would be lost to every reader. The half line goes (its iteration is redone)."""
+    for path in [*run_dir.glob("*/result.json"), *run_dir.glob("*/progress.csv")]:
+        data = path.read_bytes()
+        if data and not data.endswith(b"\n"):
+            path.write_bytes(data[: data.rfind(b"\n") + 1])
+            print(f"drs: {path}: dropped a line cut short by the interruption", flush=True)
 
 
 def _checkpoint_to_restart_from(run_dir: str, results: Any, record: dict | None) -> pathlib.Path | None:
