@@ -56,8 +56,10 @@ def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
     """The env_config the checkpoint was trained with: from its run record, or for a
     checkpoint without one from the algorithm config RLlib pickled into it."""
     record = run_record.of_checkpoint(checkpoint)
-    algorithm_config = record["experiment"]["config"] if record else checkpoint_config(checkpoint)
-    trained = algorithm_config["env_config"]
+    if record is not None:
+        trained = run_record.experiment(record).env_config
+    else:
+        trained = checkpoint_config(checkpoint)["env_config"]
     return {**DEFAULTS_OF_OLDER_CHECKPOINTS, **trained}
 
 

@@ -48,13 +48,17 @@ def build(variant: dict):
         entry, [f"learner={variant['learner']}", f"vf_clip={vf_clip}", *variant["overrides"]]
     )
     if "env" not in variant:
-        return build_ppo_config(entry).build_algo()
+        return build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     # stock: a Gymnasium env with its defaults, RLlib's own callbacks
     from ray.rllib.callbacks.callbacks import RLlibCallback
 
     entry["env"] = variant["env"]
     del entry["config"]["env_config"]
-    return build_ppo_config(entry).callbacks(RLlibCallback).build_algo()
+    return (
+        build_ppo_config(experiment.Experiment.from_entry("exp6", entry))
+        .callbacks(RLlibCallback)
+        .build_algo()
+    )
 
 
 class Stopwatch:

@@ -47,7 +47,7 @@ def untrained_checkpoint(tmp_path_factory):
         ["num_env_runners=0", "_model_config.fcnet_hiddens=[16, 16]"],
     )
     register_env()
-    algorithm = build_ppo_config(entry).build_algo()
+    algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     path = tmp_path_factory.mktemp("untrained") / "checkpoint_000000"
     algorithm.save_to_path(str(path))
     algorithm.stop()

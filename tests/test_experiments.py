@@ -86,9 +86,7 @@ def test_the_file_holds_the_baseline_and_experiments_1_to_6():
 
 @pytest.mark.parametrize("name", list(TABLE_4_3))
 def test_every_experiment_builds_exactly_the_appendix_a_config(name):
-    entry = experiment.load_file(THESIS)[name]
-    experiment.validate(name, entry)
-    config = build_ppo_config(entry)
+    config = build_ppo_config(experiment.Experiment.from_entry(name, experiment.load_file(THESIS)[name]))
     for attribute, value in APPENDIX_A.items():
         assert getattr(config, attribute) == value, attribute
     assert config.model_config["fcnet_hiddens"] == [256, 256]
@@ -122,7 +120,7 @@ def test_thesis_runs_end_at_n_train_not_at_algorithm_4():
     entry = experiment.load_file(THESIS)["exp6"]
     assert entry["stop"] == {"training_iteration": 1000}
     assert entry["entropy_convergence"] == {"window": 500, "threshold": 0.025}
-    config = build_ppo_config(entry)
+    config = build_ppo_config(experiment.Experiment.from_entry("exp6", entry))
     assert config.learner_config_dict["entropy_convergence"] == {"window": 500, "threshold": 0.025}
 
 
@@ -338,3 +336,48 @@ def test_an_experiment_name_stays_inside_storage(tmp_path, capsys, name):
     entry = experiment.load_file(THESIS)["exp6"]
     path.write_text(yaml.safe_dump({name: entry}))
     assert "a name is a directory of --storage" in _drs_error(capsys, str(path))
+
+
+def test_an_experiment_has_every_default_once_and_round_trips_through_its_entry():
+    entry = experiment.load_file(THESIS)["exp6"]
+    for key in ("learner", "vf_clip", "model_init", "run", "env"):
+        entry.pop(key, None)
+    loaded = experiment.Experiment.from_entry("exp6", entry)
+    defaults = experiment.Experiment(name="x")
+    assert (loaded.run, loaded.env, loaded.learner, loaded.vf_clip, loaded.model_init) == (
+        defaults.run,
+        defaults.env,
+        defaults.learner,
+        defaults.vf_clip,
+        defaults.model_init,
+    )
+    assert experiment.Experiment.from_entry("exp6", loaded.entry()) == loaded
+    assert "scheduler" not in loaded.entry()  # unset, so the entry stays valid
+    assert set(loaded.entry()) <= set(experiment.ENTRY_KEYS)
+    assert loaded.env_config == entry["config"]["env_config"] and loaded.seed == entry["config"]["seed"]
+
+
+def test_restoring_sets_the_checkpoint_without_touching_the_experiment():
+    loaded = experiment.Experiment.from_entry("exp6", experiment.load_file(THESIS)["exp6"])
+    restoring = loaded.restoring("/some/checkpoint_000004")
+    assert restoring.config["learner_config_dict"][experiment.RESTORE_KEY] == "/some/checkpoint_000004"
+    assert experiment.RESTORE_KEY not in loaded.config.get("learner_config_dict", {})
+    assert (
+        build_ppo_config(restoring).learner_config_dict[experiment.RESTORE_KEY] == "/some/checkpoint_000004"
+    )
+
+
+def test_a_record_written_before_the_typed_experiment_reads_with_the_defaults():
+    from tuning import run_record
+
+    old_entry = {"stop": {"training_iteration": 5}, "config": {"seed": 3, "env_config": {"lidar": "old"}}}
+    read = run_record.experiment({"name": "exp2_2026-11-30_10-00-00", "experiment": old_entry})
+    assert read.name == "exp2" and read.seed == 3 and read.env_config == {"lidar": "old"}
+    assert read.learner == experiment.Experiment(name="x").learner and read.scheduler is None
+
+
+@pytest.mark.parametrize("value", [3, ["a"], None])
+def test_a_description_is_text(value):
+    entry = {**experiment.load_file(THESIS)["exp6"], "description": value}
+    with pytest.raises(experiment.ConfigError, match="description: expected str"):
+        experiment.Experiment.from_entry("exp6", entry)

@@ -40,7 +40,7 @@ def _first_iteration(
         ],
     )
     register_env()
-    algorithm = build_ppo_config(entry).build_algo()
+    algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     before = algorithm.get_module().state_dict()
     before = {name: tensor.clone() for name, tensor in before.items()}
     result = algorithm.train()
@@ -98,7 +98,7 @@ def test_nan_gradients_are_zeroed_as_rllib_does():
 
     entry = experiment.apply_overrides(experiment.load_file("experiments/thesis.yaml")["exp6"], SMALL)
     register_env()
-    algorithm = build_ppo_config(entry).build_algo()
+    algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     learner = algorithm.learner_group._learner
     assert isinstance(learner, LeanPPOTorchLearner)
     gradients = {pid: torch.full_like(param, 0.01) for pid, param in learner._params.items()}
@@ -170,7 +170,11 @@ def test_model_init_selects_rllib_2021_or_torch_weights(model_init):
     entry = experiment.apply_overrides(
         experiment.load_file("experiments/thesis.yaml")["exp6"], [f"model_init={model_init}"]
     )
-    module = build_ppo_config(entry).get_multi_rl_module_spec(env=QuadrupedWalker()).build()["default_policy"]
+    module = (
+        build_ppo_config(experiment.Experiment.from_entry("exp6", entry))
+        .get_multi_rl_module_spec(env=QuadrupedWalker())
+        .build()["default_policy"]
+    )
     weights = dict(module.named_parameters())
     head_norms = weights["vf.net.mlp.0.weight"].norm(dim=1)
     hidden_norms = weights["encoder.critic_encoder.net.mlp.0.weight"].norm(dim=1)
@@ -225,11 +229,11 @@ def test_a_checkpoint_restores_the_adapted_kl_coefficient(tmp_path):
 
     entry = experiment.apply_overrides(experiment.load_file("experiments/thesis.yaml")["exp6"], SMALL)
     register_env()
-    algorithm = build_ppo_config(entry).build_algo()
+    algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     algorithm.learner_group._learner.curr_kl_coeffs_per_module["default_policy"].data.fill_(3.375)
     algorithm.save_to_path(str(tmp_path / "checkpoint"))
     algorithm.stop()
-    restored = build_ppo_config(entry).build_algo()
+    restored = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     assert float(restored.learner_group._learner.curr_kl_coeffs_per_module["default_policy"]) == 1.0
     restored.restore_from_path(str(tmp_path / "checkpoint"))
     assert float(restored.learner_group._learner.curr_kl_coeffs_per_module["default_policy"]) == 3.375

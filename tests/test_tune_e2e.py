@@ -159,6 +159,7 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
 
     status, output = drs("resume", str(run_dir)).wait(300)
     assert status == 0, output
+    assert "new API stack" not in output and "Restoring the run" not in output  # drs says it
     # Tune continues the trial; or, where its state was written before the trial's last
     # save finished (it names the checkpoint before `newest`), a new run continues `newest`.
     forked = "continuing from it in a new run" in output

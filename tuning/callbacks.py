@@ -11,10 +11,10 @@ from typing import Any
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from tuning.entropy import EntropyConvergence, result_entropy
+from tuning.experiment import RESTORE_KEY
 
 METRICS_WINDOW = 100
 ENTROPY_CONVERGENCE_KEY = "entropy_convergence"  # algorithm 4's parameters, in learner_config_dict
-RESTORE_KEY = "restore_from"  # in learner_config_dict: the checkpoint a new run continues (drs run --restore)
 
 
 def _new_convergence(algorithm: Any) -> EntropyConvergence:

@@ -26,10 +26,13 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from envs.constants import TARGET_VELOCITY
 from envs.terrain import TERRAIN_KINDS
+
+if TYPE_CHECKING:
+    from tuning.experiment import Experiment
 
 DEFAULT_STORAGE = "runs"
 DEFAULT_FIGURES = pathlib.Path("figures")  # drs plot's output for figures without a source directory
@@ -179,7 +182,7 @@ def _add_plot(commands) -> None:
         parser.add_argument("--out", type=pathlib.Path, help=f"output directory (default: {default})")
 
 
-def _resolved_entries(args: argparse.Namespace) -> dict[str, dict]:
+def _resolved_experiments(args: argparse.Namespace) -> dict[str, "Experiment"]:
     from tuning import experiment
 
     entries = experiment.select(experiment.load_file(args.file), args.only)
@@ -188,14 +191,16 @@ def _resolved_entries(args: argparse.Namespace) -> dict[str, dict]:
         if args.stop_iters < 1:
             raise experiment.ConfigError(f"--stop-iters must be positive, got {args.stop_iters}")
         overrides.append(f"stop.training_iteration={args.stop_iters}")
-    resolved = {name: experiment.apply_overrides(entry, overrides) for name, entry in entries.items()}
-    for name, entry in resolved.items():
-        experiment.validate(name, entry)
-        _validate_with_rllib(name, entry)
+    resolved = {
+        name: experiment.Experiment.from_entry(name, experiment.apply_overrides(entry, overrides))
+        for name, entry in entries.items()
+    }
+    for resolved_experiment in resolved.values():
+        _validate_with_rllib(resolved_experiment)
     return resolved
 
 
-def _validate_with_rllib(name: str, entry: dict) -> None:
+def _validate_with_rllib(experiment: "Experiment") -> None:
     """RLlib's own consistency checks of the PPO config (minibatch <= batch, fragments that
     fill the batch, ...), before any Ray process starts: its first line, exit 2."""
     import logging
@@ -209,9 +214,9 @@ def _validate_with_rllib(name: str, entry: dict) -> None:
     level = config_logger.level
     config_logger.setLevel(logging.ERROR)
     try:
-        build_ppo_config(entry).validate()
+        build_ppo_config(experiment).validate()
     except ValueError as error:
-        raise ConfigError(f"experiment {name!r}: {str(error).splitlines()[0]}") from None
+        raise ConfigError(f"experiment {experiment.name!r}: {str(error).splitlines()[0]}") from None
     finally:
         config_logger.setLevel(level)
 
@@ -220,17 +225,17 @@ def _run(args: argparse.Namespace) -> int:
     from tuning import runner
     from tuning.experiment import ConfigError
 
-    entries = _resolved_entries(args)
+    experiments = _resolved_experiments(args)
     if args.max_concurrent is not None and args.max_concurrent < 1:
         raise ConfigError(f"--max-concurrent must be positive, got {args.max_concurrent}")
     if args.restore is not None:
-        entries = _with_restore(entries, args.restore)
-    concurrent = min(len(entries), args.max_concurrent or os.cpu_count() or 1)
+        experiments = _with_restore(experiments, args.restore)
+    concurrent = min(len(experiments), args.max_concurrent or os.cpu_count() or 1)
     if concurrent > 1:
-        return _run_side_by_side(args, list(entries), concurrent)
+        return _run_side_by_side(args, list(experiments), concurrent)
     status = 0
-    for name, entry in entries.items():
-        results, run_dir = runner.run_experiment(name, entry, args.storage, args.address, args.verbose)
+    for name, selected in experiments.items():
+        results, run_dir = runner.run_experiment(selected, args.storage, args.address, args.verbose)
         code = _report(name, results, run_dir)
         if code == INTERRUPTED:
             return code
@@ -238,25 +243,24 @@ def _run(args: argparse.Namespace) -> int:
     return status
 
 
-def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[str, dict]:
-    """The entry, set to start from `checkpoint`, which must hold a policy for the same env
-    and network as the entry builds."""
+def _with_restore(experiments: dict[str, "Experiment"], checkpoint: pathlib.Path) -> dict[str, "Experiment"]:
+    """The experiment, set to start from `checkpoint`, which must hold a policy for the
+    same env and network as the experiment builds."""
     from analysis.episode import checkpoint_config, validate_checkpoint
-    from tuning.callbacks import RESTORE_KEY
-    from tuning.experiment import ConfigError, with_defaults
+    from tuning.experiment import ConfigError
 
-    if len(entries) != 1:
+    if len(experiments) != 1:
         raise ConfigError(
-            f"--restore continues one experiment; select it with --only ({len(entries)} selected)"
+            f"--restore continues one experiment; select it with --only ({len(experiments)} selected)"
         )
     checkpoint = checkpoint.resolve()
     try:
         validate_checkpoint(checkpoint)
     except FileNotFoundError as error:
         raise ConfigError(str(error)) from None
-    ((name, entry),) = entries.items()
+    ((name, selected),) = experiments.items()
     saved = checkpoint_config(checkpoint)
-    if saved.get("env") != with_defaults(entry)["env"]:
+    if saved.get("env") != selected.env:
         raise ConfigError(
             f"--restore {checkpoint}: a checkpoint of {saved.get('env')!r}, not of {name}'s env"
         )
@@ -264,14 +268,13 @@ def _with_restore(entries: dict[str, dict], checkpoint: pathlib.Path) -> dict[st
 
     for key in ("fcnet_hiddens", "fcnet_activation"):
         default = getattr(DefaultModelConfig(), key)
-        wanted = _plain(entry["config"].get("_model_config", {}).get(key, default))
+        wanted = _plain(selected.config.get("_model_config", {}).get(key, default))
         found = _plain(saved.get("_model_config", {}).get(key, default))
         if wanted != found:
             raise ConfigError(
                 f"--restore {checkpoint}: its network has {key} {found}, {name} builds {wanted}"
             )
-    entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(checkpoint)
-    return {name: entry}
+    return {name: selected.restoring(str(checkpoint))}
 
 
 def _plain(value: Any) -> Any:
@@ -605,7 +608,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "validate":
-            for name in _resolved_entries(args):
+            for name in _resolved_experiments(args):
                 print(f"drs: {args.file}: {name}: ok")
             return 0
         if args.command == "run":

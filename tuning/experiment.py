@@ -21,22 +21,6 @@ import yaml
 from envs import ENV_ID, QuadrupedWalker
 from envs.config import EnvConfig
 
-ENTRY_KEYS = (
-    "run",
-    "env",
-    "stop",
-    "config",
-    "checkpoint_config",
-    "num_samples",
-    "max_failures",
-    "max_concurrent_trials",
-    "scheduler",
-    "learner",
-    "vf_clip",
-    "model_init",
-    "entropy_convergence",
-    "description",
-)
 LEARNERS = ("lean", "rllib")  # tuning/learner.py: LeanPPOTorchLearner, or RLlib's PPOTorchLearner
 # Meaning of vf_clip_param (tuning/learner.py): the thesis's RLlib (ppo2) or Ray 2.x's clamp.
 VF_CLIP_MODES = ("ppo2", "ray")
@@ -282,16 +266,72 @@ def _deep_copy(value: Any) -> Any:
     return value
 
 
+# --- The typed experiment ---------------------------------------------------------------
+# The learner_config_dict key that names the checkpoint a new run continues (drs run
+# --restore); tuning/callbacks.py restores it.
+RESTORE_KEY = "restore_from"
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One experiment of a file, validated, with each default filled in here, once.
+
+    run: "PPO"; env: a Gymnasium id; learner: "lean" (tuning/learner.py) or "rllib";
+    vf_clip: what vf_clip_param means, "ppo2" (the thesis's RLlib) or "ray" (Ray 2.x's
+    clamp); model_init: "normc" (the thesis's RLlib's weights) or "torch"; config:
+    RLlib's PPO config-dict names, env_config among them; stop, checkpoint_config,
+    entropy_convergence (algorithm 4's window and threshold), num_samples, max_failures,
+    max_concurrent_trials and scheduler (a PBT block, tuning/pbt.py) as Tune has them."""
+
+    name: str
+    run: str = "PPO"
+    env: str = ENV_ID
+    learner: str = "lean"
+    vf_clip: str = "ray"
+    model_init: str = "torch"
+    config: dict = dataclasses.field(default_factory=dict)
+    stop: dict = dataclasses.field(default_factory=dict)
+    checkpoint_config: dict = dataclasses.field(default_factory=dict)
+    entropy_convergence: dict = dataclasses.field(default_factory=dict)
+    num_samples: int = 1
+    max_failures: int = 0
+    max_concurrent_trials: int | None = None
+    scheduler: dict | None = None
+    description: str = ""
+
+    @classmethod
+    def from_entry(cls, name: str, entry: dict) -> "Experiment":
+        """The experiment an entry of a file (overrides applied) describes; ConfigError
+        for anything Tune or RLlib would fail on or silently read otherwise."""
+        validate(name, entry)
+        return cls(name=name, **_deep_copy(entry))
+
+    def entry(self) -> dict:
+        """The resolved entry, as a file would give it: every key but unset ones."""
+        entry = dataclasses.asdict(self)
+        del entry["name"]
+        return {key: value for key, value in entry.items() if value is not None}
+
+    @property
+    def env_config(self) -> dict:
+        return self.config.get("env_config", {})
+
+    @property
+    def seed(self) -> int | None:
+        return self.config.get("seed")
+
+    def restoring(self, checkpoint: str) -> "Experiment":
+        """This experiment, set to start from `checkpoint` (a warm start: weights,
+        optimizer state and iteration count; tuning/callbacks.py)."""
+        config = _deep_copy(self.config)
+        config.setdefault("learner_config_dict", {})[RESTORE_KEY] = str(checkpoint)
+        return dataclasses.replace(self, config=config)
+
+
+ENTRY_KEYS = tuple(field.name for field in dataclasses.fields(Experiment) if field.name != "name")
+
+
 # --- Validation ------------------------------------------------------------------------
-# What an entry that leaves them out gets, for the validator and the runner alike.
-ENTRY_DEFAULTS = {"run": "PPO", "learner": "lean", "vf_clip": "ray", "model_init": "torch", "env": ENV_ID}
-
-
-def with_defaults(entry: dict) -> dict:
-    """The entry with ENTRY_DEFAULTS filled in where it leaves them out (a shallow copy)."""
-    return {**ENTRY_DEFAULTS, **entry}
-
-
 # A run directory's name under --storage: one path component, never "..".
 EXPERIMENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 
@@ -306,7 +346,7 @@ def validate(name: str, entry: dict) -> None:
             "starting with a letter or digit"
         )
     _check_keys(entry, ENTRY_KEYS, where)
-    entry = with_defaults(entry)
+    entry = {**Experiment(name=name).entry(), **entry}
     if entry["run"] != "PPO":
         raise ConfigError(f"{where}: run must be 'PPO', got {entry['run']!r}")
     if entry["learner"] not in LEARNERS:
@@ -327,6 +367,7 @@ def validate(name: str, entry: dict) -> None:
     for key in ("num_samples", "max_failures", "max_concurrent_trials"):
         if key in entry:
             _require_type(entry[key], int, f"{where}: {key}")
+    _require_type(entry["description"], str, f"{where}: description")
     if "scheduler" in entry:
         validate_scheduler(entry["scheduler"], f"{where}: scheduler", _validate_config)
         interval = entry["scheduler"].get("perturbation_interval")

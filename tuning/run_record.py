@@ -10,6 +10,7 @@ versions and commit, the outcome of each trial and one line per session that tra
 """
 
 import contextlib
+import copy
 import datetime
 import fcntl
 import os
@@ -21,7 +22,7 @@ from typing import Any
 
 import yaml
 
-from tuning.experiment import ConfigError
+from tuning.experiment import ConfigError, Experiment
 
 RUN_RECORD_FILE = "drs_run.yaml"
 # The timestamp `drs run` appends to a run directory's name when the name is taken.
@@ -81,6 +82,12 @@ def experiment_name(record: dict[str, Any]) -> str:
     """The experiment's name in its file (records written before `experiment_name` was
     recorded have only the run directory's name)."""
     return record.get("experiment_name") or UNIQUE_SUFFIX.sub("", record["name"])
+
+
+def experiment(record: dict[str, Any]) -> Experiment:
+    """The experiment a record holds (validated when it was written; older records leave
+    out the keys that had their default)."""
+    return Experiment(name=experiment_name(record), **copy.deepcopy(record["experiment"]))
 
 
 def record_outcome(run_dir: str, results: Any, started: str, command: list[str]) -> None:

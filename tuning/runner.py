@@ -18,8 +18,8 @@ from tuning.cluster import THREAD_VARIABLES, check_resources, init_ray
 # isort: split
 from envs import ENV_ID, QuadrupedWalker
 from tuning import checkpoints, run_record
-from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, RESTORE_KEY, ThesisMetrics
-from tuning.experiment import ConfigError, with_defaults
+from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics
+from tuning.experiment import ConfigError, Experiment
 from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper
 
 RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
@@ -44,24 +44,40 @@ def import_rllib_algorithms() -> None:
         import ray.rllib.algorithms.dreamerv3.utils.debugging  # noqa: F401
 
 
-class _NotTunesResumeHint(logging.Filter):
-    """Tune's "Resume experiment with: Tuner.restore(path=..., trainable=...)" after an
-    interruption: drs prints the command that works, `drs resume <run dir>`."""
+# Lines Ray logs that a drs command says its own way, or that are not about the run, by
+# logger: Tune's "Resume experiment with: Tuner.restore(path=..., trainable=...)" after an
+# interruption (drs prints `drs resume <run dir>`), Tune's "Restoring the run from ..."
+# (drs prints "drs: resuming <run dir>"), and RLlib's notice that PPO runs on the new API
+# stack (it is the default; `drs run` swallows it in its own validation, `drs resume` has none).
+QUIET_LINES = {
+    "ray.tune.tune": "Resume experiment with: Tuner.restore",
+    "ray.tune.execution.tune_controller": "Restoring the run from the latest experiment state file",
+    "ray.rllib.algorithms.algorithm_config": "on the new API stack! This is the new default behavior",
+}
+
+
+class _Without(logging.Filter):
+    """Drops the log records whose message contains `text`."""
+
+    def __init__(self, text: str) -> None:
+        super().__init__()
+        self.text = text
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "Resume experiment with: Tuner.restore" not in record.getMessage()
+        return self.text not in record.getMessage()
 
 
 def quiet_tune(verbose: bool) -> None:
     """Without --verbose, drs's progress lines only: Tune's output engine prints its
     configuration box and a TensorBoard path into /tmp/ray even at verbosity 0, so the
-    older reporter (silent at 0) is used; and Tune's resume hint names an API, not drs."""
+    older reporter (silent at 0) is used; and QUIET_LINES go."""
     if verbose:
         return
     os.environ["RAY_AIR_NEW_OUTPUT"] = "0"
-    tune_logger = logging.getLogger("ray.tune.tune")
-    if not any(isinstance(f, _NotTunesResumeHint) for f in tune_logger.filters):
-        tune_logger.addFilter(_NotTunesResumeHint())
+    for name, text in QUIET_LINES.items():
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, _Without) and f.text == text for f in logger.filters):
+            logger.addFilter(_Without(text))
 
 
 def register_env() -> None:
@@ -70,28 +86,26 @@ def register_env() -> None:
     tune_register_env(ENV_ID, lambda env_config: QuadrupedWalker(**env_config))
 
 
-def build_ppo_config(entry: dict[str, Any]):
-    """The PPOConfig an entry describes (RLlib config-dict names, new API stack)."""
+def build_ppo_config(experiment: Experiment):
+    """The PPOConfig an experiment describes (RLlib config-dict names, new API stack)."""
     from ray.rllib.algorithms.ppo import PPOConfig
 
-    entry = with_defaults(entry)
-    config = dict(entry.get("config", {}))
-    env_config = config.pop("env_config", {})
+    config = {key: value for key, value in experiment.config.items() if key != "env_config"}
     ppo = (
         PPOConfig()
-        .environment(entry["env"], env_config=env_config)
+        .environment(experiment.env, env_config=experiment.env_config)
         .update_from_dict(config)
         .callbacks(ThesisMetrics)
-        .learners(learner_config_dict={ENTROPY_CONVERGENCE_KEY: entry.get("entropy_convergence", {})})
+        .learners(learner_config_dict={ENTROPY_CONVERGENCE_KEY: experiment.entropy_convergence})
     )
-    if entry["learner"] == "lean":
+    if experiment.learner == "lean":
         from tuning.learner import VF_CLIP_KEY, LeanPPOTorchLearner
 
         ppo = ppo.learners(
             learner_class=LeanPPOTorchLearner,
-            learner_config_dict={VF_CLIP_KEY: entry["vf_clip"]},
+            learner_config_dict={VF_CLIP_KEY: experiment.vf_clip},
         )
-    if entry["model_init"] == "normc":
+    if experiment.model_init == "normc":
         from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
         from tuning.model import NormcPPOCatalog
@@ -150,7 +164,7 @@ def claim_run_name(storage: str, name: str, held: contextlib.ExitStack) -> str:
     raise ConfigError(f"no free run directory for {name!r} in {storage}")
 
 
-def run_info(entry: dict[str, Any], name: str, run_name: str) -> dict[str, Any]:
+def run_info(experiment: Experiment, run_name: str) -> dict[str, Any]:
     """What a repeat of this run needs: the experiment's name and resolved entry, seed,
     versions, commit; `run_name` is its directory's name (the name, made unique)."""
     versions = {}
@@ -171,27 +185,26 @@ def run_info(entry: dict[str, Any], name: str, run_name: str) -> dict[str, Any]:
         commit = None
     return {
         "name": run_name,
-        "experiment_name": name,
+        "experiment_name": experiment.name,
         "started": datetime.datetime.now().isoformat(timespec="seconds"),
         "command": sys.argv,
-        "seed": entry.get("config", {}).get("seed"),
+        "seed": experiment.seed,
         "git_commit": commit,
         "python": platform.python_version(),
         "host": platform.node(),
         "packages": versions,
         "threads": {v: os.environ.get(v) for v in THREAD_VARIABLES},
-        "experiment": entry,
+        "experiment": experiment.entry(),
     }
 
 
 def run_experiment(
-    name: str,
-    entry: dict[str, Any],
+    experiment: Experiment,
     storage: str | pathlib.Path,
     address: str | None = None,
     verbose: bool = False,
 ) -> tuple[Any, str]:
-    """Run one validated entry on the local machine or the cluster at `address`; returns
+    """Run one experiment on the local machine or the cluster at `address`; returns
     Tune's ResultGrid and the run directory (a path or URI). Prints one progress line per
     iteration (tuning/progress.py); `verbose` brings back Tune's tables."""
     from ray import tune
@@ -200,50 +213,50 @@ def run_experiment(
 
     storage = storage_location(storage)
     with contextlib.ExitStack() as held:
-        run_name = claim_run_name(storage, name, held)
+        run_name = claim_run_name(storage, experiment.name, held)
         run_dir = f"{storage.rstrip('/')}/{run_name}"
-        param_space, scheduler, num_samples = build_ppo_config(entry), None, entry.get("num_samples", 1)
-        if "scheduler" in entry:
+        param_space, scheduler, num_samples = build_ppo_config(experiment), None, experiment.num_samples
+        if experiment.scheduler is not None:
             from tuning.pbt import build_scheduler
 
-            scheduler = build_scheduler(entry["scheduler"])
+            scheduler = build_scheduler(experiment.scheduler)
             # PBT samples each trial's start from hyperparam_mutations for keys not in the config.
             param_space = param_space.to_dict()
-            for key in entry["scheduler"]["hyperparam_mutations"]:
+            for key in experiment.scheduler["hyperparam_mutations"]:
                 param_space.pop(key, None)
             # One trial per seed, seed, seed + 1, ...: a population that samples the same
             # episodes would learn in lockstep. num_samples stays the population size.
             base_seed = param_space.get("seed") or 0
             param_space["seed"] = tune.grid_search([base_seed + i for i in range(num_samples)])
             num_samples = 1
-        checkpoints = entry.get("checkpoint_config", {})
         init_ray(address)
-        check_resources(name, build_ppo_config(entry))
+        check_resources(experiment.name, build_ppo_config(experiment))
         import_rllib_algorithms()
         register_env()
         tuner = tune.Tuner(
-            with_defaults(entry)["run"],
+            experiment.run,
             param_space=param_space,
             tune_config=tune.TuneConfig(
                 num_samples=num_samples,
                 scheduler=scheduler,
-                max_concurrent_trials=entry.get("max_concurrent_trials"),
+                max_concurrent_trials=experiment.max_concurrent_trials,
                 reuse_actors=False,  # RLlib's Algorithm has no reset_config
             ),
             run_config=tune.RunConfig(
                 name=run_name,
                 storage_path=storage,
-                stop=build_stopper(entry.get("stop", {})),
-                checkpoint_config=tune.CheckpointConfig(**checkpoints),
-                failure_config=tune.FailureConfig(max_failures=entry.get("max_failures", 0)),
-                callbacks=[ProgressLines(name, entry.get("stop", {}).get("training_iteration"))],
+                stop=build_stopper(experiment.stop),
+                checkpoint_config=tune.CheckpointConfig(**experiment.checkpoint_config),
+                failure_config=tune.FailureConfig(max_failures=experiment.max_failures),
+                callbacks=[ProgressLines(experiment.name, experiment.stop.get("training_iteration"))],
                 verbose=1 if verbose else 0,
             ),
         )
         quiet_tune(verbose)
-        info = run_info(entry, name, run_name)
+        info = run_info(experiment, run_name)
         run_record.write(run_dir, info)
-        print(f"drs: running {name!r} in {run_dir}  (resume with: drs resume {run_dir})", flush=True)
+        resume_hint = f"(resume with: drs resume {run_dir})"
+        print(f"drs: running {experiment.name!r} in {run_dir}  {resume_hint}", flush=True)
         print(f"drs: follow it with: tensorboard --logdir {run_dir}", flush=True)
         results = tuner.fit()
         run_record.record_outcome(run_dir, results, info["started"], info["command"])
@@ -282,10 +295,8 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
             results = tuner.fit()
             run_record.record_outcome(run_dir, results, started, sys.argv)
             return results, run_dir
-    entry = record["experiment"]
-    entry["config"].setdefault("learner_config_dict", {})[RESTORE_KEY] = str(restart)
     storage = run_dir.rstrip("/").rsplit("/", 1)[0]
-    return run_experiment(run_record.experiment_name(record), entry, storage, address, verbose)
+    return run_experiment(run_record.experiment(record).restoring(str(restart)), storage, address, verbose)
 
 
 def _drop_cut_lines(run_dir: pathlib.Path) -> None:
@@ -303,7 +314,7 @@ def _checkpoint_to_restart_from(run_dir: str, results: Any, record: dict | None)
     """The newest complete checkpoint where Tune would resume from another one (see
     `resume`); None where Tune's own resume is right, or cannot be bettered (a URI, a
     run without its record, a population of trials)."""
-    if "://" in run_dir or record is None or len(results) != 1 or "scheduler" in record["experiment"]:
+    if "://" in run_dir or record is None or len(results) != 1 or run_record.experiment(record).scheduler:
         return None
     result = results[0]
     known = pathlib.Path(result.checkpoint.path) if result.checkpoint else None
