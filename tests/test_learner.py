@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from tuning import experiment
+from tuning import learner as learner_module
 from tuning.learner import LeanPPOTorchLearner, _all_finite, value_loss
 from tuning.model import normc_
 from tuning.runner import build_ppo_config, register_env
@@ -26,7 +27,7 @@ LOSSES = ("policy_loss", "vf_loss", "entropy", "mean_kl_loss", "total_loss")
 
 
 def _first_iteration(
-    learner: str, vf_clip: str = "ray", compile_update: bool = False
+    learner: str, vf_clip: str = "ray", compile_update: bool = False, extra: tuple[str, ...] = ()
 ) -> tuple[dict, dict, dict]:
     import ray
 
@@ -37,21 +38,31 @@ def _first_iteration(
             f"learner={learner}",
             f"vf_clip={vf_clip}",
             f"learner_config_dict.compile_update={str(compile_update).lower()}",
+            *extra,
         ],
     )
     register_env()
     algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
+    plans = []
+    planned = learner_module.cyclic_minibatch_indices
+    learner_module.cyclic_minibatch_indices = lambda *args: plans.append(planned(*args)) or plans[-1]
     before = algorithm.get_module().state_dict()
     before = {name: tensor.clone() for name, tensor in before.items()}
-    result = algorithm.train()
+    try:
+        result = algorithm.train()
+    finally:
+        learner_module.cyclic_minibatch_indices = planned
+    result["minibatches"] = sum(len(plan) for plan in plans)
     after = {name: tensor.clone() for name, tensor in algorithm.get_module().state_dict().items()}
     assert type(algorithm.learner_group._learner).__name__ == (
         "LeanPPOTorchLearner" if learner == "lean" else "PPOTorchLearner"
     )
-    if learner == "lean":  # the update ran the learner's own minibatch loop
-        loss = algorithm.learner_group._learner._minibatch_loss
-        assert loss is not None
-        result["compiled"] = getattr(loss, "compiled", None) is not None
+    if learner == "lean":  # did the update run the learner's own minibatch step?
+        step = algorithm.learner_group._learner._minibatch_step
+        result["own_step"] = step is not None
+        result["compiled"] = getattr(step, "compiled", None) is not None
+        (optimizer,) = algorithm.learner_group._learner._named_optimizers.values()
+        result["adam_steps"] = {float(state["step"]) for state in optimizer.state.values()}
     algorithm.stop()
     ray.shutdown()
     return result, before, after
@@ -72,6 +83,10 @@ def test_same_seed_same_initial_weights_and_sampled_batch(both_learners):
 
 def test_first_iteration_losses_and_updated_weights_agree(both_learners):
     (rllib, rllib_before, rllib_after), (lean, _, lean_after) = both_learners
+    assert lean["own_step"]  # the lean learner's own minibatch step, not RLlib's path
+    # Every minibatch of the plan was an Adam step (about 400 samples / 20 x 3 epochs), and
+    # torch's Adam state, which checkpoints save, counts them.
+    assert lean["adam_steps"] == {float(lean["minibatches"])} and 60 <= lean["minibatches"] <= 70
     rllib_losses, lean_losses = rllib["learners"]["default_policy"], lean["learners"]["default_policy"]
     for key in LOSSES:
         assert lean_losses[key] == pytest.approx(rllib_losses[key], rel=1e-4, abs=1e-6), key
@@ -80,6 +95,42 @@ def test_first_iteration_losses_and_updated_weights_agree(both_learners):
     disagreement = max(float((lean_after[n] - rllib_after[n]).abs().max()) for n in rllib_after)
     assert moved > 1e-4
     assert disagreement < 1e-3 * moved
+
+
+def test_adam_update_is_torchs_adam_up_to_rounding():
+    from tuning.learner import adam_update
+
+    generator = torch.Generator().manual_seed(0)
+    params = {"w": torch.randn(16, 8, generator=generator), "b": torch.randn(8, generator=generator)}
+    reference = {name: torch.nn.Parameter(value.clone()) for name, value in params.items()}
+    optimizer = torch.optim.Adam(reference.values(), lr=5e-5, fused=True)
+    exp_avg = {name: torch.zeros_like(value) for name, value in params.items()}
+    exp_avg_sq = {name: torch.zeros_like(value) for name, value in params.items()}
+    beta1, beta2 = optimizer.param_groups[0]["betas"]
+    adam = (beta1, beta2, optimizer.param_groups[0]["eps"])
+    for step in range(1, 8):
+        grads = {name: torch.randn(value.shape, generator=generator) for name, value in params.items()}
+        if step == 3:  # RLlib's rule for non-finite gradients, in both
+            grads["w"][0, 0], grads["b"][1] = float("nan"), float("inf")
+            grads = {name: torch.nan_to_num(grad) for name, grad in grads.items()}
+        for name, param in reference.items():
+            param.grad = grads[name].clone()
+        optimizer.step()
+        params, exp_avg, exp_avg_sq = adam_update(
+            params, grads, exp_avg, exp_avg_sq, torch.tensor(float(step)), torch.tensor(5e-5), adam
+        )
+        for name, param in reference.items():
+            torch.testing.assert_close(params[name], param.detach(), rtol=1e-6, atol=1e-7)
+            torch.testing.assert_close(exp_avg[name], optimizer.state[param]["exp_avg"], rtol=1e-6, atol=0)
+    assert all(bool(torch.isfinite(value).all()) for value in params.values())
+
+
+def test_a_gradient_clip_runs_rllibs_own_minibatch_path():
+    """The own step does torch's plain Adam step; with grad_clip (not in appendix A) RLlib's
+    path clips and steps instead."""
+    result, before, after = _first_iteration("lean", extra=("grad_clip=0.5",))
+    assert not result["own_step"]
+    assert max(float((after[n] - before[n]).abs().max()) for n in after) > 1e-4  # it trained
 
 
 def test_fused_finite_check_finds_nan_and_inf_in_any_tensor():
@@ -238,4 +289,38 @@ def test_a_checkpoint_restores_the_adapted_kl_coefficient(tmp_path):
     restored.restore_from_path(str(tmp_path / "checkpoint"))
     assert float(restored.learner_group._learner.curr_kl_coeffs_per_module["default_policy"]) == 3.375
     restored.stop()
+    ray.shutdown()
+
+
+def test_a_committed_checkpoint_continues_with_its_adam_state(committed_checkpoint):
+    """A checkpoint saved by the earlier learner (torch's Adam stepping in place) goes on
+    with its moments and step count: the own step reads and writes torch's Adam state."""
+    import ray
+
+    entry = experiment.apply_overrides(
+        experiment.load_file("experiments/thesis.yaml")["exp6"],
+        [*SMALL[:-1], "learner_config_dict.compile_update=false"],  # appendix A's network
+    )
+    register_env()
+    algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
+    algorithm.restore_from_path(str(committed_checkpoint))
+    (optimizer,) = algorithm.learner_group._learner._named_optimizers.values()
+    saved_steps = {float(state["step"]) for state in optimizer.state.values()}
+    saved_moment = next(iter(optimizer.state.values()))["exp_avg_sq"].clone()
+    assert len(saved_steps) == 1 and saved_steps.pop() > 100_000  # 1000 iterations x ~4000 steps
+    plans = []
+    planned = learner_module.cyclic_minibatch_indices
+    learner_module.cyclic_minibatch_indices = lambda *args: plans.append(planned(*args)) or plans[-1]
+    try:
+        steps_before = float(next(iter(optimizer.state.values()))["step"])
+        algorithm.train()
+    finally:
+        learner_module.cyclic_minibatch_indices = planned
+    steps_after = {float(state["step"]) for state in optimizer.state.values()}
+    assert steps_after == {steps_before + sum(len(plan) for plan in plans)}
+    # Adam's second moment went on from the saved one (from zeros, ~60 steps would give
+    # about 1 - 0.999**60 = 6 % of a moment this size).
+    moment = next(iter(optimizer.state.values()))["exp_avg_sq"]
+    assert float(moment.sum()) > 0.5 * float(saved_moment.sum())
+    algorithm.stop()
     ray.shutdown()

@@ -80,7 +80,7 @@ def _learner_hyperparameters(learner: Any) -> dict[str, float]:
     return {
         "lr": float(next(iter(lrs))) if len(lrs) == 1 else float("nan"),
         "clip_param": float(learner.config.get_config_for_module(module_id).clip_param),
-        "compiled": getattr(getattr(learner, "_minibatch_loss", None), "compiled", None) is not None,
+        "compiled": getattr(getattr(learner, "_minibatch_step", None), "compiled", None) is not None,
     }
 
 

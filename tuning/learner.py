@@ -26,18 +26,23 @@ benchmarks/train_speed.py, BENCHMARKS.md), without changing what is computed:
   builds distribution objects and logs metrics for every minibatch. Here the minibatches
   are gathered once per iteration as tensors, in exactly the order RLlib's
   MiniBatchCyclicIterator would draw them (same cycling, same `np.random` shuffles), and
-  each Adam step runs the same loss on the policy and value networks' layers directly,
-  `torch.compile`d (`learner_config_dict.compile_update`, default true; eager where
-  compiling is impossible). The
-  reported losses are the last minibatch's, as RLlib's window of 1 reports them; RLlib's
-  steps-trained counters (`num_module_steps_trained`, ...) count the batch once per
-  update instead of once per minibatch.
-- RLlib checks every gradient tensor for NaN/inf twice per step, one `torch.isfinite`
-  call and one Python bool per tensor. Here one fused check covers all tensors; only if it
-  finds a non-finite value does RLlib's own per-tensor handling run.
-- torch's default Adam on CPU loops over the parameter tensors in Python; the fused
-  implementation does the same update in one kernel. Results differ from the loop only by
-  floating-point rounding (tests/test_learner.py measures by how much).
+  each Adam step is one function of the parameters and Adam's moments
+  (`minibatch_step`: the same loss on the policy and value networks' layers, its
+  gradients by torch.func, torch's Adam formula), `torch.compile`d into one graph
+  (`learner_config_dict.compile_update`, default true; eager where compiling is
+  impossible). Parameters and Adam's state go back into the module and torch's optimizer
+  after the update, so checkpoints hold them as RLlib's would. It applies where the
+  optimizer is a plain Adam stepped without RLlib's gradient clip, scaler, learning-rate
+  schedule or skipping of non-finite steps (appendix A: none of them); elsewhere RLlib's
+  own minibatch path runs. Non-finite gradients become finite as RLlib makes them
+  (`torch.nan_to_num`). The reported losses are the last minibatch's, as RLlib's window
+  of 1 reports them; RLlib's steps-trained counters (`num_module_steps_trained`, ...)
+  count the batch once per update instead of once per minibatch.
+- Where RLlib's minibatch path runs, one fused NaN/inf check covers all gradient tensors
+  (RLlib makes one `torch.isfinite` call and one Python bool per tensor, twice per step);
+  only if it finds a non-finite value does RLlib's own per-tensor handling run; and
+  torch's Adam is the fused implementation (one kernel instead of a Python loop over the
+  parameter tensors), which differs from the loop by floating-point rounding only.
 - RLlib logs the batch's "off-policyness" on every minibatch with a window of 1; within one
   update it is the same number for every minibatch, so it is logged once per update.
 
@@ -45,6 +50,7 @@ Selected per experiment with `learner: lean` (the default) or `learner: rllib` (
 PPOTorchLearner unchanged, which only knows `vf_clip: ray`).
 """
 
+import functools
 import logging
 import math
 from collections import deque
@@ -218,13 +224,128 @@ def _loss_inputs(batch: Any) -> dict[str, Any]:
     }
 
 
+class ActorCritic(torch.nn.Module):
+    """The layers of PPO's default module that the loss uses, sharing its parameters:
+    obs -> (action distribution inputs, values), as forward_train and compute_values
+    compute them."""
+
+    def __init__(self, module: Any) -> None:
+        super().__init__()
+        self.actor, self.critic = module.encoder.actor_encoder.net, module.encoder.critic_encoder.net
+        self.pi, self.vf = module.pi, module.vf
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.pi._forward(self.actor(obs)), self.vf._forward(self.critic(obs)).squeeze(-1)
+
+
+Tensors = dict[str, torch.Tensor]
+
+
+def adam_update(
+    params: Tensors,
+    grads: Tensors,
+    exp_avg: Tensors,
+    exp_avg_sq: Tensors,
+    step: torch.Tensor,
+    lr: torch.Tensor,
+    adam: tuple[float, float, float],
+) -> tuple[Tensors, Tensors, Tensors]:
+    """torch.optim.Adam's step (no weight decay, amsgrad or maximize) as a function: the
+    new parameters and moments; `step` counts this step. Same formula as torch's, so the
+    results differ from its fused kernel by rounding only (tests/test_learner.py)."""
+    beta1, beta2, eps = adam
+    step_size = lr / (1 - beta1**step)
+    bias_correction2_sqrt = (1 - beta2**step).sqrt()
+    new_params, new_exp_avg, new_exp_avg_sq = {}, {}, {}
+    for name, param in params.items():
+        grad = grads[name]
+        new_exp_avg[name] = first = exp_avg[name].lerp(grad, 1 - beta1)
+        new_exp_avg_sq[name] = second = exp_avg_sq[name] * beta2 + (1 - beta2) * grad * grad
+        new_params[name] = param - step_size * first / (second.sqrt() / bias_correction2_sqrt + eps)
+    return new_params, new_exp_avg, new_exp_avg_sq
+
+
+def minibatch_step(
+    network: ActorCritic,
+    params: Tensors,
+    exp_avg: Tensors,
+    exp_avg_sq: Tensors,
+    step: torch.Tensor,
+    lr: torch.Tensor,
+    minibatch: dict[str, Any],
+    kl_coeff: Any,
+    entropy_coeff: Any,
+    *,
+    loss_settings: dict[str, Any],
+    adam: tuple[float, float, float],
+) -> tuple:
+    """One Adam step of ppo_loss on one minibatch, as a pure function of the parameters
+    and Adam's moments (torch.func), so that torch.compile makes the forward, backward and
+    update one graph. Non-finite gradients become finite as RLlib makes them
+    (torch.nan_to_num, torch_skip_nan_gradients false). Returns the new parameters and
+    moments, the total loss, the statistics and the values."""
+
+    def loss_of(current: Tensors) -> tuple:
+        dist_inputs, values = torch.func.functional_call(network, current, (minibatch["obs"],))
+        total, stats = ppo_loss(
+            dist_inputs, values, minibatch, kl_coeff=kl_coeff, entropy_coeff=entropy_coeff, **loss_settings
+        )
+        return total, (stats, values)
+
+    grads, (total, (stats, values)) = torch.func.grad_and_value(loss_of, has_aux=True)(params)
+    grads = {name: torch.nan_to_num(grad) for name, grad in grads.items()}
+    new_params, new_exp_avg, new_exp_avg_sq = adam_update(params, grads, exp_avg, exp_avg_sq, step, lr, adam)
+    return new_params, new_exp_avg, new_exp_avg_sq, total, stats, values
+
+
+def _adam_state(
+    network: ActorCritic, optimizer: torch.optim.Adam
+) -> tuple[Tensors, Tensors, Tensors, torch.Tensor]:
+    """The parameters (detached) and Adam's moments and step count, where torch's Adam
+    keeps them (zeros before the first step, as its own first step starts)."""
+    params, exp_avg, exp_avg_sq, steps = {}, {}, {}, set()
+    for name, param in network.named_parameters():
+        state = optimizer.state[param]
+        params[name] = param.detach()
+        exp_avg[name] = state["exp_avg"] if state else torch.zeros_like(param)
+        exp_avg_sq[name] = state["exp_avg_sq"] if state else torch.zeros_like(param)
+        steps.add(float(state["step"]) if state else 0.0)
+    if len(steps) != 1:  # all stepped together by this learner, always
+        raise RuntimeError(f"Adam's parameters were stepped unequally: {sorted(steps)}")
+    return params, exp_avg, exp_avg_sq, torch.tensor(steps.pop())
+
+
+def _store_adam_state(
+    network: ActorCritic,
+    optimizer: torch.optim.Adam,
+    params: Tensors,
+    exp_avg: Tensors,
+    exp_avg_sq: Tensors,
+    step: torch.Tensor,
+) -> None:
+    """Write the update's parameters and Adam's state back where the module, the
+    optimizer and the checkpoints have them (torch's own state layout)."""
+    with torch.no_grad():
+        for name, param in network.named_parameters():
+            param.copy_(params[name])
+            optimizer.state[param] = {
+                "step": torch.tensor(float(step), dtype=torch.float32),
+                "exp_avg": exp_avg[name].clone(),
+                "exp_avg_sq": exp_avg_sq[name].clone(),
+            }
+
+
 KL_COEFF_STATE = "curr_kl_coeffs"  # in the learner's state: module id -> coefficient
 
 
 class LeanPPOTorchLearner(PPOTorchLearner):
     _off_policyness_logged_at: int | None = None
     _planned_minibatches: tuple[int, int, bool] | None = None  # size, count, shuffle
-    _minibatch_loss: Any = None  # forward and loss of one minibatch, possibly compiled
+    _minibatch_step: Any = None  # minibatch_step for this learner's module, possibly compiled
+
+    @functools.cached_property
+    def _networks(self) -> dict[str, "ActorCritic"]:
+        return {}
 
     @property
     def vf_clip_mode(self) -> str:
@@ -319,15 +440,21 @@ class LeanPPOTorchLearner(PPOTorchLearner):
     def _own_loop_applies(self, batch: Any) -> bool:
         if self.config.num_learners > 1 or len(batch.policy_batches) != 1:
             return False
-        module = self.module[next(iter(batch.policy_batches))].unwrapped()
+        module_id = next(iter(batch.policy_batches))
+        module = self.module[module_id].unwrapped()
         encoder = getattr(module, "encoder", None)
-        return (
-            not module.is_stateful()
-            and hasattr(encoder, "actor_encoder")
-            and hasattr(encoder, "critic_encoder")
-            and hasattr(module, "pi")
-            and hasattr(module, "vf")
-        )
+        if module.is_stateful() or not all(
+            hasattr(part, name)
+            for part, name in (
+                (encoder, "actor_encoder"),
+                (encoder, "critic_encoder"),
+                (module, "pi"),
+                (module, "vf"),
+            )
+        ):
+            return False
+        self._networks.setdefault(module_id, ActorCritic(module))
+        return self._plain_adam(module_id) is not None
 
     def _update(self, batch: dict) -> tuple:
         if self._planned_minibatches is None:
@@ -337,11 +464,11 @@ class LeanPPOTorchLearner(PPOTorchLearner):
 
     def _update_all_minibatches(self, batch: dict, minibatch_size: int, count: int, shuffle: bool) -> tuple:
         """Every Adam step of one update on tensors gathered once, in RLlib's minibatch
-        order; the statistics RLlib would report (the last minibatch's; the clipped share
-        and the KL over the last epoch)."""
+        order, each one `minibatch_step` (loss, gradients and Adam in one function); the
+        statistics RLlib would report (the last minibatch's; the clipped share and the KL
+        over the last epoch)."""
         (module_id,) = batch
         module_batch = batch[module_id]
-        module = self.module[module_id].unwrapped()
         config = self.config.get_config_for_module(module_id)
         self._compute_off_policyness(batch)
         rows = len(module_batch)
@@ -350,50 +477,61 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             name: None if value is None else value[plan]
             for name, value in {"obs": module_batch[Columns.OBS], **_loss_inputs(module_batch)}.items()
         }
-        loss = self._minibatch_loss_for(module, config)
+        network, optimizer = self._networks[module_id], self._plain_adam(module_id)
+        step = self._minibatch_step_for(module_id, config, optimizer)
         kl_coeff, entropy_coeff = self._coefficients(module_id, config)
+        params, exp_avg, exp_avg_sq, step_count = _adam_state(network, optimizer)
+        lr = torch.tensor(float(optimizer.param_groups[0]["lr"]))
         window = max(1, min(count, -(-rows // minibatch_size)))  # about one epoch
         recent: deque[torch.Tensor] = deque(maxlen=window)  # (clipped share, KL) per step
         for index in range(count):
             minibatch = {name: None if value is None else value[index] for name, value in gathered.items()}
-            total_loss, stats, values = loss(minibatch, kl_coeff, entropy_coeff)
-            for optimizer in self._optimizer_parameters:
-                optimizer.zero_grad(set_to_none=True)
-            total_loss.backward()
-            gradients = {pid: param.grad for pid, param in self._params.items()}
-            self.apply_gradients(self.postprocess_gradients(gradients))  # grad_clip, as RLlib
-            recent.append(
-                torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]).detach()
+            step_count = step_count + 1
+            params, exp_avg, exp_avg_sq, total_loss, stats, values = step(
+                params, exp_avg, exp_avg_sq, step_count, lr, minibatch, kl_coeff, entropy_coeff
             )
-        stats = {name: value.detach() for name, value in stats.items()}
+            recent.append(torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]))
+        _store_adam_state(network, optimizer, params, exp_avg, exp_avg_sq, step_count)
+        stats = dict(stats)
         stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = torch.stack(list(recent)).mean(dim=0)
         self._log_loss_stats(
-            module_id, stats, minibatch["value_targets"], values.detach(), window=1, epoch_kl=last_epoch_kl
+            module_id, stats, minibatch["value_targets"], values, window=1, epoch_kl=last_epoch_kl
         )
-        return {}, {module_id: total_loss.detach()}, {}
+        return {}, {module_id: total_loss}, {}
 
-    def _minibatch_loss_for(self, module: Any, config: Any) -> Any:
-        """loss(minibatch, kl_coeff, entropy_coeff) -> (total loss, statistics, values):
-        forward_train's and compute_values's layers, called directly, and ppo_loss;
+    def _plain_adam(self, module_id: str) -> torch.optim.Adam | None:
+        """The module's one optimizer, if `minibatch_step` can do its step: a plain Adam
+        (as configure_optimizers_for_module makes it) over exactly the loss's layers,
+        stepped without RLlib's gradient scaler, learning-rate schedule, gradient clip or
+        skipping of non-finite steps."""
+        names = self._module_optimizers.get(module_id, [])
+        if len(names) != 1 or self._grad_scalers is not None or self._lr_scheduler_classes is not None:
+            return None
+        if self.config.grad_clip is not None or self.config.torch_skip_nan_gradients:
+            return None
+        optimizer = self.get_optimizer(module_id, names[0])
+        group = optimizer.param_groups[0] if len(optimizer.param_groups) == 1 else {}
+        plain = type(optimizer) is torch.optim.Adam and not any(
+            group.get(flag, True) for flag in ("amsgrad", "maximize", "weight_decay")
+        )
+        network_params = {id(param) for param in self._networks[module_id].parameters()}
+        return optimizer if plain and network_params == {id(param) for param in group["params"]} else None
+
+    def _minibatch_step_for(self, module_id: str, config: Any, optimizer: torch.optim.Adam) -> Any:
+        """minibatch_step for this module's layers, loss settings and Adam's constants;
         torch.compile'd unless `compile_update` is false (eager where compiling fails)."""
-        if self._minibatch_loss is not None:
-            return self._minibatch_loss
-        actor, critic = module.encoder.actor_encoder.net, module.encoder.critic_encoder.net
-        pi, vf = module.pi, module.vf
-        settings = self._loss_settings(config)
-
-        def loss(minibatch: dict, kl_coeff: Any, entropy_coeff: Any) -> tuple:
-            obs = minibatch["obs"]
-            dist_inputs, values = pi._forward(actor(obs)), vf._forward(critic(obs)).squeeze(-1)
-            total, stats = ppo_loss(
-                dist_inputs, values, minibatch, kl_coeff=kl_coeff, entropy_coeff=entropy_coeff, **settings
-            )
-            return total, stats, values
-
-        self._minibatch_loss = loss
-        if self.config.learner_config_dict.get(COMPILE_KEY, True):
-            self._minibatch_loss = _CompiledOrEager(loss)
-        return self._minibatch_loss
+        if self._minibatch_step is not None:
+            return self._minibatch_step
+        beta1, beta2 = optimizer.param_groups[0]["betas"]
+        step = functools.partial(
+            minibatch_step,
+            self._networks[module_id],
+            loss_settings=self._loss_settings(config),
+            adam=(beta1, beta2, optimizer.param_groups[0]["eps"]),
+        )
+        compiled = self.config.learner_config_dict.get(COMPILE_KEY, True)
+        self._minibatch_step = _CompiledOrEager(step) if compiled else step
+        return self._minibatch_step
 
     def _update_module_kl_coeff(self, *, module_id: str, config: Any, kl_loss: float) -> None:
         if (module_id, KL_LAST_EPOCH_KEY) in self.metrics:
