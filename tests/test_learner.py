@@ -5,6 +5,9 @@ thesis's PPO2 value clip (`vf_clip: ppo2`) the critic keeps a gradient at any er
 but moves at most vf_clip_param from the sampled value; NaN gradients are handled as
 RLlib handles them; `model_init: normc` starts from RLlib 2021's weights."""
 
+import contextlib
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 import torch
@@ -26,6 +29,18 @@ SMALL = [
 LOSSES = ("policy_loss", "vf_loss", "entropy", "mean_kl_loss", "total_loss")
 
 
+@contextlib.contextmanager
+def _minibatch_plans() -> Iterator[list]:
+    """The minibatch plans (row indices) the lean learner's updates make meanwhile."""
+    plans: list = []
+    planned = learner_module.cyclic_minibatch_indices
+    learner_module.cyclic_minibatch_indices = lambda *args: plans.append(planned(*args)) or plans[-1]
+    try:
+        yield plans
+    finally:
+        learner_module.cyclic_minibatch_indices = planned
+
+
 def _first_iteration(
     learner: str, vf_clip: str = "ray", compile_update: bool = False, extra: tuple[str, ...] = ()
 ) -> tuple[dict, dict, dict]:
@@ -43,15 +58,10 @@ def _first_iteration(
     )
     register_env()
     algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
-    plans = []
-    planned = learner_module.cyclic_minibatch_indices
-    learner_module.cyclic_minibatch_indices = lambda *args: plans.append(planned(*args)) or plans[-1]
     before = algorithm.get_module().state_dict()
     before = {name: tensor.clone() for name, tensor in before.items()}
-    try:
+    with _minibatch_plans() as plans:
         result = algorithm.train()
-    finally:
-        learner_module.cyclic_minibatch_indices = planned
     result["minibatches"] = sum(len(plan) for plan in plans)
     after = {name: tensor.clone() for name, tensor in algorithm.get_module().state_dict().items()}
     assert type(algorithm.learner_group._learner).__name__ == (
@@ -308,14 +318,9 @@ def test_a_committed_checkpoint_continues_with_its_adam_state(committed_checkpoi
     saved_steps = {float(state["step"]) for state in optimizer.state.values()}
     saved_moment = next(iter(optimizer.state.values()))["exp_avg_sq"].clone()
     assert len(saved_steps) == 1 and saved_steps.pop() > 100_000  # 1000 iterations x ~4000 steps
-    plans = []
-    planned = learner_module.cyclic_minibatch_indices
-    learner_module.cyclic_minibatch_indices = lambda *args: plans.append(planned(*args)) or plans[-1]
-    try:
-        steps_before = float(next(iter(optimizer.state.values()))["step"])
+    steps_before = float(next(iter(optimizer.state.values()))["step"])
+    with _minibatch_plans() as plans:
         algorithm.train()
-    finally:
-        learner_module.cyclic_minibatch_indices = planned
     steps_after = {float(state["step"]) for state in optimizer.state.values()}
     assert steps_after == {steps_before + sum(len(plan) for plan in plans)}
     # Adam's second moment went on from the saved one (from zeros, ~60 steps would give
