@@ -6,7 +6,9 @@ measured rates and their 95 % Wilson intervals.
 
 A row's result is `results/<row>/` for the rows of table 4.3 (baseline, exp1 ... exp6):
 its evaluation/ (drs evaluate), drs_run.yaml and learning_curve.csv. Rows not there yet
-are reported as missing, and a conclusion that needs them as not yet checked.
+are reported as missing, and a conclusion that needs them as not yet checked. The same
+row trained with another seed N is `results/<row>_seed<N>/`; where a row has several
+seeds, a section reports them (drs seeds).
 """
 
 import datetime
@@ -16,7 +18,7 @@ from collections.abc import Callable
 import pandas as pd
 import yaml
 
-from analysis import tables
+from analysis import seeds, tables
 from envs.terrain import TERRAIN_KINDS
 from tuning import checkpoints
 
@@ -35,6 +37,18 @@ def row_directories(results: pathlib.Path) -> dict[str, pathlib.Path]:
         for row in tables.TABLES["4.3"]
         if (results / row / "evaluation" / "summary.csv").is_file()
     }
+
+
+def seed_directories(results: pathlib.Path) -> dict[str, list[pathlib.Path]]:
+    """The evaluation directories of each row of table 4.3 trained with more than one
+    seed: results/<row>/ and results/<row>_seed<N>/."""
+    found = {}
+    for row in tables.TABLES["4.3"]:
+        candidates = [results / row, *sorted(results.glob(f"{row}_seed*"))]
+        evaluations = [c / "evaluation" for c in candidates if (c / "evaluation" / "summary.csv").is_file()]
+        if len(evaluations) > 1:
+            found[row] = evaluations
+    return found
 
 
 def _rate(row: tables.Measured, column: str) -> str:
@@ -186,6 +200,13 @@ def report(results: pathlib.Path) -> str:
             lines.append(f"No row of table {table} has been evaluated yet.")
         if present:
             lines += ["", f"Regenerate: `drs table {' '.join(map(str, present))} --table {table} --paper`"]
+    several = seed_directories(results)
+    if several:
+        lines += ["", "## Several seeds", ""]
+        everything = [directory for directories in several.values() for directory in directories]
+        frame = seeds.per_seed(everything)
+        lines.append(seeds.render(frame, seeds.aggregate(frame), "markdown").rstrip())
+        lines += ["", f"Regenerate: `drs seeds {' '.join(map(str, everything))}`"]
     lines += ["", "## The thesis's conclusions, checked", ""]
     for title, check in CONCLUSIONS:
         lines += [f"**{title}.** {check(rows)}", ""]

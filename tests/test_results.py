@@ -9,12 +9,19 @@ from analysis.evaluation import wilson_interval
 from tuning import cli, experiment
 
 
-def _row(results_dir, name: str, rough: tuple[int, int], flat: tuple[int, int]) -> None:
+def _row(
+    results_dir, name: str, rough: tuple[int, int], flat: tuple[int, int], seed: int = 0, directory_name=None
+) -> None:
     """results/<name>/evaluation with (successes, falls) out of 100 episodes per terrain."""
-    directory = results_dir / name / "evaluation"
+    directory = results_dir / (directory_name or name) / "evaluation"
     directory.mkdir(parents=True)
     env_config = experiment.load_file("experiments/thesis.yaml")[name]["config"]["env_config"]
-    info = {"experiment": name, "env_config": env_config, "checkpoint": "../checkpoint_000099"}
+    info = {
+        "experiment": name,
+        "training_seed": seed,
+        "env_config": env_config,
+        "checkpoint": "../checkpoint_000099",
+    }
     (directory / "evaluation.yaml").write_text(yaml.safe_dump(info))
     rows = []
     for terrain, (successes, falls) in (("rough", rough), ("flat", flat)):
@@ -50,3 +57,14 @@ def test_results_command_writes_the_file(tmp_path, capsys):
     )
     assert cli.main(["results", "--results", str(tmp_path / "nowhere")]) == 2
     assert "no such directory" in capsys.readouterr().err
+
+
+def test_a_row_with_several_seeds_gets_a_section_and_keeps_seed_0_in_the_tables(tmp_path):
+    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
+    _row(tmp_path, "exp6", rough=(50, 10), flat=(60, 5), seed=1, directory_name="exp6_seed1")
+    text = results.report(tmp_path)
+    assert "## Several seeds" in text
+    assert f"drs seeds {tmp_path}/exp6/evaluation {tmp_path}/exp6_seed1/evaluation" in text
+    assert "| exp6 | 0, 1 | 59% (50-68)" in text  # the mean of the two seeds' rough success
+    table_4_3 = text.split("## Table 4.3")[1].split("##")[0]
+    assert "68% (58-76)" in table_4_3 and "50% (40-60)" not in table_4_3  # the thesis's row: seed 0

@@ -34,6 +34,7 @@ LAYERS = {
     "analysis.learning_curve": (3, "reports"),
     "analysis.pbt_report": (3, "reports"),
     "analysis.results": (3, "reports"),
+    "analysis.seeds": (3, "reports"),
     "tuning.cli": (4, "cli"),
 }
 

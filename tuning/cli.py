@@ -9,6 +9,7 @@ drs pbt-report RUN_DIR [--out DIR]
 drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--workers N]
 drs table EVALUATION_DIR... [--table 4.1|4.2|4.3] [--format markdown|latex|csv] [--paper]
           [--duplicates error|latest|all]
+drs seeds EVALUATION_DIR... [--format markdown|csv] [--resamples N]
 drs results [--results DIR] [--out RESULTS.md]
 drs plot training|test|episode|velocity-reward|pd-response ... [--out DIR]
 drs render CHECKPOINT|open-loop [--terrain rough|flat] [--seed S] [--out FILE.mp4|.gif]
@@ -111,6 +112,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="error",
         help="two evaluations of one experiment: refuse (default), keep the latest, or show all",
     )
+    seeds = commands.add_parser(
+        "seeds", help="several training seeds: each seed's rates, mean and IQM with bootstrap intervals"
+    )
+    seeds.add_argument("results", type=pathlib.Path, nargs="+", help="directories written by drs evaluate")
+    seeds.add_argument("--format", choices=["markdown", "csv"], default="markdown")
+    seeds.add_argument("--resamples", type=int, default=10_000, help="bootstrap resamples (10000)")
     results = commands.add_parser(
         "results", help="RESULTS.md: tables 4.1-4.3 and the conclusions, from results/"
     )
@@ -455,18 +462,38 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_evaluation_dirs(directories: list[pathlib.Path]) -> None:
+    from tuning.experiment import ConfigError
+
+    for directory in directories:
+        if not (directory / "summary.csv").is_file() or not (directory / "evaluation.yaml").is_file():
+            raise ConfigError(f"{directory}: not a drs evaluate directory (summary.csv, evaluation.yaml)")
+
+
 def _table(args: argparse.Namespace) -> int:
     from analysis import tables
     from tuning.experiment import ConfigError
 
-    for directory in args.results:
-        if not (directory / "summary.csv").is_file() or not (directory / "evaluation.yaml").is_file():
-            raise ConfigError(f"{directory}: not a drs evaluate directory (summary.csv, evaluation.yaml)")
+    _check_evaluation_dirs(args.results)
     try:
         frame = tables.build_table(args.results, args.table, paper=args.paper, duplicates=args.duplicates)
     except ValueError as error:
         raise ConfigError(str(error)) from None
     print(tables.render(frame, args.format), end="")
+    return 0
+
+
+def _seeds(args: argparse.Namespace) -> int:
+    from analysis import seeds
+    from tuning.experiment import ConfigError
+
+    _check_evaluation_dirs(args.results)
+    try:
+        frame = seeds.per_seed(args.results)
+        aggregated = seeds.aggregate(frame, args.resamples)
+    except ValueError as error:
+        raise ConfigError(str(error)) from None
+    print(seeds.render(frame, aggregated, args.format), end="")
     return 0
 
 
@@ -620,6 +647,8 @@ def main(argv: list[str] | None = None) -> int:
             return _evaluate(args)
         if args.command == "table":
             return _table(args)
+        if args.command == "seeds":
+            return _seeds(args)
         if args.command == "results":
             return _results(args)
         if args.command == "plot":
