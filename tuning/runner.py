@@ -209,6 +209,7 @@ def run_experiment(
     iteration (tuning/progress.py); `verbose` brings back Tune's tables."""
     from ray import tune
 
+    from tuning.loggers import result_loggers
     from tuning.progress import ProgressLines
 
     storage = storage_location(storage)
@@ -248,7 +249,10 @@ def run_experiment(
                 stop=build_stopper(experiment.stop),
                 checkpoint_config=tune.CheckpointConfig(**experiment.checkpoint_config),
                 failure_config=tune.FailureConfig(max_failures=experiment.max_failures),
-                callbacks=[ProgressLines(experiment.name, experiment.stop.get("training_iteration"))],
+                callbacks=[
+                    ProgressLines(experiment.name, experiment.stop.get("training_iteration")),
+                    *result_loggers(),
+                ],
                 verbose=1 if verbose else 0,
             ),
         )
