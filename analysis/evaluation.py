@@ -96,19 +96,24 @@ def run_episodes(checkpoint: str, env_config: dict, jobs: list[tuple[str, int]])
     return rows
 
 
-def evaluate(
+def evaluate(checkpoint: pathlib.Path, **options: Any) -> pd.DataFrame:
+    """Episodes (`run_evaluation`'s options) of a checkpoint in the env it was trained in."""
+    checkpoint = pathlib.Path(checkpoint).resolve()
+    validate_checkpoint(checkpoint)
+    return run_evaluation(checkpoint, checkpoint_env_config(checkpoint), **options)
+
+
+def run_evaluation(
     checkpoint: pathlib.Path,
+    env_config: dict[str, Any],
     episodes: int = 100,
     terrains: tuple[str, ...] = TERRAIN_KINDS,
     seed: int = EVALUATION_SEED,
     workers: int = 1,
     address: str | None = None,
 ) -> pd.DataFrame:
-    """Episodes spread over `workers` Ray tasks (in-process when 1 and no cluster
-    `address` is given), progress on stderr."""
-    checkpoint = pathlib.Path(checkpoint).resolve()
-    validate_checkpoint(checkpoint)
-    env_config = checkpoint_env_config(checkpoint)
+    """Episodes of a validated checkpoint spread over `workers` Ray tasks (in-process when
+    1 and no cluster `address` is given), progress on stderr."""
     jobs = [(terrain, s) for terrain in terrains for s in episode_seeds(seed, episodes)]
     rows: list[dict] = []
     start = time.monotonic()
@@ -215,7 +220,8 @@ def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> li
     checkpoint, out_dir = pathlib.Path(checkpoint).resolve(), pathlib.Path(out_dir)
     validate_checkpoint(checkpoint)
     writable_directory(out_dir)
-    episodes = evaluate(checkpoint, **options)
+    env_config = checkpoint_env_config(checkpoint)
+    episodes = run_evaluation(checkpoint, env_config, **options)
     seed = options.get("seed", EVALUATION_SEED)
     paths = [out_dir / "episodes.csv", out_dir / "summary.csv", out_dir / "evaluation.yaml"]
     episodes.to_csv(paths[0], index=False)
@@ -225,7 +231,7 @@ def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> li
     info = {
         **{key: relative(value) if key == "run_record" else value for key, value in run.items()},
         "checkpoint": relative(checkpoint),
-        "env_config": checkpoint_env_config(checkpoint),
+        "env_config": env_config,
         "terrains": list(options.get("terrains", TERRAIN_KINDS)),
         "episodes_per_terrain": options.get("episodes", 100),
         "seeds": f"{seed}..{seed + options.get('episodes', 100) - 1}",
