@@ -72,12 +72,12 @@ experiment:
       joint_acceleration_unit: per_step
       terrain: rough
 outcome:
-  recorded: '2026-12-14T23:52:26'
+  recorded: '2026-12-15T02:46:32'
   trials:
     PPO_QuadrupedWalker-v0_56945_00000_0_2026-12-14_23-30-25:
-      iterations: 38
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/exp4/PPO_QuadrupedWalker-v0_56945_00000_0_2026-12-14_23-30-25/checkpoint_000002
+      iterations: 640
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/exp4/PPO_QuadrupedWalker-v0_56945_00000_0_2026-12-14_23-30-25/checkpoint_000063
 sessions:
 - started: '2026-12-14T23:30:25'
   ended: '2026-12-14T23:52:26'
@@ -92,3 +92,22 @@ sessions:
   - --max-concurrent
   - '1'
   iterations_reached: 38
+- started: '2026-12-15T00:19:18'
+  ended: '2026-12-15T00:59:18'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp4
+  iterations_reached: 140
+- started: '2026-12-15T00:59:33'
+  ended: '2026-12-15T02:46:32'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp4
+  iterations_reached: 640
+sessions_note: 'Iterations 1-140 with the lean learner''s previous minibatch loop
+  (forward and loss compiled, torch''s fused Adam); from 141 on with the compiled
+  minibatch step (tuning/learner.py: minibatch_step; the same loss and Adam formula,
+  rounding differs; Adam''s state carried over through the checkpoint). The KL coefficient
+  is restored with the learner across every resume.'

@@ -72,12 +72,12 @@ experiment:
       joint_acceleration_unit: per_step
       terrain: rough
 outcome:
-  recorded: '2026-12-14T23:52:36'
+  recorded: '2026-12-15T02:46:39'
   trials:
     PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24:
-      iterations: 51
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/exp5/PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24/checkpoint_000004
+      iterations: 630
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/exp5/PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24/checkpoint_000062
 sessions:
 - started: '2026-12-14T23:30:24'
   ended: '2026-12-14T23:52:36'
@@ -92,3 +92,22 @@ sessions:
   - --max-concurrent
   - '1'
   iterations_reached: 51
+- started: '2026-12-15T00:19:17'
+  ended: '2026-12-15T01:00:20'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp5
+  iterations_reached: 160
+- started: '2026-12-15T01:00:37'
+  ended: '2026-12-15T02:46:39'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp5
+  iterations_reached: 630
+sessions_note: 'Iterations 1-160 with the lean learner''s previous minibatch loop
+  (forward and loss compiled, torch''s fused Adam); from 161 on with the compiled
+  minibatch step (tuning/learner.py: minibatch_step; the same loss and Adam formula,
+  rounding differs; Adam''s state carried over through the checkpoint). The KL coefficient
+  is restored with the learner across every resume.'
