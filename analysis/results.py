@@ -188,6 +188,8 @@ def report(results: pathlib.Path) -> str:
         if name in directories:
             evaluated = evaluated_checkpoint(directories[name])
             lines.append(f"| {name} | {training_budget(directories[name].parent)} | {evaluated} |")
+        elif (results / name / "learning_curve.csv").is_file():
+            lines.append(f"| {name} | in training: {training_budget(results / name)} | not yet |")
         else:
             lines.append(f"| {name} | not trained yet | - |")
     for table, title in TABLE_TITLES.items():
