@@ -72,12 +72,12 @@ experiment:
       joint_acceleration_unit: per_step
       terrain: rough
 outcome:
-  recorded: '2026-12-15T02:46:39'
+  recorded: '2026-12-15T03:00:52'
   trials:
     PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24:
-      iterations: 630
+      iterations: 690
       entropy_converged_at: 500
-      checkpoint: /work/main/runs/exp5/PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24/checkpoint_000062
+      checkpoint: /work/main/runs/exp5/PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24/checkpoint_000068
 sessions:
 - started: '2026-12-14T23:30:24'
   ended: '2026-12-14T23:52:36'
@@ -106,6 +106,13 @@ sessions:
   - resume
   - runs/exp5
   iterations_reached: 630
+- started: '2026-12-15T02:48:32'
+  ended: '2026-12-15T03:00:52'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp5
+  iterations_reached: 690
 sessions_note: 'Iterations 1-160 with the lean learner''s previous minibatch loop
   (forward and loss compiled, torch''s fused Adam); from 161 on with the compiled
   minibatch step (tuning/learner.py: minibatch_step; the same loss and Adam formula,
