@@ -343,16 +343,13 @@ class LeanPPOTorchLearner(PPOTorchLearner):
     _planned_minibatches: tuple[int, int, bool] | None = None  # size, count, shuffle
     _minibatch_step: Any = None  # minibatch_step for this learner's module, possibly compiled
 
-    @functools.cached_property
-    def _networks(self) -> dict[str, "ActorCritic"]:
-        return {}
-
     @property
     def vf_clip_mode(self) -> str:
         return self.config.learner_config_dict.get(VF_CLIP_KEY, "ray")
 
     def build(self) -> None:
         super().build()
+        self._networks: dict[str, ActorCritic] = {}  # per module: the layers minibatch_step uses
         if self._learner_connector is not None:
             self._learner_connector.remove("GeneralAdvantageEstimation")
             self._learner_connector.append(
@@ -453,7 +450,8 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             )
         ):
             return False
-        self._networks.setdefault(module_id, ActorCritic(module))
+        if module_id not in self._networks:
+            self._networks[module_id] = ActorCritic(module)
         return self._plain_adam(module_id) is not None
 
     def _update(self, batch: dict) -> tuple:
