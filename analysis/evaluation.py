@@ -203,6 +203,25 @@ def evaluated_run(checkpoint: pathlib.Path) -> dict[str, Any]:
     }
 
 
+def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
+    """The experiment and training seed of an evaluation directory's checkpoint: as its
+    evaluation.yaml says, else from the run record of the checkpoint it names, else from
+    the record of the results directory it lies in (results/<row>/evaluation, written
+    before evaluation.yaml named them). A key nothing names is None."""
+    info = yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())
+    checkpoint = evaluation_dir / str(info.get("checkpoint", ""))
+    record = run_record.of_checkpoint(checkpoint) if checkpoint.is_dir() else None
+    beside = evaluation_dir.parent / run_record.RUN_RECORD_FILE
+    if record is None and beside.is_file():
+        record = yaml.safe_load(beside.read_text())
+    return {
+        "experiment": info.get("experiment") or (run_record.experiment_name(record) if record else None),
+        "training_seed": info["training_seed"]
+        if info.get("training_seed") is not None
+        else (record or {}).get("seed"),
+    }
+
+
 def writable_directory(out_dir: pathlib.Path) -> None:
     """Create `out_dir` or say in one line why it cannot be written, before any episode."""
     try:

@@ -18,25 +18,20 @@ from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
-import yaml
 
 from analysis import tables
-from tuning import run_record
+from analysis.evaluation import recorded_run
 
 RATES = tables.RATE_COLUMNS
 BOOTSTRAP_SEED = 0  # the resampling is itself seeded: the same intervals every time
 
 
 def training_seed(results_dir: pathlib.Path) -> int:
-    """The seed the evaluated checkpoint was trained with, from evaluation.yaml or the run
-    record of its checkpoint."""
-    info = yaml.safe_load((results_dir / "evaluation.yaml").read_text())
-    if info.get("training_seed") is not None:
-        return int(info["training_seed"])
-    record = run_record.of_checkpoint(results_dir / str(info.get("checkpoint", "")))
-    if record is None or record.get("seed") is None:
+    """The seed the evaluated checkpoint was trained with (`evaluation.recorded_run`)."""
+    seed = recorded_run(results_dir)["training_seed"]
+    if seed is None:
         raise ValueError(f"{results_dir}: names no training seed (evaluated before drs recorded it?)")
-    return int(record["seed"])
+    return int(seed)
 
 
 def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:

@@ -20,9 +20,9 @@ import pandas as pd
 import yaml
 
 from analysis.episode import DEFAULTS_OF_OLDER_CHECKPOINTS
+from analysis.evaluation import recorded_run
 from envs.config import EnvConfig
 from envs.terrain import TERRAIN_KINDS
-from tuning import run_record
 from tuning.experiment import load_file
 
 PAPER_TABLES = pathlib.Path(__file__).parent / "thesis_tables.csv"
@@ -102,18 +102,6 @@ def matching_experiment(env_config: dict, entries: dict[str, dict] | None) -> st
     raise ValueError(f"env_config {env_config} matches no experiment of {THESIS_FILE}")
 
 
-def recorded_experiment(results_dir: pathlib.Path, info: dict) -> str | None:
-    """The experiment named by evaluation.yaml, or by the run record of the checkpoint it
-    names, or by the record of the results directory it lies in (results/<row>/evaluation)."""
-    if info.get("experiment"):
-        return info["experiment"]
-    checkpoint = results_dir / str(info.get("checkpoint", ""))
-    record = run_record.of_checkpoint(checkpoint) if checkpoint.is_dir() else None
-    if record is None and (results_dir.parent / run_record.RUN_RECORD_FILE).is_file():
-        record = yaml.safe_load((results_dir.parent / run_record.RUN_RECORD_FILE).read_text())
-    return run_record.experiment_name(record) if record else None
-
-
 def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = None) -> Measured:
     results_dir = pathlib.Path(results_dir)
     info = yaml.safe_load((results_dir / "evaluation.yaml").read_text())
@@ -132,7 +120,7 @@ def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = No
         values[f"{terrain}_episodes"] = int(summary.loc[terrain, "episodes"])
     gaits = [summary.loc[t, "gait"] for t in TERRAIN_KINDS if t in summary.index]
     values["gait"] = gaits[0] if gaits else None
-    name = recorded_experiment(results_dir, info) or matching_experiment(info["env_config"], entries)
+    name = recorded_run(results_dir)["experiment"] or matching_experiment(info["env_config"], entries)
     variant = ""
     if entries is not None and name in entries:
         changed = differences(info["env_config"], entries[name]["config"]["env_config"])

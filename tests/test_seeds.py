@@ -80,3 +80,18 @@ def test_an_evaluation_without_a_training_seed_is_named(tmp_path, capsys):
     directory = _results(tmp_path, "exp6", (0.7, 0.05), (0.8, 0.02), recorded="exp6")
     assert cli.main(["seeds", str(directory)]) == 2
     assert "names no training seed" in capsys.readouterr().err
+
+
+def test_the_training_seed_of_an_older_evaluation_comes_from_the_record_beside_it(tmp_path):
+    # results/<row>/evaluation written before evaluation.yaml named the seed: the row's
+    # drs_run.yaml does, as it names the experiment for the tables.
+    row = tmp_path / "exp6_seed2"
+    row.mkdir()
+    evaluation = _results(row, "exp6", (0.7, 0.05), (0.8, 0.02), directory_name="evaluation")
+    info = yaml.safe_load((evaluation / "evaluation.yaml").read_text())
+    info.pop("training_seed", None)
+    (evaluation / "evaluation.yaml").write_text(yaml.safe_dump(info))
+    with pytest.raises(ValueError, match="names no training seed"):
+        seeds.training_seed(evaluation)
+    (row / "drs_run.yaml").write_text(yaml.safe_dump({"name": "exp6", "seed": 2, "experiment": {}}))
+    assert seeds.training_seed(evaluation) == 2
