@@ -23,6 +23,7 @@ LAYERS = {
     "tuning.stoppers": (2, "training"),
     "tuning.progress": (2, "training"),
     "tuning.loggers": (2, "training"),
+    "tuning.interrupt": (2, "training"),
     "tuning.pbt": (2, "training"),
     "tuning.synchronous_pbt": (2, "training"),
     "analysis.episode": (2, "evaluation"),

@@ -133,16 +133,18 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert (tmp_path / "curve" / "learning_curve.png").stat().st_size > 10_000
 
 
-def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
+def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs):
     # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
     # right after the resume, because the window is rebuilt from the trial's history.
-    process = tiny_exp6(drs, tmp_path, 30, "--set", "entropy_convergence.window=3", *NO_COMPILE)
+    # No periodic checkpoint within the run: the one there is, Ctrl-C made.
+    rarely = ["--set", "checkpoint_config.checkpoint_frequency=1000"]
+    process = tiny_exp6(drs, tmp_path, 30, "--set", "entropy_convergence.window=3", *rarely, *NO_COMPILE)
     run_dir = tmp_path / "exp6"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and process.running():
-        if list(run_dir.glob("PPO_*/checkpoint_000001")):
+        if list(run_dir.glob("PPO_*/result.json")) and _iterations(_trial_dir(run_dir)):
             break
-        time.sleep(0.2)
+        time.sleep(0.05)
     assert process.running(), "the run ended before it could be interrupted"
     status, output = drs("resume", str(run_dir)).wait(120)  # one writer per run directory
     assert status == 2 and "is being written by another drs process (pid" in output, output
@@ -151,29 +153,25 @@ def test_resume_continues_from_the_last_checkpoint_after_a_kill(tmp_path, drs):
     status, output = process.wait(120)
     assert status == 130, output  # not 0: `drs run ... && drs evaluate ...` must not go on
     assert f"continue with: drs resume {run_dir}" in output and "Tuner.restore" not in output
+    assert "stopping after each running trial's current iteration, with a checkpoint" in output
     trial = _trial_dir(run_dir)
     before = _iterations(trial)
     assert 2 <= before[-1] < 30
-    newest = max(trial.glob("checkpoint_*"))
+    (newest,) = trial.glob("checkpoint_*")
     newest_iteration = checkpoints.training_iteration(newest)
+    assert newest_iteration == before[-1], before  # the iteration Ctrl-C came in: nothing to redo
 
     status, output = drs("resume", str(run_dir)).wait(300)
     assert status == 0, output
     assert "new API stack" not in output and "Restoring the run" not in output  # drs says it
-    # Tune continues the trial; or, where its state was written before the trial's last
-    # save finished (it names the checkpoint before `newest`), a new run continues `newest`.
-    forked = "continuing from it in a new run" in output
-    continued_run = next(tmp_path.glob("exp6_*")) if forked else run_dir
-    continued = _trial_dir(continued_run)
-    after = _iterations(continued)[0 if forked else len(before) :]
+    # Tune's state, written after that checkpoint, names it: Tune continues the trial.
+    assert "continuing from it in a new run" not in output
+    after = _iterations(trial)[len(before) :]
     assert after == list(range(newest_iteration + 1, 31)), (before, after)  # not from zero, nothing lost
-    first_resumed = json.loads(
-        (continued / "result.json").read_text().splitlines()[0 if forked else len(before)]
-    )
+    first_resumed = json.loads((trial / "result.json").read_text().splitlines()[len(before)])
     assert after[0] >= 3 and math.isfinite(first_resumed["drs"]["entropy_slope"])
-    sessions = yaml.safe_load((continued_run / RUN_RECORD_FILE).read_text())["sessions"]
-    reached = [30] if forked else [before[-1], 30]
-    assert [s["iterations_reached"] for s in sessions] == reached  # which session trained what
+    sessions = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())["sessions"]
+    assert [s["iterations_reached"] for s in sessions] == [before[-1], 30]  # which session trained what
     assert sessions[-1]["command"][-2:] == ["resume", str(run_dir)]
 
 

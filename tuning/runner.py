@@ -209,6 +209,7 @@ def run_experiment(
     iteration (tuning/progress.py); `verbose` brings back Tune's tables."""
     from ray import tune
 
+    from tuning.interrupt import CheckpointOnInterrupt, checkpoint_on_interrupt
     from tuning.loggers import result_loggers
     from tuning.progress import ProgressLines
 
@@ -252,6 +253,7 @@ def run_experiment(
                 callbacks=[
                     ProgressLines(experiment.name, experiment.stop.get("training_iteration")),
                     *result_loggers(),
+                    CheckpointOnInterrupt(),
                 ],
                 verbose=1 if verbose else 0,
             ),
@@ -262,7 +264,8 @@ def run_experiment(
         resume_hint = f"(resume with: drs resume {run_dir})"
         print(f"drs: running {experiment.name!r} in {run_dir}  {resume_hint}", flush=True)
         print(f"drs: follow it with: tensorboard --logdir {run_dir}", flush=True)
-        results = tuner.fit()
+        with checkpoint_on_interrupt():
+            results = tuner.fit()
         run_record.record_outcome(run_dir, results, info["started"], info["command"])
         return results, run_dir
 
@@ -277,6 +280,8 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
     from the older one and overwrite the newer. Then a single-trial run continues instead
     as a new run from the newest complete checkpoint (like `drs run --restore`), saying so."""
     from ray import tune
+
+    from tuning.interrupt import checkpoint_on_interrupt
 
     run_dir = storage_location(run_dir)
     if "://" not in run_dir and not pathlib.Path(run_dir).is_dir():
@@ -296,7 +301,8 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
         if restart is None:
             print(f"drs: resuming {run_dir}", flush=True)
             started = datetime.datetime.now().isoformat(timespec="seconds")
-            results = tuner.fit()
+            with checkpoint_on_interrupt():
+                results = tuner.fit()
             run_record.record_outcome(run_dir, results, started, sys.argv)
             return results, run_dir
     storage = run_dir.rstrip("/").rsplit("/", 1)[0]
