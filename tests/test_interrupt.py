@@ -56,6 +56,7 @@ def test_the_first_ctrl_c_asks_for_checkpoints_the_second_stops_at_once(monkeypa
     monkeypatch.delenv("TUNE_DISABLE_SIGINT_HANDLER", raising=False)
     with interrupt.checkpoint_on_interrupt():
         assert os.environ["TUNE_DISABLE_SIGINT_HANDLER"] == "1"  # Tune leaves Ctrl-C to drs
+        interrupt.CheckpointOnInterrupt().setup()
         handler = signal.getsignal(signal.SIGINT)
         handler(signal.SIGINT, None)
         assert interrupt.stop_requested.is_set() and sent == []
@@ -65,3 +66,13 @@ def test_the_first_ctrl_c_asks_for_checkpoints_the_second_stops_at_once(monkeypa
         assert signal.getsignal(signal.SIGINT) is outer  # a third press is Python's again
     assert signal.getsignal(signal.SIGINT) is outer
     assert "TUNE_DISABLE_SIGINT_HANDLER" not in os.environ
+
+
+def test_without_the_callback_the_first_ctrl_c_stops_at_once(monkeypatch, capsys):
+    # A run started before tuning/interrupt.py: its pickled callbacks have no
+    # CheckpointOnInterrupt, so nothing would checkpoint; Ctrl-C is Tune's stop as before.
+    sent = _signals_sent(monkeypatch)
+    with interrupt.checkpoint_on_interrupt():
+        signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+        assert sent == [(os.getpid(), interrupt.TUNE_STOP_SIGNAL)]
+    assert "stopping now" in capsys.readouterr().err

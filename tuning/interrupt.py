@@ -5,7 +5,8 @@ last periodic checkpoint and redoes up to `checkpoint_frequency - 1` iterations 
 minutes each at the thesis's budget). Under `checkpoint_on_interrupt()` the first Ctrl-C
 (or SIGTERM, which drs turns into one) lets every running trial finish the iteration it
 is in and checkpoint it, and then stops the run as Tune's Ctrl-C does; `drs resume`
-continues from that iteration. A second Ctrl-C stops at once, as before.
+continues from that iteration. A second Ctrl-C stops at once, as Tune's did; so does the
+first in a run started before this callback existed (its pickled callbacks lack it).
 
 `CheckpointOnInterrupt` is the Tune callback that does the checkpointing and the stop:
 it asks Tune for a checkpoint of each trial's next result (Tune lets a callback set
@@ -26,6 +27,8 @@ from ray.tune.result import SHOULD_CHECKPOINT
 
 TUNE_STOP_SIGNAL = signal.SIGUSR1  # tune.py: _setup_signal_catching registers it always
 stop_requested = threading.Event()
+callback_active = threading.Event()  # set by CheckpointOnInterrupt.setup: runs started
+#                                      before it existed resume without it
 
 
 @contextlib.contextmanager
@@ -34,8 +37,12 @@ def checkpoint_on_interrupt() -> Iterator[None]:
     docstring says. Tune installs its own Ctrl-C handler unless told not to."""
 
     def handler(signum: int, frame: Any) -> None:
-        if stop_requested.is_set():
-            print("drs: stopping now; resuming redoes the iterations since the last checkpoint", flush=True)
+        if stop_requested.is_set() or not callback_active.is_set():
+            print(
+                "drs: stopping now; resuming redoes the iterations since the last checkpoint",
+                file=sys.stderr,
+                flush=True,
+            )
             signal.signal(signal.SIGINT, previous)
             os.kill(os.getpid(), TUNE_STOP_SIGNAL)
             return
@@ -55,6 +62,7 @@ def checkpoint_on_interrupt() -> Iterator[None]:
     finally:
         signal.signal(signal.SIGINT, previous)
         stop_requested.clear()
+        callback_active.clear()
         if saved_variable is None:
             os.environ.pop("TUNE_DISABLE_SIGINT_HANDLER", None)
         else:
@@ -68,6 +76,9 @@ class CheckpointOnInterrupt(Callback):
     def __init__(self) -> None:
         self._checkpointed: set[str] = set()
         self._stopping = False
+
+    def setup(self, **info: Any) -> None:
+        callback_active.set()
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
         if stop_requested.is_set() and trial.trial_id not in self._checkpointed:
