@@ -8,9 +8,11 @@ collects, per step, the velocity reward at v (eq. 4.5: 1 - 0.5 (v - v*)^2; the b
 progress reward is 130/30 per m whatever the speed) minus the step's penalties. The
 penalties depend on the gait, so they are measured on real gaits (the POLICY arguments:
 checkpoints or "open-loop"): the mean per-step torque and joint-acceleration penalty of
-each penalty kind (static, DRS) and q-double-dot unit (per second, per step). Start-up and
-speed variation only lower the return further, so a row whose ideal return is below the
-threshold cannot succeed.
+each penalty kind (static, DRS) and q-double-dot unit (per second, per step), and the
+vertical velocity's cost c1 c3 v_y^2, which experiments 1-4 pay (target [v*, 0]) and 5-6
+do not. Start-up and speed variation only lower the return further, so a row whose ideal
+return is below the threshold cannot succeed with that gait; exp5's row is experiments
+2 and 4 with no vertical motion at all.
 """
 
 import pathlib
@@ -33,14 +35,14 @@ from envs.rewards import (
 )
 
 SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)  # m/s
-# Each row's reward (experiments/thesis.yaml): kind, target v*, penalty. Experiments 1-4
-# also penalise v_y^2, taken as 0 here (an ideal run), so 2, 4 and 5 share a row.
+# Each row's reward (experiments/thesis.yaml): kind, target v*, penalty, velocity_dims.
 ROWS = {
-    "baseline": ("baseline", 2.0, "static"),
-    "exp1": ("velocity", 2.0, "static"),
-    "exp2, exp4, exp5": ("velocity", 4.0, "static"),
-    "exp3": ("velocity", 5.0, "static"),
-    "exp6": ("velocity", 4.0, "drs"),
+    "baseline": ("baseline", 2.0, "static", "x"),
+    "exp1": ("velocity", 2.0, "static", "xy"),
+    "exp2, exp4": ("velocity", 4.0, "static", "xy"),
+    "exp3": ("velocity", 5.0, "static", "xy"),
+    "exp5": ("velocity", 4.0, "static", "x"),
+    "exp6": ("velocity", 4.0, "drs", "x"),
 }
 
 
@@ -54,6 +56,7 @@ class Penalties:
     baseline_torque: float
     torque: dict[str, float]  # penalty kind -> per step
     joint_acceleration: dict[tuple[str, str], float]  # (penalty kind, unit) -> per step
+    vertical_velocity: float  # c1 c3 v_y^2 per step: what target [v*, 0] costs this gait
 
     def velocity_row(self, penalty: str, unit: str) -> float:
         return self.torque[penalty] + self.joint_acceleration[(penalty, unit)]
@@ -66,7 +69,7 @@ def measure_penalties(
     configs = {kind: RewardConfig(penalty=kind) for kind in ("static", "drs")}
     sums = {"baseline": 0.0, **{kind: 0.0 for kind in configs}}
     acceleration = {(kind, unit): 0.0 for kind in configs for unit in ACCELERATION_UNITS}
-    steps, speed_sum = 0, 0.0
+    steps, speed_sum, vertical_sum = 0, 0.0, 0.0
     for seed in seeds:
         env = QuadrupedWalker(**{**env_config, "terrain": terrain})
         observation, _ = env.reset(seed=seed)
@@ -87,6 +90,8 @@ def measure_penalties(
             previous_qd = qd
             steps += 1
             speed_sum += info["x_velocity"]
+            # What v_y costs eq. 4.5 with target [v*, 0]: c1 c3 v_y^2.
+            vertical_sum += velocity_reward(0.0, 0.0) - velocity_reward([0.0, info["y_velocity"]], 0.0, "xy")
             sums["baseline"] -= baseline_torque(m)
             for kind, config in configs.items():
                 k1, k2 = config.penalty_coefficients(m.foot_contact)
@@ -104,20 +109,22 @@ def measure_penalties(
         baseline_torque=sums["baseline"] / n,
         torque={kind: sums[kind] / n for kind in configs},
         joint_acceleration={key: value / n for key, value in acceleration.items()},
+        vertical_velocity=vertical_sum / n,
     )
 
 
 def ideal_return(row: str, speed: float, penalties: Penalties, unit: str) -> float:
     """Return of a run at constant `speed` over the course; NaN if it cannot finish within
     the time limit."""
-    kind, target, penalty = ROWS[row]
+    kind, target, penalty, dims = ROWS[row]
     steps = int(np.ceil(C.COURSE_LENGTH / (speed * C.POLICY_DT)))
     if steps > C.MAX_EPISODE_STEPS:
         return float("nan")
     if kind == "baseline":
         progress = C.BASELINE_C1 * C.BASELINE_C3 * C.COURSE_LENGTH
         return progress - steps * (penalties.baseline_torque + C.BASELINE_C5 * abs(speed - target))
-    return steps * (velocity_reward(speed, target) - penalties.velocity_row(penalty, unit))
+    vertical = penalties.vertical_velocity if dims == "xy" else 0.0
+    return steps * (velocity_reward(speed, target) - vertical - penalties.velocity_row(penalty, unit))
 
 
 def feasibility_table(penalties: Penalties, speeds: tuple[float, ...] = SPEEDS) -> pd.DataFrame:
@@ -148,6 +155,7 @@ def penalties_table(measured: list[Penalties]) -> pd.DataFrame:
             row[f"{kind} torque"] = p.torque[kind]
             for unit in ACCELERATION_UNITS:
                 row[f"{kind} q_ddot {unit}"] = p.joint_acceleration[(kind, unit)]
+        row["v_y (exp1-4)"] = p.vertical_velocity
         rows.append(row)
     return pd.DataFrame(rows)
 

@@ -211,6 +211,7 @@ class QuadrupedWalker(gym.Env):
             "finished": bool(finished),
             "distance": float(measurements.x),
             "x_velocity": float(velocity[0]),
+            "y_velocity": float(velocity[1]),  # vertical: eq. 4.5's v_y in experiments 1-4
             "foot_contacts": foot_contact,
             "reward_terms": terms,
             "joint_targets": targets,

@@ -249,7 +249,7 @@ def test_info_carries_every_reward_term_and_they_sum_to_the_reward():
     env = QuadrupedWalker(reward_scale=5.0)
     env.reset(seed=0)
     _, reward, _, _, info = env.step(np.zeros(8, dtype=np.float32))
-    for key in ("success", "fallen", "distance", "x_velocity", "foot_contacts", "reward_terms"):
+    for key in ("success", "fallen", "distance", "x_velocity", "y_velocity", "foot_contacts", "reward_terms"):
         assert key in info
     assert set(info["reward_terms"]) == {"velocity", "torque", "joint_acceleration", "fall"}
     assert reward == pytest.approx(5.0 * sum(info["reward_terms"].values()))

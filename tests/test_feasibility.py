@@ -10,7 +10,7 @@ from envs import constants as C
 from tuning import cli
 
 
-def _penalties(torque: float, acceleration_per_second: float) -> Penalties:
+def _penalties(torque: float, acceleration_per_second: float, vertical_velocity: float = 0.0) -> Penalties:
     return Penalties(
         gait="synthetic",
         steps=1000,
@@ -22,6 +22,7 @@ def _penalties(torque: float, acceleration_per_second: float) -> Penalties:
             for kind in ("static", "drs")
             for unit in ("per_second", "per_step")
         },
+        vertical_velocity=vertical_velocity,
     )
 
 
@@ -42,9 +43,24 @@ def test_the_reading_of_q_ddot_decides_whether_exp6_can_pass_300():
     assert baseline == pytest.approx(130 / 30 * 84.0 - 1050 * 0.1)
 
 
+def test_experiments_1_to_4_pay_for_the_gaits_vertical_velocity():
+    # Target [v*, 0]: a gait with a mean c1 c3 v_y^2 of 0.2 per step loses 0.2 x 525 at
+    # 4 m/s in exp2 and exp4; exp5 (v_x alone) does not.
+    bouncing = _penalties(torque=0.15, acceleration_per_second=0.28, vertical_velocity=0.2)
+    still = _penalties(torque=0.15, acceleration_per_second=0.28)
+    for row in ("exp2, exp4", "exp1", "exp3"):
+        assert ideal_return(row, 4.0, still, "per_step") - ideal_return(row, 4.0, bouncing, "per_step") == (
+            pytest.approx(525 * 0.2)
+        )
+    exp5 = ideal_return("exp5", 4.0, bouncing, "per_step")
+    assert exp5 == ideal_return("exp2, exp4", 4.0, still, "per_step")
+    assert ideal_return("exp6", 4.0, bouncing, "per_step") == ideal_return("exp6", 4.0, still, "per_step")
+
+
 def test_measured_penalties_of_the_open_loop_trot():
     measured = measure_penalties("open-loop", open_loop_policy(), {}, [0], "flat")
     assert measured.steps > 100 and 0.5 < measured.mean_speed < 2.0
+    assert 0 < measured.vertical_velocity < 0.5  # the trot moves the body up and down a little
     for kind in ("static", "drs"):
         assert measured.torque[kind] > 0
         ratio = (
