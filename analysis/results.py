@@ -142,14 +142,18 @@ CONCLUSIONS: tuple[tuple[str, Callable[[Rows], str]], ...] = (
 
 
 def training_budget(row_dir: pathlib.Path) -> str:
-    """Iterations and env steps of a row's learning curve, and the sessions of its record."""
+    """Iterations, env steps and training time (the sum of the iterations' times) of a
+    row's learning curve, and the sessions of its record."""
     curve, record_path = row_dir / "learning_curve.csv", row_dir / "drs_run.yaml"
     parts = []
     if curve.is_file():
-        last = pd.read_csv(curve).iloc[-1]
+        frame = pd.read_csv(curve)
+        last = frame.iloc[-1]
         parts.append(
             f"{int(last['training_iteration'])} iterations, {last['env_steps'] / 1e6:.2f}M env steps"
         )
+        if "time_this_iter_s" in frame.columns:
+            parts.append(f"{frame['time_this_iter_s'].sum() / 3600:.1f} h training")
     if record_path.is_file():
         record = yaml.safe_load(record_path.read_text())
         parts.append(f"seed {record.get('seed')}")

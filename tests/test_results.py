@@ -73,9 +73,12 @@ def test_a_row_with_several_seeds_gets_a_section_and_keeps_seed_0_in_the_tables(
 def test_a_row_in_training_says_how_far_it_is(tmp_path):
     _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
     (tmp_path / "exp5").mkdir()
-    pd.DataFrame({"training_iteration": [1, 630], "env_steps": [4000.0, 2526139.0]}).to_csv(
-        tmp_path / "exp5" / "learning_curve.csv", index=False
-    )
+    curve = {
+        "training_iteration": [1, 630],
+        "env_steps": [4000.0, 2526139.0],
+        "time_this_iter_s": [20.0, 7180.0],
+    }
+    pd.DataFrame(curve).to_csv(tmp_path / "exp5" / "learning_curve.csv", index=False)
     text = results.report(tmp_path)
-    assert "| exp5 | in training: 630 iterations, 2.53M env steps | not yet |" in text
+    assert "| exp5 | in training: 630 iterations, 2.53M env steps, 2.0 h training | not yet |" in text
     assert "| exp4 | not trained yet | - |" in text
