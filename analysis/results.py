@@ -128,7 +128,8 @@ def _drs_cuts_falling(rows: Rows) -> str:
         ratio = "no falls in exp6" if exp6 == 0 else f"{exp5 / exp6:.1f}x"
         parts.append(
             f"{t}: exp5 falls in {_rate(rows['exp5'], f'{t}_falling')}, exp6 in "
-            f"{_rate(rows['exp6'], f'{t}_falling')} ({ratio})"
+            f"{_rate(rows['exp6'], f'{t}_falling')} ({ratio}; exp5's rate "
+            f"{_above(rows['exp5'], f'{t}_falling', rows['exp6'])})"
         )
     return "; ".join(parts) + " (thesis: 25 % / 17 % against 7 % / 5 %, about 3.5x)."
 

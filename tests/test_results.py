@@ -41,8 +41,10 @@ def test_results_checks_the_conclusions_it_has_rows_for(tmp_path):
     assert "No row of table 4.1 has been evaluated yet." in text
     assert "| exp5 | new | v_x* = 4 | static |" in text and "| exp6 | new | v_x* = 4 | DRS |" in text
     # DRS against exp5: the falling rates and their ratio, from the rows.
-    assert "rough: exp5 falls in 25 % (18-34), exp6 in 7 % (3-14) (3.6x)" in text
-    assert "flat: exp5 falls in 17 % (11-26), exp6 in 5 % (2-11) (3.4x)" in text
+    beyond = "exp5's rate higher beyond the 95 % intervals"
+    assert f"rough: exp5 falls in 25 % (18-34), exp6 in 7 % (3-14) (3.6x; {beyond})" in text
+    within = "exp5's rate higher in the point estimate, within the intervals"  # 11 % touches 11 %
+    assert f"flat: exp5 falls in 17 % (11-26), exp6 in 5 % (2-11) (3.4x; {within})" in text
     assert "exp5 70 % (60-78): higher beyond the 95 % intervals" in text  # exp6's 91 % (84-95)
     assert "Not checked yet: exp3 not evaluated." in text
     assert f"drs table {tmp_path}/exp5/evaluation {tmp_path}/exp6/evaluation --table 4.3 --paper" in text

@@ -72,12 +72,12 @@ experiment:
       joint_acceleration_unit: per_step
       terrain: rough
 outcome:
-  recorded: '2026-12-15T03:00:23'
+  recorded: '2026-12-15T04:34:50'
   trials:
     PPO_QuadrupedWalker-v0_56945_00000_0_2026-12-14_23-30-25:
-      iterations: 700
+      iterations: 1000
       entropy_converged_at: 500
-      checkpoint: /work/main/runs/exp4/PPO_QuadrupedWalker-v0_56945_00000_0_2026-12-14_23-30-25/checkpoint_000069
+      checkpoint: /work/main/runs/exp4/PPO_QuadrupedWalker-v0_56945_00000_0_2026-12-14_23-30-25/checkpoint_000099
 sessions:
 - started: '2026-12-14T23:30:25'
   ended: '2026-12-14T23:52:26'
@@ -113,6 +113,13 @@ sessions:
   - resume
   - runs/exp4
   iterations_reached: 700
+- started: '2026-12-15T03:29:05'
+  ended: '2026-12-15T04:34:50'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp4
+  iterations_reached: 1000
 sessions_note: 'Iterations 1-140 with the lean learner''s previous minibatch loop
   (forward and loss compiled, torch''s fused Adam); from 141 on with the compiled
   minibatch step (tuning/learner.py: minibatch_step; the same loss and Adam formula,

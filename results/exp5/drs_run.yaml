@@ -72,12 +72,12 @@ experiment:
       joint_acceleration_unit: per_step
       terrain: rough
 outcome:
-  recorded: '2026-12-15T03:00:52'
+  recorded: '2026-12-15T04:40:25'
   trials:
     PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24:
-      iterations: 690
+      iterations: 1000
       entropy_converged_at: 500
-      checkpoint: /work/main/runs/exp5/PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24/checkpoint_000068
+      checkpoint: /work/main/runs/exp5/PPO_QuadrupedWalker-v0_56206_00000_0_2026-12-14_23-30-24/checkpoint_000099
 sessions:
 - started: '2026-12-14T23:30:24'
   ended: '2026-12-14T23:52:36'
@@ -113,6 +113,13 @@ sessions:
   - resume
   - runs/exp5
   iterations_reached: 690
+- started: '2026-12-15T03:29:03'
+  ended: '2026-12-15T04:40:25'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp5
+  iterations_reached: 1000
 sessions_note: 'Iterations 1-160 with the lean learner''s previous minibatch loop
   (forward and loss compiled, torch''s fused Adam); from 161 on with the compiled
   minibatch step (tuning/learner.py: minibatch_step; the same loss and Adam formula,
