@@ -173,6 +173,34 @@ def evaluated_checkpoint(evaluation_dir: pathlib.Path) -> str:
     return named.name
 
 
+def _points(value: float) -> str:
+    return f"{value:+.1f}" if abs(value) < 10 else f"{value:+.0f}"
+
+
+def returns_breakdown(directories: dict[str, pathlib.Path]) -> pd.DataFrame:
+    """Per row and terrain, the episodes that reached the end: how many, how many of those
+    succeeded (return above the threshold), their median return and the mean of each
+    reward term over them. A row that finishes but does not succeed fails on its return."""
+    records = []
+    for name, directory in directories.items():
+        episodes = pd.read_csv(directory / "episodes.csv")
+        # reward/fall is paid on the step of a fall only: 0 in every finished episode.
+        terms = [c for c in episodes.columns if c.startswith("reward/") and c != "reward/fall"]
+        for terrain, group in episodes.groupby("terrain", sort=False):
+            finished = group[group["finished"].astype(bool)]
+            records.append(
+                {
+                    "row": name,
+                    "terrain": terrain,
+                    "finished": f"{len(finished)}/{len(group)}",
+                    "of those succeeded": f"{int(finished['success'].astype(bool).sum())}/{len(finished)}",
+                    "median return": f"{finished['return'].median():.0f}",
+                    **{term: _points(finished[term].mean()) for term in terms},
+                }
+            )
+    return pd.DataFrame(records).fillna("-")
+
+
 def report(results: pathlib.Path) -> str:
     directories = row_directories(results)
     rows = {name: tables.measured_row(path, tables.thesis_entries()) for name, path in directories.items()}
@@ -207,6 +235,16 @@ def report(results: pathlib.Path) -> str:
             lines.append(f"No row of table {table} has been evaluated yet.")
         if present:
             lines += ["", f"Regenerate: `drs table {' '.join(map(str, present))} --table {table} --paper`"]
+    if directories:
+        lines += [
+            "",
+            "## Where the returns go",
+            "",
+            "Episodes that reached the end of the course, per row and terrain: their median return "
+            "and the mean of each reward term over them (eq. 4.1 / 4.5; `drs evaluate`'s episodes.csv).",
+            "",
+            tables.render(returns_breakdown(directories), "markdown").rstrip(),
+        ]
     several = seed_directories(results)
     if several:
         lines += ["", "## Several seeds", ""]

@@ -31,6 +31,25 @@ def _row(
             row.update({f"{rate}_rate": count / 100, f"{rate}_low": low, f"{rate}_high": high})
         rows.append(row)
     pd.DataFrame(rows).to_csv(directory / "summary.csv", index=False)
+    episodes = []
+    for terrain, (successes, falls) in (("rough", rough), ("flat", flat)):
+        for index in range(100):  # successes return 350, falls end early, the rest finish at 250
+            success, fallen = index < successes, successes <= index < successes + falls
+            velocity = 450.0 if success else 350.0
+            episodes.append(
+                {
+                    "terrain": terrain,
+                    "return": -100.0 if fallen else velocity - 100.0,
+                    "success": success,
+                    "fallen": fallen,
+                    "finished": not fallen,
+                    "reward/velocity": velocity,
+                    "reward/torque": -100.0,
+                    "reward/joint_acceleration": -0.5,
+                    "reward/fall": -300.0 if fallen else 0.0,
+                }
+            )
+    pd.DataFrame(episodes).to_csv(directory / "episodes.csv", index=False)
 
 
 def test_results_checks_the_conclusions_it_has_rows_for(tmp_path):
@@ -84,3 +103,13 @@ def test_a_row_in_training_says_how_far_it_is(tmp_path):
     text = results.report(tmp_path)
     assert "| exp5 | in training: 630 iterations, 2.53M env steps, 2.0 h training | not yet |" in text
     assert "| exp4 | not trained yet | - |" in text
+
+
+def test_the_returns_of_finished_episodes_say_why_a_row_that_finishes_fails(tmp_path):
+    _row(tmp_path, "exp4", rough=(0, 5), flat=(10, 4))
+    text = results.report(tmp_path)
+    assert "## Where the returns go" in text
+    # exp4 rough: 95 finished, none above the threshold, each 350 - 100 - 0.5 = 249.5.
+    assert "| exp4 | rough | 95/100 | 0/95 | 250 | +350 | -100 | -0.5 |" in text
+    assert "| exp4 | flat | 96/100 | 10/96 | 250 |" in text  # 86 at 250, 10 at 350: the median is 250
+    assert "reward/fall" not in text.split("## Where the returns go")[1].split("##")[0]
