@@ -166,7 +166,8 @@ def report(sources: list[str], episodes: int, terrain: str, threshold: float = C
     measured = []
     for source in sources:
         policy, env_config = load_policy(source)
-        name = source if source == "open-loop" else pathlib.Path(source).name
+        path = pathlib.Path(source)
+        name = source if source == "open-loop" else f"{path.parent.name}/{path.name}"  # results/<row>/...
         measured.append(measure_penalties(name, policy, env_config, list(range(episodes)), terrain))
     lines = ["Mean penalty per step (positive = cost):", "", _markdown(penalties_table(measured), "{:.3f}")]
     for p in measured:
