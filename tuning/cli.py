@@ -322,9 +322,12 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
                     "--max-concurrent",
                     "1",
                 ]
+                # Its own session, so that a terminal's Ctrl-C reaches it once, through this process.
                 with log.open("w") as output:
-                    running[name] = (subprocess.Popen(command, stdout=output, stderr=subprocess.STDOUT), log)
-                _children.append(running[name][0])
+                    child = subprocess.Popen(
+                        command, stdout=output, stderr=subprocess.STDOUT, start_new_session=True
+                    )
+                running[name] = (child, log)
                 print(f"drs: {name}: started, output in {log}", flush=True)
             time.sleep(1)
             for name, (process, log) in list(running.items()):
@@ -332,36 +335,52 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
                     continue
                 del running[name]
                 status = max(status, process.returncode)  # 2 bad input, 130 interrupted
-                summary = [line for line in log.read_text().splitlines() if line.startswith(f"drs: {name}:")]
-                print(
-                    summary[-1] if summary else f"drs: {name}: exited {process.returncode}, see {log}",
-                    flush=True,
-                )
-    except KeyboardInterrupt:
-        for process, _ in running.values():  # each child stops its trial and saves it
-            process.wait()
+                _print_outcome(name, process, log)
+    except KeyboardInterrupt:  # Ctrl-C, `kill -INT` or SIGTERM of this process
+        _stop_children([process for process, _ in running.values()])
+        for name, (process, log) in running.items():
+            _print_outcome(name, process, log)
         raise
     return status
+
+
+def _print_outcome(name: str, process: subprocess.Popen, log: pathlib.Path) -> None:
+    """A finished side-by-side run's last line about itself (iterations, or how to resume)."""
+    summary = [line for line in log.read_text().splitlines() if line.startswith(f"drs: {name}:")]
+    print(summary[-1] if summary else f"drs: {name}: exited {process.returncode}, see {log}", flush=True)
+
+
+def _stop_children(children: list[subprocess.Popen]) -> None:
+    """Passes each Ctrl-C on to the side-by-side runs: the first lets each checkpoint its
+    iteration and stop (tuning/interrupt.py), a second stops them at once."""
+    for child in children:
+        child.send_signal(signal.SIGINT)
+    try:
+        for child in children:
+            child.wait()
+    except KeyboardInterrupt:
+        for child in children:
+            if child.poll() is None:
+                child.send_signal(signal.SIGINT)
+        for child in children:
+            child.wait()
 
 
 INTERRUPTED = 130  # the shell's status for Ctrl-C
 TERMINATED = 143  # ... and for SIGTERM
 _terminated = False
-_children: list[subprocess.Popen] = []  # side-by-side runs, told to stop on SIGTERM
 
 
 @contextlib.contextmanager
 def _terminate_as_interrupt() -> Iterator[None]:
-    """SIGTERM (a scheduler's or `kill`'s stop) does what Ctrl-C does: Tune stops the
-    trials, saves the experiment state and returns, so that `drs resume` continues."""
+    """SIGTERM (a scheduler's or `kill`'s stop) does what Ctrl-C does: the trials
+    checkpoint their iteration and stop, Tune saves the experiment state and returns, so
+    that `drs resume` continues (side-by-side runs pass it on to each run)."""
 
     def handler(signum: int, frame: Any) -> None:
         global _terminated
         _terminated = True
-        for child in _children:
-            if child.poll() is None:
-                child.send_signal(signal.SIGINT)
-        signal.raise_signal(signal.SIGINT)  # Tune's Ctrl-C handler, or KeyboardInterrupt
+        signal.raise_signal(signal.SIGINT)  # drs's Ctrl-C handler, or KeyboardInterrupt
 
     previous = signal.signal(signal.SIGTERM, handler)
     try:
