@@ -186,8 +186,13 @@ def returns_breakdown(directories: dict[str, pathlib.Path]) -> pd.DataFrame:
         episodes = pd.read_csv(directory / "episodes.csv")
         # reward/fall is paid on the step of a fall only: 0 in every finished episode.
         terms = [c for c in episodes.columns if c.startswith("reward/") and c != "reward/fall"]
+        if "finished" not in episodes.columns:  # evaluated before drs recorded it
+            continue
         for terrain, group in episodes.groupby("terrain", sort=False):
             finished = group[group["finished"].astype(bool)]
+            if finished.empty:
+                records.append({"row": name, "terrain": terrain, "finished": f"0/{len(group)}"})
+                continue
             records.append(
                 {
                     "row": name,

@@ -3,6 +3,7 @@
 import itertools
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 
@@ -15,7 +16,13 @@ class DrsProcess:
     """`python -m tuning.cli ARGS` with its output going to a file: a pipe that nobody reads
     while the run goes on fills up, and Tune's progress printing then blocks the run."""
 
-    def __init__(self, args: tuple[str, ...], log: pathlib.Path, env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        args: tuple[str, ...],
+        log: pathlib.Path,
+        env: dict[str, str] | None = None,
+        sigint_ignored: bool = False,
+    ) -> None:
         self.log = log
         self._output = log.open("w")
         self.process = subprocess.Popen(
@@ -24,6 +31,8 @@ class DrsProcess:
             stdout=self._output,
             stderr=subprocess.STDOUT,
             env={**os.environ, **(env or {})},
+            # As a job started with `&` by a script (no job control) inherits it.
+            preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None,
         )
 
     def running(self) -> bool:
@@ -46,8 +55,8 @@ def drs(tmp_path):
     started: list[DrsProcess] = []
     numbers = itertools.count()
 
-    def start(*args: str, env: dict[str, str] | None = None) -> DrsProcess:
-        process = DrsProcess(args, tmp_path / f"drs-{next(numbers)}.log", env)
+    def start(*args: str, env: dict[str, str] | None = None, sigint_ignored: bool = False) -> DrsProcess:
+        process = DrsProcess(args, tmp_path / f"drs-{next(numbers)}.log", env, sigint_ignored)
         started.append(process)
         return process
 

@@ -1,11 +1,16 @@
 """Ctrl-C that loses no iteration (tuning/interrupt.py): the callback's decisions, and the
-handler's first and second press. The whole path through `drs run` and `drs resume` is
-tests/test_tune_e2e.py::test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it."""
+handler's presses against a stand-in for Tune's stop handler. The whole path through `drs
+run` and `drs resume` is tests/test_tune_e2e.py::test_ctrl_c_checkpoints_the_iteration_and_
+resume_continues_from_it."""
 
+import contextlib
 import os
 import signal
+import threading
+import time
 from types import SimpleNamespace
 
+import pytest
 from ray.tune.experiment import Trial
 from ray.tune.result import SHOULD_CHECKPOINT
 
@@ -13,25 +18,39 @@ from tuning import interrupt
 
 
 def _trial(trial_id: str, status: str = Trial.RUNNING) -> SimpleNamespace:
-    return SimpleNamespace(trial_id=trial_id, status=status)
+    return SimpleNamespace(trial_id=trial_id, status=status, is_saving=False)
 
 
-def _signals_sent(monkeypatch) -> list:
-    sent = []
-    monkeypatch.setattr(interrupt.os, "kill", lambda pid, signum: sent.append((pid, signum)))
-    return sent
+@contextlib.contextmanager
+def _tune_loop():
+    """What tune.py's _setup_signal_catching does: SIGUSR1 sets the loop's stop event and
+    puts back the SIGINT handler it found. Yields that event."""
+    stopped = threading.Event()
+    found = signal.getsignal(signal.SIGINT)
+
+    def tune_stop(signum, frame):
+        stopped.set()
+        signal.signal(signal.SIGINT, found)
+
+    signal.signal(signal.SIGUSR1, tune_stop)
+    interrupt.CheckpointOnInterrupt().setup()
+    yield stopped
 
 
-def test_after_a_stop_request_each_running_trial_checkpoints_once_then_tune_stops(monkeypatch):
-    sent = _signals_sent(monkeypatch)
+def _press() -> None:
+    signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
+
+
+def test_after_a_stop_request_every_result_checkpoints_then_tune_stops():
     callback = interrupt.CheckpointOnInterrupt()
     first, second, paused = _trial("a"), _trial("b"), _trial("c", Trial.PAUSED)
     trials = [first, second, paused]
     result = {}
     callback.on_trial_result(0, trials, first, result)
-    callback.on_step_end(0, trials)
-    assert SHOULD_CHECKPOINT not in result and sent == []  # no request: Tune's own schedule
-    with interrupt.checkpoint_on_interrupt():
+    assert SHOULD_CHECKPOINT not in result  # no request: Tune's own schedule
+    with interrupt.checkpoint_on_interrupt(), _tune_loop() as stopped:
+        callback.on_step_end(0, trials)
+        assert not stopped.is_set()
         interrupt.stop_requested.set()
         for trial in (first, second):
             result = {}
@@ -39,40 +58,53 @@ def test_after_a_stop_request_each_running_trial_checkpoints_once_then_tune_stop
             assert result[SHOULD_CHECKPOINT] is True
         callback.on_checkpoint(1, trials, first, checkpoint=None)
         callback.on_step_end(1, trials)
-        assert sent == []  # b has not saved yet; a paused trial is not waited for
-        callback.on_checkpoint(1, trials, second, checkpoint=None)
+        assert not stopped.is_set()  # b has not saved yet; a paused trial is not waited for
         later = {}
         callback.on_trial_result(2, trials, first, later)
-        assert SHOULD_CHECKPOINT not in later  # one checkpoint per trial is enough
+        assert later[SHOULD_CHECKPOINT] is True  # a trains on while b saves: nothing to redo
+        saving = _trial("a")
+        saving.is_saving = True
+        pbt_asked = {}
+        callback.on_trial_result(2, trials, saving, pbt_asked)
+        assert SHOULD_CHECKPOINT not in pbt_asked  # a save already scheduled is not doubled
+        paused.status = Trial.RUNNING  # started after the request: not waited for
+        callback.on_checkpoint(1, trials, second, checkpoint=None)
         callback.on_step_end(1, trials)
-        callback.on_step_end(2, trials)
-        assert sent == [(os.getpid(), interrupt.TUNE_STOP_SIGNAL)]  # once
+        assert stopped.is_set()
     assert not interrupt.stop_requested.is_set()  # the next run starts afresh
 
 
-def test_the_first_ctrl_c_asks_for_checkpoints_the_second_stops_at_once(monkeypatch, capsys):
-    sent = _signals_sent(monkeypatch)
+def test_the_first_ctrl_c_asks_for_checkpoints_the_second_stops_the_third_interrupts(capsys):
     outer = signal.getsignal(signal.SIGINT)
-    monkeypatch.delenv("TUNE_DISABLE_SIGINT_HANDLER", raising=False)
-    with interrupt.checkpoint_on_interrupt():
+    with interrupt.checkpoint_on_interrupt(), _tune_loop() as stopped:
         assert os.environ["TUNE_DISABLE_SIGINT_HANDLER"] == "1"  # Tune leaves Ctrl-C to drs
-        interrupt.CheckpointOnInterrupt().setup()
-        handler = signal.getsignal(signal.SIGINT)
-        handler(signal.SIGINT, None)
-        assert interrupt.stop_requested.is_set() and sent == []
+        _press()
+        assert interrupt.stop_requested.is_set() and not stopped.is_set()
         assert "with a checkpoint (Ctrl-C again: stop now)" in capsys.readouterr().err
-        handler(signal.SIGINT, None)
-        assert sent == [(os.getpid(), interrupt.TUNE_STOP_SIGNAL)]  # Tune's own stop
-        assert signal.getsignal(signal.SIGINT) is outer  # a third press is Python's again
+        _press()
+        assert stopped.is_set()  # Tune's own stop; its handler put drs's back
+        with pytest.raises(KeyboardInterrupt):  # ... and a third press cuts its final save short
+            _press()
     assert signal.getsignal(signal.SIGINT) is outer
     assert "TUNE_DISABLE_SIGINT_HANDLER" not in os.environ
 
 
-def test_without_the_callback_the_first_ctrl_c_stops_at_once(monkeypatch, capsys):
+def test_without_the_callback_the_first_ctrl_c_is_tunes_stop(capsys):
     # A run started before tuning/interrupt.py: its pickled callbacks have no
     # CheckpointOnInterrupt, so nothing would checkpoint; Ctrl-C is Tune's stop as before.
-    sent = _signals_sent(monkeypatch)
-    with interrupt.checkpoint_on_interrupt():
-        signal.getsignal(signal.SIGINT)(signal.SIGINT, None)
-        assert sent == [(os.getpid(), interrupt.TUNE_STOP_SIGNAL)]
+    with interrupt.checkpoint_on_interrupt(), _tune_loop() as stopped:
+        interrupt.callback_active.clear()
+        _press()
+        assert stopped.is_set()
     assert "stopping now" in capsys.readouterr().err
+
+
+def test_a_ctrl_c_before_tunes_loop_is_a_keyboard_interrupt():
+    # Ray still starting, or a Ray Client run (Tune's loop is remote): SIGUSR1 has no
+    # handler of Tune's here, and would kill the process without one.
+    with interrupt.checkpoint_on_interrupt():
+        with pytest.raises(KeyboardInterrupt):
+            _press()
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGUSR1)
+            time.sleep(5)  # the handler runs at once

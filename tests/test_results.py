@@ -109,7 +109,9 @@ def test_the_returns_of_finished_episodes_say_why_a_row_that_finishes_fails(tmp_
     _row(tmp_path, "exp4", rough=(0, 5), flat=(10, 4))
     text = results.report(tmp_path)
     assert "## Where the returns go" in text
-    # exp4 rough: 95 finished, none above the threshold, each 350 - 100 - 0.5 = 249.5.
+    # exp4 rough: 95 finished, none above the threshold, each returning 350 - 100 = 250.
     assert "| exp4 | rough | 95/100 | 0/95 | 250 | +350 | -100 | -0.5 |" in text
     assert "| exp4 | flat | 96/100 | 10/96 | 250 |" in text  # 86 at 250, 10 at 350: the median is 250
     assert "reward/fall" not in text.split("## Where the returns go")[1].split("##")[0]
+    _row(tmp_path, "exp3", rough=(0, 100), flat=(0, 100))  # nothing finished: dashes, not nan
+    assert "| exp3 | rough | 0/100 | - | - | - | - | - |" in results.report(tmp_path)

@@ -90,6 +90,7 @@ def test_the_training_seed_of_an_older_evaluation_comes_from_the_record_beside_i
     evaluation = _results(row, "exp6", (0.7, 0.05), (0.8, 0.02), directory_name="evaluation")
     info = yaml.safe_load((evaluation / "evaluation.yaml").read_text())
     info.pop("training_seed", None)
+    info["checkpoint"] = "../checkpoint_000099"  # committed elsewhere, or pruned: not here
     (evaluation / "evaluation.yaml").write_text(yaml.safe_dump(info))
     with pytest.raises(ValueError, match="names no training seed"):
         seeds.training_seed(evaluation)

@@ -175,15 +175,16 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
     assert sessions[-1]["command"][-2:] == ["resume", str(run_dir)]
 
 
-def test_ctrl_c_of_side_by_side_runs_checkpoints_each_and_stops(tmp_path, drs):
-    # SIGINT to the drs process alone, as `kill -INT <pid>` sends it: it passes it on once
-    # to each run (a terminal's Ctrl-C reaches them only through it).
+def test_sigterm_of_side_by_side_runs_checkpoints_each_and_stops(tmp_path, drs):
+    # SIGTERM to the drs process alone, as `kill <pid>` sends it, started with SIGINT
+    # ignored as `nohup drs run ... &` in a script starts it: drs turns it into a Ctrl-C
+    # and passes that on once to each run (a terminal's Ctrl-C reaches them only through it).
     rarely = ["--set", "checkpoint_config.checkpoint_frequency=1000"]
     names = ("exp5", "exp6")
     only = [argument for name in names for argument in ("--only", name)]
     process = drs(
         "run", "experiments/thesis.yaml", *only, "--stop-iters", "300", "--storage", str(tmp_path),
-        "--max-concurrent", "2", *TINY, *rarely, *NO_COMPILE,
+        "--max-concurrent", "2", *TINY, *rarely, *NO_COMPILE, sigint_ignored=True,
     )  # fmt: skip
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.running():
@@ -192,9 +193,9 @@ def test_ctrl_c_of_side_by_side_runs_checkpoints_each_and_stops(tmp_path, drs):
             break
         time.sleep(0.1)
     assert process.running(), "the runs ended before they could be interrupted"
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signal.SIGTERM)
     status, output = process.wait(180)
-    assert status == 130, output
+    assert status == 143, output
     for name in names:
         trial = _trial_dir(tmp_path / name)
         (checkpoint,) = trial.glob("checkpoint_*")  # the one Ctrl-C made

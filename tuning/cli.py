@@ -306,6 +306,9 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
         shared.append("--verbose")
     waiting, running, status = list(names), {}, 0
     print(f"drs: {len(names)} experiments, {concurrent} at a time", flush=True)
+    # A job started with `&` by a script inherits SIGINT ignored; this process stops its
+    # runs on Ctrl-C, `kill -INT` and SIGTERM (raised as SIGINT), so it must hear it.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         while waiting or running:
             while waiting and len(running) < concurrent:
@@ -334,14 +337,21 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
                 if process.poll() is None:
                     continue
                 del running[name]
-                status = max(status, process.returncode)  # 2 bad input, 130 interrupted
+                status = max(status, _exit_status(process.returncode))  # 2 bad input, 130 interrupted
                 _print_outcome(name, process, log)
     except KeyboardInterrupt:  # Ctrl-C, `kill -INT` or SIGTERM of this process
         _stop_children([process for process, _ in running.values()])
         for name, (process, log) in running.items():
             _print_outcome(name, process, log)
         raise
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return status
+
+
+def _exit_status(returncode: int) -> int:
+    """A child's status as a shell reports it: killed by signal N is 128 + N."""
+    return 128 - returncode if returncode < 0 else returncode
 
 
 def _print_outcome(name: str, process: subprocess.Popen, log: pathlib.Path) -> None:
@@ -353,9 +363,9 @@ def _print_outcome(name: str, process: subprocess.Popen, log: pathlib.Path) -> N
 def _stop_children(children: list[subprocess.Popen]) -> None:
     """Passes each Ctrl-C on to the side-by-side runs: the first lets each checkpoint its
     iteration and stop (tuning/interrupt.py), a second stops them at once."""
-    for child in children:
-        child.send_signal(signal.SIGINT)
     try:
+        for child in children:
+            child.send_signal(signal.SIGINT)
         for child in children:
             child.wait()
     except KeyboardInterrupt:
