@@ -42,7 +42,11 @@ def _press() -> None:
 
 
 def test_after_a_stop_request_every_result_checkpoints_then_tune_stops():
-    callback = interrupt.CheckpointOnInterrupt()
+    # As a resumed run gets it: unpickled from its tuner.pkl (attributes of older code
+    # or none), then set up by Tune.
+    callback = interrupt.CheckpointOnInterrupt.__new__(interrupt.CheckpointOnInterrupt)
+    callback.__dict__.update({"_stopping": False})
+    callback.setup()
     first, second, paused = _trial("a"), _trial("b"), _trial("c", Trial.PAUSED)
     trials = [first, second, paused]
     result = {}

@@ -94,11 +94,11 @@ class CheckpointOnInterrupt(Callback):
     """After a stop request: a checkpoint of every result, then Tune's stop once each
     trial running at the request has one (trials Tune starts later are not waited for)."""
 
-    def __init__(self) -> None:
+    def setup(self, **info: Any) -> None:
+        """Every start and resume of the run. The state is made here, not in __init__: a
+        resumed run unpickles the callback its tuner.pkl holds, perhaps from older code."""
         self._waiting_for: set[str] | None = None
         self._checkpointed: set[str] = set()
-
-    def setup(self, **info: Any) -> None:
         callback_active.set()
 
     def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
