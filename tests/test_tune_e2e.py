@@ -134,11 +134,12 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
 
 
 def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs):
+    stop = 60  # iterations, at 0.7 s each on an idle machine: still going after the refusal check below
     # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
     # right after the resume, because the window is rebuilt from the trial's history.
     # No periodic checkpoint within the run: the one there is, Ctrl-C made.
     rarely = ["--set", "checkpoint_config.checkpoint_frequency=1000"]
-    process = tiny_exp6(drs, tmp_path, 30, "--set", "entropy_convergence.window=3", *rarely, *NO_COMPILE)
+    process = tiny_exp6(drs, tmp_path, stop, "--set", "entropy_convergence.window=3", *rarely, *NO_COMPILE)
     run_dir = tmp_path / "exp6"
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline and process.running():
@@ -156,7 +157,7 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
     assert "stopping after each running trial's current iteration, with a checkpoint" in output
     trial = _trial_dir(run_dir)
     before = _iterations(trial)
-    assert 2 <= before[-1] < 30
+    assert 2 <= before[-1] < stop
     (newest,) = trial.glob("checkpoint_*")
     newest_iteration = checkpoints.training_iteration(newest)
     assert newest_iteration == before[-1], before  # the iteration Ctrl-C came in: nothing to redo
@@ -167,11 +168,11 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
     # Tune's state, written after that checkpoint, names it: Tune continues the trial.
     assert "continuing from it in a new run" not in output
     after = _iterations(trial)[len(before) :]
-    assert after == list(range(newest_iteration + 1, 31)), (before, after)  # not from zero, nothing lost
+    assert after == list(range(newest_iteration + 1, stop + 1)), (before, after)  # nothing lost
     first_resumed = json.loads((trial / "result.json").read_text().splitlines()[len(before)])
     assert after[0] >= 3 and math.isfinite(first_resumed["drs"]["entropy_slope"])
     sessions = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())["sessions"]
-    assert [s["iterations_reached"] for s in sessions] == [before[-1], 30]  # which session trained what
+    assert [s["iterations_reached"] for s in sessions] == [before[-1], stop]  # which session trained what
     assert sessions[-1]["command"][-2:] == ["resume", str(run_dir)]
 
 
