@@ -10,9 +10,10 @@ penalties depend on the gait, so they are measured on real gaits (the POLICY arg
 checkpoints or "open-loop"): the mean per-step torque and joint-acceleration penalty of
 each penalty kind (static, DRS) and q-double-dot unit (per second, per step), and the
 vertical velocity's cost c1 c3 v_y^2, which experiments 1-4 pay (target [v*, 0]) and 5-6
-do not. Start-up and speed variation only lower the return further, so a row whose ideal
-return is below the threshold cannot succeed with that gait; exp5's row is experiments
-2 and 4 with no vertical motion at all.
+do not. That cost is also split into the steps within 1.5 m of an obstacle (the jumps
+and climbs) and the others (the stride's own bounce). Start-up and speed variation only
+lower the return further, so a row whose ideal return is below the threshold cannot
+succeed with that gait; exp5's row is experiments 2 and 4 with no vertical motion at all.
 """
 
 import pathlib
@@ -34,6 +35,7 @@ from envs.rewards import (
     velocity_reward,
 )
 
+OBSTACLE_MARGIN = 1.5  # m before and after an obstacle: the steps that jump or climb it
 SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 4.5, 5.0)  # m/s
 # Each row's reward (experiments/thesis.yaml): kind, target v*, penalty, velocity_dims.
 ROWS = {
@@ -57,19 +59,29 @@ class Penalties:
     torque: dict[str, float]  # penalty kind -> per step
     joint_acceleration: dict[tuple[str, str], float]  # (penalty kind, unit) -> per step
     vertical_velocity: float  # c1 c3 v_y^2 per step: what target [v*, 0] costs this gait
+    vertical_velocity_near_obstacles: float  # the same, per step within OBSTACLE_MARGIN of one
+    vertical_velocity_elsewhere: float  # per step everywhere else: the stride's own bounce
+    steps_near_obstacles: int
 
     def velocity_row(self, penalty: str, unit: str) -> float:
         return self.torque[penalty] + self.joint_acceleration[(penalty, unit)]
 
 
 def measure_penalties(
-    gait: str, policy: Policy, env_config: dict, seeds: list[int], terrain: str
+    gait: str,
+    policy: Policy,
+    env_config: dict,
+    seeds: list[int],
+    terrain: str,
+    obstacle_margin: float = OBSTACLE_MARGIN,
 ) -> Penalties:
     """Run the policy and price every step under each penalty kind and q-double-dot unit."""
     configs = {kind: RewardConfig(penalty=kind) for kind in ("static", "drs")}
     sums = {"baseline": 0.0, **{kind: 0.0 for kind in configs}}
     acceleration = {(kind, unit): 0.0 for kind in configs for unit in ACCELERATION_UNITS}
-    steps, speed_sum, vertical_sum = 0, 0.0, 0.0
+    steps, speed_sum = 0, 0.0
+    vertical = {True: 0.0, False: 0.0}  # near an obstacle -> sum of c1 c3 v_y^2
+    steps_near = 0
     for seed in seeds:
         env = QuadrupedWalker(**{**env_config, "terrain": terrain})
         observation, _ = env.reset(seed=seed)
@@ -91,7 +103,10 @@ def measure_penalties(
             steps += 1
             speed_sum += info["x_velocity"]
             # What v_y costs eq. 4.5 with target [v*, 0]: c1 c3 v_y^2.
-            vertical_sum += velocity_reward(0.0, 0.0) - velocity_reward([0.0, info["y_velocity"]], 0.0, "xy")
+            near = env.terrain.near_obstacle(C.START_X + info["distance"], obstacle_margin)
+            steps_near += near
+            v_y_cost = velocity_reward(0.0, 0.0) - velocity_reward([0.0, info["y_velocity"]], 0.0, "xy")
+            vertical[near] += v_y_cost
             sums["baseline"] -= baseline_torque(m)
             for kind, config in configs.items():
                 k1, k2 = config.penalty_coefficients(m.foot_contact)
@@ -109,7 +124,10 @@ def measure_penalties(
         baseline_torque=sums["baseline"] / n,
         torque={kind: sums[kind] / n for kind in configs},
         joint_acceleration={key: value / n for key, value in acceleration.items()},
-        vertical_velocity=vertical_sum / n,
+        vertical_velocity=(vertical[True] + vertical[False]) / n,
+        vertical_velocity_near_obstacles=vertical[True] / max(steps_near, 1),
+        vertical_velocity_elsewhere=vertical[False] / max(steps - steps_near, 1),
+        steps_near_obstacles=steps_near,
     )
 
 
@@ -156,6 +174,9 @@ def penalties_table(measured: list[Penalties]) -> pd.DataFrame:
             for unit in ACCELERATION_UNITS:
                 row[f"{kind} q_ddot {unit}"] = p.joint_acceleration[(kind, unit)]
         row["v_y (exp1-4)"] = p.vertical_velocity
+        row[f"v_y within {OBSTACLE_MARGIN:g} m of an obstacle"] = p.vertical_velocity_near_obstacles
+        row["v_y elsewhere"] = p.vertical_velocity_elsewhere
+        row["steps near obstacles"] = p.steps_near_obstacles
         rows.append(row)
     return pd.DataFrame(rows)
 

@@ -50,6 +50,10 @@ class Terrain:
         """Height of the ground surface (pit floors included, stump tops not) at x."""
         return np.interp(x, self.surface[:, 0], self.surface[:, 1])
 
+    def near_obstacle(self, x: float, margin: float) -> bool:
+        """Whether x lies on an obstacle or within `margin` m before or after it."""
+        return any(o.x - margin <= x <= o.x + o.width + margin for o in self.obstacles)
+
     def stumps(self) -> list[Obstacle]:
         return [o for o in self.obstacles if o.kind == "stump"]
 

@@ -376,6 +376,18 @@ def test_a_record_written_before_the_typed_experiment_reads_with_the_defaults():
     assert read.learner == experiment.Experiment(name="x").learner and read.scheduler is None
 
 
+def test_a_record_that_cannot_be_written_leaves_the_old_one_whole(tmp_path):
+    from tuning import run_record
+
+    run_record.write(str(tmp_path), {"name": "exp6", "sessions": [{"iterations": 10}]})
+    with pytest.raises(yaml.representer.RepresenterError):
+        run_record.write(str(tmp_path), {"name": "exp6", "sessions": [object()]})
+    assert run_record.read(str(tmp_path)) == {"name": "exp6", "sessions": [{"iterations": 10}]}
+    run_record.write(str(tmp_path), {"name": "exp6", "sessions": []})
+    assert run_record.read(str(tmp_path))["sessions"] == []
+    assert [p.name for p in tmp_path.iterdir()] == [run_record.RUN_RECORD_FILE]
+
+
 @pytest.mark.parametrize("value", [3, ["a"], None])
 def test_a_description_is_text(value):
     entry = {**experiment.load_file(THESIS)["exp6"], "description": value}

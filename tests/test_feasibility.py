@@ -23,6 +23,9 @@ def _penalties(torque: float, acceleration_per_second: float, vertical_velocity:
             for unit in ("per_second", "per_step")
         },
         vertical_velocity=vertical_velocity,
+        vertical_velocity_near_obstacles=vertical_velocity,
+        vertical_velocity_elsewhere=vertical_velocity,
+        steps_near_obstacles=200,
     )
 
 
@@ -61,6 +64,16 @@ def test_measured_penalties_of_the_open_loop_trot():
     measured = measure_penalties("open-loop", open_loop_policy(), {}, [0], "flat")
     assert measured.steps > 100 and 0.5 < measured.mean_speed < 2.0
     assert 0 < measured.vertical_velocity < 0.5  # the trot moves the body up and down a little
+    # The trot falls about 6.6 m out, 7 m before the first stump (flat, seed 0).
+    assert measured.steps_near_obstacles == 0
+    assert measured.vertical_velocity_elsewhere == pytest.approx(measured.vertical_velocity)
+    # With a 10 m margin its last few metres count as near: a split of the same steps.
+    wide = measure_penalties("open-loop", open_loop_policy(), {}, [0], "flat", obstacle_margin=10.0)
+    near, elsewhere = wide.steps_near_obstacles, wide.steps - wide.steps_near_obstacles
+    assert near > 0 and elsewhere > 0
+    assert (
+        near * wide.vertical_velocity_near_obstacles + elsewhere * wide.vertical_velocity_elsewhere
+    ) / wide.steps == pytest.approx(measured.vertical_velocity)
     for kind in ("static", "drs"):
         assert measured.torque[kind] > 0
         ratio = (

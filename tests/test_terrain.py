@@ -61,6 +61,16 @@ def test_obstacles_can_be_pinned():
     assert _terrain(0, obstacles=[]).obstacles == ()
 
 
+def test_near_obstacle_covers_each_obstacle_and_its_margin_only():
+    terrain = _terrain(0)
+    for o in terrain.obstacles:
+        for x in (o.x - 1.0, o.x + o.width / 2, o.x + o.width + 1.0):
+            assert terrain.near_obstacle(x, margin=1.0)
+        assert not terrain.near_obstacle(o.x - 1.1, margin=1.0)
+        assert not terrain.near_obstacle(o.x + o.width + 1.1, margin=1.0)
+    assert not terrain.near_obstacle(C.START_X, margin=1.5)  # the start pad is clear
+
+
 def test_a_downward_ray_measures_the_height_above_flat_ground():
     terrain = _terrain(0, "flat", obstacles=[])
     origins = np.array([[10.0, C.TERRAIN_HEIGHT + 2.0], [10.0, C.TERRAIN_HEIGHT + 9.0]])

@@ -46,10 +46,15 @@ def filesystem(location: str):
 
 
 def write(run_dir: str, record: dict[str, Any]) -> None:
+    """Replace the record whole: written beside it, then moved over it (a rename on local
+    disks), so an interruption or a value YAML cannot hold leaves the old one intact."""
+    text = yaml.safe_dump(record, sort_keys=False).encode()
     fs, path = filesystem(run_dir)
     fs.create_dir(path, recursive=True)
-    with fs.open_output_stream(f"{path}/{RUN_RECORD_FILE}") as stream:
-        stream.write(yaml.safe_dump(record, sort_keys=False).encode())
+    partial = f"{path}/{RUN_RECORD_FILE}.partial"
+    with fs.open_output_stream(partial) as stream:
+        stream.write(text)
+    fs.move(partial, f"{path}/{RUN_RECORD_FILE}")
 
 
 def read(run_dir: str) -> dict[str, Any] | None:
