@@ -317,6 +317,18 @@ def velocity_figure(episode: Episode, title: str, target: float = C.TARGET_VELOC
     return figure
 
 
+def episode_figures(
+    episode: Episode, title: str, out_dir: pathlib.Path, suffixes: tuple[str, ...] = (".png", ".pdf")
+) -> list[pathlib.Path]:
+    """`drs plot episode`: figures 4.7-4.8 and 3.7-3.8 (joints, torques, PD errors) and the
+    velocity of one episode."""
+    paths = save(joints_figure(episode, title), out_dir, "joints_25hz", suffixes)
+    paths += save(torques_figure(episode, title), out_dir, "torques_100hz", suffixes)
+    paths += save(pd_error_figure(episode, title), out_dir, "pd_error", suffixes)
+    paths += save(velocity_figure(episode, title), out_dir, "velocity", suffixes)
+    return paths
+
+
 def _terms_title(terms: dict[str, float]) -> str:
     return (
         "return "

@@ -70,9 +70,16 @@ def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
 
 
 def export(
-    run_dir: pathlib.Path, out_dir: pathlib.Path, title: str | None = None
+    run_dir: pathlib.Path,
+    out_dir: pathlib.Path,
+    title: str | None = None,
+    earlier: pd.DataFrame | None = None,
 ) -> tuple[pathlib.Path, pathlib.Path]:
+    """learning_curve.csv and .png; `earlier` supplies the iterations before the run's first
+    (a run restored from a checkpoint logs only its own)."""
     frame = read_curves(run_dir)
+    if earlier is not None:
+        frame = pd.concat([earlier[earlier.index < frame.index.min()], frame])
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = out_dir / "learning_curve.csv", out_dir / "learning_curve.png"
     frame.to_csv(csv_path)

@@ -132,6 +132,27 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
         assert column in rows[0].split(","), column
     assert (tmp_path / "curve" / "learning_curve.png").stat().st_size > 10_000
 
+    # The row as it is committed, evaluated on one episode per terrain.
+    row = tmp_path / "results" / "exp6"
+    status, publish_output = drs("publish", str(run_dir), "--out", str(row), "--episodes", "1").wait(300)
+    assert status == 0, publish_output
+    assert sorted(p.name for p in row.iterdir()) == [
+        "checkpoint_000001",
+        "drs_run.yaml",
+        "evaluation",
+        "figures",
+        "learning_curve.csv",
+        "learning_curve.png",
+        "rough_seed1000.mp4",
+    ]
+    assert sorted(p.name for p in (row / "figures").iterdir()) == [
+        f"{name}.png" for name in ("joints_25hz", "pd_error", "test", "torques_100hz", "training", "velocity")
+    ]
+    evaluated = yaml.safe_load((row / "evaluation" / "evaluation.yaml").read_text())
+    assert evaluated["checkpoint"] == "../checkpoint_000001" and evaluated["experiment"] == "exp6"
+    assert len((row / "evaluation" / "episodes.csv").read_text().splitlines()) == 3  # header, rough, flat
+    assert (row / "rough_seed1000.mp4").stat().st_size > 1000
+
 
 def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs):
     stop = 60  # iterations, at 0.7 s each on an idle machine: still going after the refusal check below

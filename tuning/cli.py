@@ -7,6 +7,7 @@ drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
 drs pbt-report RUN_DIR [--out DIR]
 drs evaluate CHECKPOINT [--episodes 100] [--terrain rough flat] [--seed S] [--workers N]
+drs publish RUN_DIR --out results/ROW [--checkpoint-only] [--episodes 100] [--workers N]
 drs table EVALUATION_DIR... [--table 4.1|4.2|4.3] [--format markdown|latex|csv] [--paper]
           [--duplicates error|latest|all]
 drs seeds EVALUATION_DIR... [--format markdown|csv] [--resamples N]
@@ -101,6 +102,18 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
     _add_address(evaluate)
     evaluate.add_argument("--out", type=pathlib.Path, help="default: evaluation_<checkpoint> beside it")
+    publish = commands.add_parser(
+        "publish", help="a run's checkpoint, record, curve, evaluation, figures and video for results/"
+    )
+    publish.add_argument("run_dir", type=pathlib.Path)
+    publish.add_argument("--out", type=pathlib.Path, required=True, help="e.g. results/exp6")
+    publish.add_argument(
+        "--checkpoint-only",
+        action="store_true",
+        help="only the newest checkpoint, the record and the curve (a run still training)",
+    )
+    publish.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind (100)")
+    publish.add_argument("--workers", type=int, default=1, help="Ray worker processes for the evaluation")
     table = commands.add_parser("table", help="table 4.1, 4.2 or 4.3 from evaluation directories")
     table.add_argument("results", type=pathlib.Path, nargs="+", help="directories written by drs evaluate")
     table.add_argument("--table", choices=["4.1", "4.2", "4.3"], default="4.3")
@@ -465,13 +478,9 @@ def _evaluate(args: argparse.Namespace) -> int:
     from analysis import evaluation
     from tuning.experiment import ConfigError
 
-    if args.episodes < 1 or args.workers < 1:
-        raise ConfigError("--episodes and --workers must be positive")
+    _check_evaluation_options(args.episodes, args.workers, args.address)
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
-    cores = os.cpu_count() or 1
-    if args.address is None and args.workers > cores:  # each worker holds a policy and a simulator
-        raise ConfigError(f"--workers {args.workers}: this machine has {cores} CPU cores (more: --address)")
     checkpoint = args.checkpoint.resolve()
     try:
         paths = evaluation.write(
@@ -488,6 +497,31 @@ def _evaluate(args: argparse.Namespace) -> int:
     summary = evaluation.pd.read_csv(paths[1])  # summary.csv, as written
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     print("drs: wrote " + ", ".join(map(str, paths)))
+    return 0
+
+
+def _check_evaluation_options(episodes: int, workers: int, address: str | None = None) -> None:
+    from tuning.experiment import ConfigError
+
+    if episodes < 1 or workers < 1:
+        raise ConfigError("--episodes and --workers must be positive")
+    cores = os.cpu_count() or 1
+    if address is None and workers > cores:  # each worker holds a policy and a simulator
+        raise ConfigError(f"--workers {workers}: this machine has {cores} CPU cores (more: --address)")
+
+
+def _publish(args: argparse.Namespace) -> int:
+    from analysis.publish import publish
+    from tuning.experiment import ConfigError
+
+    _check_evaluation_options(args.episodes, args.workers)
+    if not args.run_dir.is_dir():
+        raise ConfigError(f"{args.run_dir}: no such run directory")
+    try:
+        paths = publish(args.run_dir, args.out, args.checkpoint_only, args.episodes, args.workers)
+    except (FileNotFoundError, PermissionError, ValueError) as error:
+        raise ConfigError(str(error)) from None
+    print(f"drs: wrote {len(paths)} paths under {args.out}; to commit them: git add {args.out}")
     return 0
 
 
@@ -598,11 +632,7 @@ def _plot_episode(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.P
     episode = run_episode(policy, env_config, args.terrain, args.seed, max_steps=args.max_steps)
     name = "open-loop" if args.source == "open-loop" else pathlib.Path(args.source).name
     title = f"{name}, {args.terrain} seed {args.seed} ({episode.steps} steps)"
-    paths = figures.save(figures.joints_figure(episode, title), out, "joints_25hz")
-    paths += figures.save(figures.torques_figure(episode, title), out, "torques_100hz")
-    paths += figures.save(figures.pd_error_figure(episode, title), out, "pd_error")
-    paths += figures.save(figures.velocity_figure(episode, title), out, "velocity")
-    return paths
+    return figures.episode_figures(episode, title, out)
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -674,6 +704,8 @@ def main(argv: list[str] | None = None) -> int:
             return _report_files(args)
         if args.command == "evaluate":
             return _evaluate(args)
+        if args.command == "publish":
+            return _publish(args)
         if args.command == "table":
             return _table(args)
         if args.command == "seeds":
