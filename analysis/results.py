@@ -19,10 +19,13 @@ import pandas as pd
 import yaml
 
 from analysis import seeds, tables
+from analysis.evaluation import finished_without_falling
+from envs import constants as C
 from envs.terrain import TERRAIN_KINDS
 from tuning import checkpoints
 
 Rows = dict[str, tables.Measured]
+NEARBY_THRESHOLDS = (250.0, 275.0, 300.0, 325.0, 350.0)  # "How much hangs on the threshold"
 TABLE_TITLES = {
     "4.1": "Table 4.1: target velocity (experiments 1-3)",
     "4.2": "Table 4.2: old against new LIDAR (experiments 2 and 4)",
@@ -206,6 +209,31 @@ def returns_breakdown(directories: dict[str, pathlib.Path]) -> pd.DataFrame:
     return pd.DataFrame(records).fillna("-")
 
 
+def threshold_sensitivity(
+    directories: dict[str, pathlib.Path], thresholds: tuple[float, ...] = NEARBY_THRESHOLDS
+) -> pd.DataFrame:
+    """Per row and terrain, the success rate the same episodes would have at other return
+    thresholds (finished without falling and above T), and the quartiles of the returns
+    of the finished episodes: how much a table cell hangs on the one threshold."""
+    records = []
+    for name, directory in directories.items():
+        episodes = pd.read_csv(directory / "episodes.csv")
+        for terrain, group in episodes.groupby("terrain", sort=False):
+            finished = finished_without_falling(group)
+            returns = group.loc[finished, "return"]
+            quartiles = (
+                " / ".join(f"{value:.0f}" for value in returns.quantile([0.25, 0.5, 0.75]))
+                if len(returns)
+                else "-"
+            )
+            record = {"row": name, "terrain": terrain, "finished: return quartiles": quartiles}
+            for threshold in thresholds:
+                rate = (finished & (group["return"] > threshold)).mean()
+                record[f"success at {threshold:g}"] = f"{rate:.0%}"
+            records.append(record)
+    return pd.DataFrame(records)
+
+
 def report(results: pathlib.Path) -> str:
     directories = row_directories(results)
     rows = {name: tables.measured_row(path, tables.thesis_entries()) for name, path in directories.items()}
@@ -249,6 +277,15 @@ def report(results: pathlib.Path) -> str:
             "and the mean of each reward term over them (eq. 4.1 / 4.5; `drs evaluate`'s episodes.csv).",
             "",
             tables.render(returns_breakdown(directories), "markdown").rstrip(),
+            "",
+            "## How much hangs on the threshold",
+            "",
+            f"The thesis does not print its success threshold; {C.SUCCESS_THRESHOLD:g} is this project's "
+            "reading (docs/fidelity.md). The same episodes, counted as successes at other thresholds, "
+            "and the quartiles of the returns of those that finished: where the returns bunch near the "
+            "threshold, a few points of reward per episode move the success rate by tens of percent.",
+            "",
+            tables.render(threshold_sensitivity(directories), "markdown").rstrip(),
         ]
     several = seed_directories(results)
     if several:

@@ -115,3 +115,16 @@ def test_the_returns_of_finished_episodes_say_why_a_row_that_finishes_fails(tmp_
     assert "reward/fall" not in text.split("## Where the returns go")[1].split("##")[0]
     _row(tmp_path, "exp3", rough=(0, 100), flat=(0, 100))  # nothing finished: dashes, not nan
     assert "| exp3 | rough | 0/100 | - | - | - | - | - |" in results.report(tmp_path)
+
+
+def test_the_success_rate_at_nearby_thresholds_shows_how_much_hangs_on_300(tmp_path):
+    # exp6 rough: 68 episodes return 350, 26 finish at 250, 6 fall (return -100).
+    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
+    _row(tmp_path, "exp3", rough=(0, 100), flat=(0, 100))
+    section = results.report(tmp_path).split("## How much hangs on the threshold")[1].split("\n## ")[0]
+    assert "| row | terrain | finished: return quartiles | success at 250 | success at 275 |" in section
+    assert "| exp6 | rough | 250 / 350 / 350 | 68% | 68% | 68% | 68% | 0% |" in section
+    assert "| exp6 | flat | 350 / 350 / 350 | 77% | 77% | 77% | 77% | 0% |" in section
+    assert "| exp3 | rough | - | 0% | 0% | 0% | 0% | 0% |" in section  # all fell
+    frame = results.threshold_sensitivity({"exp6": tmp_path / "exp6" / "evaluation"}, (200.0, 300.0))
+    assert frame.loc[0, "success at 200"] == "94%" and frame.loc[0, "success at 300"] == "68%"
