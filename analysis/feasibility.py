@@ -59,9 +59,10 @@ class Penalties:
     torque: dict[str, float]  # penalty kind -> per step
     joint_acceleration: dict[tuple[str, str], float]  # (penalty kind, unit) -> per step
     vertical_velocity: float  # c1 c3 v_y^2 per step: what target [v*, 0] costs this gait
-    vertical_velocity_near_obstacles: float  # the same, per step within OBSTACLE_MARGIN of one
-    vertical_velocity_elsewhere: float  # per step everywhere else: the stride's own bounce
+    vertical_velocity_near_obstacles: float  # the same, per step within obstacle_margin of one (NaN: none)
+    vertical_velocity_elsewhere: float  # per step everywhere else: the stride's own bounce (NaN: none)
     steps_near_obstacles: int
+    obstacle_margin: float = OBSTACLE_MARGIN  # m
 
     def velocity_row(self, penalty: str, unit: str) -> float:
         return self.torque[penalty] + self.joint_acceleration[(penalty, unit)]
@@ -103,7 +104,7 @@ def measure_penalties(
             steps += 1
             speed_sum += info["x_velocity"]
             # What v_y costs eq. 4.5 with target [v*, 0]: c1 c3 v_y^2.
-            near = env.terrain.near_obstacle(C.START_X + info["distance"], obstacle_margin)
+            near = env.terrain.near_obstacle(env.start_x + info["distance"], obstacle_margin)
             steps_near += near
             v_y_cost = velocity_reward(0.0, 0.0) - velocity_reward([0.0, info["y_velocity"]], 0.0, "xy")
             vertical[near] += v_y_cost
@@ -125,10 +126,15 @@ def measure_penalties(
         torque={kind: sums[kind] / n for kind in configs},
         joint_acceleration={key: value / n for key, value in acceleration.items()},
         vertical_velocity=(vertical[True] + vertical[False]) / n,
-        vertical_velocity_near_obstacles=vertical[True] / max(steps_near, 1),
-        vertical_velocity_elsewhere=vertical[False] / max(steps - steps_near, 1),
+        vertical_velocity_near_obstacles=_per_step(vertical[True], steps_near),
+        vertical_velocity_elsewhere=_per_step(vertical[False], steps - steps_near),
         steps_near_obstacles=steps_near,
+        obstacle_margin=obstacle_margin,
     )
+
+
+def _per_step(total: float, steps: int) -> float:
+    return total / steps if steps else float("nan")
 
 
 def ideal_return(row: str, speed: float, penalties: Penalties, unit: str) -> float:
@@ -174,7 +180,7 @@ def penalties_table(measured: list[Penalties]) -> pd.DataFrame:
             for unit in ACCELERATION_UNITS:
                 row[f"{kind} q_ddot {unit}"] = p.joint_acceleration[(kind, unit)]
         row["v_y (exp1-4)"] = p.vertical_velocity
-        row[f"v_y within {OBSTACLE_MARGIN:g} m of an obstacle"] = p.vertical_velocity_near_obstacles
+        row[f"v_y within {p.obstacle_margin:g} m of an obstacle"] = p.vertical_velocity_near_obstacles
         row["v_y elsewhere"] = p.vertical_velocity_elsewhere
         row["steps near obstacles"] = p.steps_near_obstacles
         rows.append(row)

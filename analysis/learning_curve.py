@@ -69,20 +69,17 @@ def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
     return read_curves(source)
 
 
-def export(
-    run_dir: pathlib.Path,
-    out_dir: pathlib.Path,
-    title: str | None = None,
-    earlier: pd.DataFrame | None = None,
-) -> tuple[pathlib.Path, pathlib.Path]:
-    """learning_curve.csv and .png; `earlier` supplies the iterations before the run's first
-    (a run restored from a checkpoint logs only its own)."""
-    frame = read_curves(run_dir)
-    if earlier is not None:
-        frame = pd.concat([earlier[earlier.index < frame.index.min()], frame])
+def write_curve(frame: pd.DataFrame, out_dir: pathlib.Path, title: str) -> tuple[pathlib.Path, pathlib.Path]:
+    """learning_curve.csv and learning_curve.png in `out_dir`."""
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = out_dir / "learning_curve.csv", out_dir / "learning_curve.png"
     frame.to_csv(csv_path)
-    figure = figures.curves_figure(frame, title or pathlib.Path(run_dir).name)
-    figures.save(figure, out_dir, "learning_curve", suffixes=(".png",))
+    figures.save(figures.curves_figure(frame, title), out_dir, "learning_curve", suffixes=(".png",))
     return csv_path, png_path
+
+
+def export(
+    run_dir: pathlib.Path, out_dir: pathlib.Path, title: str | None = None
+) -> tuple[pathlib.Path, pathlib.Path]:
+    """`drs curve`: the run's learning curve, from its TensorBoard data."""
+    return write_curve(read_curves(run_dir), out_dir, title or pathlib.Path(run_dir).name)

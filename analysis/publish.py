@@ -2,36 +2,50 @@
 
     drs publish RUN_DIR --out results/ROW [--checkpoint-only] [--episodes 100] [--workers N]
 
-    results/<row>/checkpoint_NNNNNN/    the run's newest complete checkpoint (older ones removed)
+    results/<row>/checkpoint_NNNNNN/    the run's newest complete checkpoint (the old one removed)
     results/<row>/drs_run.yaml          the run record: which sessions trained which iterations
-    results/<row>/learning_curve.csv    and .png (`drs curve`)
+    results/<row>/learning_curve.csv    and .png (`drs curve`), up to the checkpoint's iteration
   and, unless --checkpoint-only (a run still training, committed at the end of a session):
     results/<row>/evaluation/           `drs evaluate`: 100 rough + 100 flat episodes
     results/<row>/figures/*.png         `drs plot training`, `test`, `episode` (rough, seed 1000)
     results/<row>/rough_seed1000.mp4    `drs render` of that episode
 
 The evaluation runs on the copied checkpoint, so evaluation.yaml names the committed path.
-A run restored from a checkpoint (`drs run --restore results/<row>/checkpoint_*`) logs
-only its own iterations and sessions: the row's earlier curve and sessions stay before them.
-A newer checkpoint replaces the older one and removes what was made from it. A directory
-that already holds another experiment's or seed's results is refused.
+A different checkpoint replaces the row's and removes what was made from it; one of an
+earlier iteration than the row's is refused, and so is a directory that holds another
+experiment's or seed's results. A run restored from a checkpoint (`drs run --restore
+results/<row>/checkpoint_*`, or `drs resume` continuing as a new run) logs only its own
+iterations and sessions: those of the runs it continues are kept before them.
 """
 
 import pathlib
 import shutil
 from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import pandas as pd
+import yaml
 
 from analysis import evaluation, figures
-from analysis.learning_curve import export as export_curve
+from analysis.learning_curve import read_curves, write_curve
 from analysis.video import render
 from tuning import checkpoints, run_record
 from tuning.experiment import RESTORE_KEY
 
 EPISODE_TERRAIN, EPISODE_SEED = "rough", evaluation.EVALUATION_SEED  # the figures' and video's episode
-EVALUATION_DIR, FIGURES_DIR = "evaluation", "figures"
+EVALUATION_DIR, FIGURES_DIR, CURVE_FILE = "evaluation", "figures", "learning_curve.csv"
 VIDEO = f"{EPISODE_TERRAIN}_seed{EPISODE_SEED}.mp4"
+PARTIAL = ".partial"  # suffix of what is being copied into place
+MAX_LINEAGE = 20  # restores followed back from a run, at most
+
+
+@dataclass
+class History:
+    """What the runs a restored run continues trained: their sessions and curve rows."""
+
+    sessions: list[dict] = field(default_factory=list)
+    curve: pd.DataFrame | None = None
+    missing: str | None = None  # a restore origin that is not on this machine
 
 
 def trial_of(run_dir: pathlib.Path) -> pathlib.Path:
@@ -47,49 +61,99 @@ def _identity(record: dict) -> tuple[str, object]:
     return run_record.experiment_name(record), record.get("seed")
 
 
-def check_destination(run: dict, out: pathlib.Path) -> None:
-    """Refuse to mix two runs' results in one directory."""
-    existing = out / run_record.RUN_RECORD_FILE
-    if existing.is_file():
-        (name, seed), (old_name, old_seed) = _identity(run), _identity(run_record.read(str(out)))
-        if (name, seed) != (old_name, old_seed):
-            raise ValueError(
-                f"{out} holds {old_name} (seed {old_seed}); this run is {name} (seed {seed}): "
-                "choose another --out"
-            )
+def check_destination(record: dict, run_dir: pathlib.Path, out: pathlib.Path) -> None:
+    """Refuse to mix two runs' results in one directory, or to write into the run."""
+    if out == run_dir or run_dir in out.parents or out in run_dir.parents:
+        raise ValueError(f"--out {out}: inside the run directory or around it; choose results/<row>")
+    existing = run_record.read(str(out)) if (out / run_record.RUN_RECORD_FILE).is_file() else None
+    if existing and _identity(existing) != _identity(record):
+        (name, seed), (old_name, old_seed) = _identity(record), _identity(existing)
+        raise ValueError(
+            f"{out} holds {old_name} (seed {old_seed}); this run is {name} (seed {seed}): "
+            "choose another --out"
+        )
 
 
-def continued_record(record: dict, out: pathlib.Path) -> dict | None:
-    """The record in `out` (the same experiment and seed, check_destination) if this run
-    continues it: a run restored from a checkpoint (`drs run --restore`, or `drs resume`
-    when Tune's state was lost) logs only the iterations and sessions after it."""
-    restored = record["experiment"].get("config", {}).get("learner_config_dict", {}).get(RESTORE_KEY)
-    return run_record.read(str(out)) if restored else None
+def published_checkpoint(out: pathlib.Path) -> pathlib.Path | None:
+    complete = [path for path in out.glob("checkpoint_*") if path.is_dir() and checkpoints.is_complete(path)]
+    return max(complete, key=checkpoints.training_iteration, default=None)
 
 
-def merged_record(record: dict, earlier: dict) -> dict:
-    """The run's record with the sessions of the row it continues before its own (by start
-    time, each once: publishing the same run again changes nothing)."""
-    sessions = {session["started"]: session for session in earlier.get("sessions", [])}
-    sessions.update({session["started"]: session for session in record.get("sessions", [])})
-    return {**record, "sessions": [sessions[started] for started in sorted(sessions)]}
+def same_checkpoint(a: pathlib.Path, b: pathlib.Path) -> bool:
+    return all((a / name).read_bytes() == (b / name).read_bytes() for name in checkpoints.REQUIRED_FILES)
 
 
-def copy_checkpoint(checkpoint: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
-    """Copy beside, then rename into place. The older checkpoints of `out` are removed, and
-    with them the evaluation, figures and video made from them."""
-    target = out / checkpoint.name
-    partial = out / f".{checkpoint.name}.partial"
+def _restored_from(record: dict) -> str | None:
+    return record["experiment"].get("config", {}).get("learner_config_dict", {}).get(RESTORE_KEY)
+
+
+def history(record: dict, out: pathlib.Path, depth: int = 0) -> History:
+    """The sessions and curve of what this run continues, followed back through restores:
+    a checkpoint of `out` (its record and curve hold everything before), or of another run
+    or results directory (its own record and curve, and what it continued in turn)."""
+    restored = _restored_from(record)
+    if restored is None or depth > MAX_LINEAGE:
+        return History()
+    origin = pathlib.Path(restored)
+    if out in origin.parents or (not origin.exists() and origin.parent.name == out.name):
+        # The row itself (here, or a clone of it elsewhere: results/<row>/checkpoint_*).
+        earlier = run_record.read(str(out)) if (out / run_record.RUN_RECORD_FILE).is_file() else {}
+        curve = out / CURVE_FILE
+        return History(
+            (earlier or {}).get("sessions", []),
+            pd.read_csv(curve, index_col="training_iteration") if curve.is_file() else None,
+        )
+    record_path = run_record.record_path_of(origin) if origin.is_dir() else None
+    if record_path is None:
+        return History(missing=restored)
+    origin_record = yaml.safe_load(record_path.read_text())
+    directory = record_path.parent
+    own_curve = (
+        pd.read_csv(directory / CURVE_FILE, index_col="training_iteration")
+        if (directory / CURVE_FILE).is_file()
+        else read_curves(directory)
+    )
+    before = history(origin_record, out, depth + 1)
+    return History(
+        [*before.sessions, *origin_record.get("sessions", [])],
+        _joined(before.curve, own_curve.loc[: checkpoints.training_iteration(origin)]),
+        before.missing,
+    )
+
+
+def _joined(earlier: pd.DataFrame | None, later: pd.DataFrame) -> pd.DataFrame:
+    """`later`, preceded by the rows of `earlier` before its first iteration."""
+    if earlier is None or later.empty:
+        return later if earlier is None else pd.concat([earlier, later])
+    return pd.concat([earlier[earlier.index < later.index.min()], later])
+
+
+def published_record(record: dict, earlier: list[dict], iteration: int) -> dict:
+    """The run's record with the sessions it continues before its own (by start time, each
+    once, so that publishing again changes nothing). A session still open (the run is
+    training) is marked as reaching the published checkpoint's iteration so far."""
+    by_start = {
+        session.get("started", ""): dict(session) for session in [*earlier, *record.get("sessions", [])]
+    }
+    sessions = [by_start[started] for started in sorted(by_start)]
+    if sessions and sessions[-1].get("ended") is None:
+        sessions[-1]["iterations_reached"] = iteration
+        sessions[-1]["in_progress_when_published"] = True
+    return {**record, "sessions": sessions}
+
+
+def put_checkpoint(checkpoint: pathlib.Path, out: pathlib.Path) -> tuple[pathlib.Path, list[pathlib.Path]]:
+    """Copy beside, then rename into place; returns it and what is to go once the record
+    and curve match it (the row's other checkpoints)."""
+    target, partial = out / checkpoint.name, out / f".{checkpoint.name}{PARTIAL}"
     shutil.rmtree(partial, ignore_errors=True)
     shutil.copytree(checkpoint, partial)
-    shutil.rmtree(target, ignore_errors=True)
+    replaced = out / f".{checkpoint.name}.replaced"
+    if target.exists():
+        shutil.rmtree(replaced, ignore_errors=True)
+        target.rename(replaced)
     partial.rename(target)
-    older = [path for path in out.glob("checkpoint_*") if path != target]
-    if older:
-        for path in (*older, out / EVALUATION_DIR, out / FIGURES_DIR):
-            shutil.rmtree(path, ignore_errors=True)
-        (out / VIDEO).unlink(missing_ok=True)
-    return target
+    return target, [path for path in out.glob("checkpoint_*") if path != target] + [replaced]
 
 
 def publish(
@@ -109,38 +173,57 @@ def publish(
     checkpoint, _ = checkpoints.newest_complete(trial)
     if checkpoint is None:
         raise FileNotFoundError(f"{trial}: no complete checkpoint")
-    check_destination(record, out)
-    out.mkdir(parents=True, exist_ok=True)
-    earlier = continued_record(record, out)
-    curve = out / "learning_curve.csv"
-    earlier_curve = (
-        pd.read_csv(curve, index_col="training_iteration") if earlier and curve.is_file() else None
+    check_destination(record, run_dir, out)
+    iteration = checkpoints.training_iteration(checkpoint)
+    previous = published_checkpoint(out)
+    if previous is not None and checkpoints.training_iteration(previous) > iteration:
+        raise ValueError(
+            f"{out} holds iteration {checkpoints.training_iteration(previous)} ({previous.name}); this "
+            f"run's newest checkpoint is iteration {iteration}: remove {previous} first to go back"
+        )
+    changed = (
+        previous is None or previous.name != checkpoint.name or not same_checkpoint(previous, checkpoint)
     )
+    earlier = history(record, out)
+    curve = _joined(earlier.curve, read_curves(run_dir)).loc[:iteration]
 
-    copied = copy_checkpoint(checkpoint, out)
-    iteration = checkpoints.training_iteration(copied)
-    published = merged_record(record, earlier) if earlier else record
+    out.mkdir(parents=True, exist_ok=True)
+    for leftover in out.glob(".checkpoint_*"):  # of a publish that was interrupted
+        shutil.rmtree(leftover)
+    copied, superseded = put_checkpoint(checkpoint, out)
+    published = published_record(record, earlier.sessions, iteration)
     run_record.write(str(out), published)
-    paths = [copied, out / run_record.RUN_RECORD_FILE]
-    paths += export_curve(run_dir, out, title=out.name, earlier=earlier_curve)
-    sessions = len(published.get("sessions", []))
-    say(f"drs: {out}: {copied.name} (iteration {iteration}), record of {sessions} sessions, learning curve")
+    paths = [copied, out / run_record.RUN_RECORD_FILE, *write_curve(curve, out, out.name)]
+    if changed:  # what the old checkpoint made goes with it
+        superseded += [out / EVALUATION_DIR, out / FIGURES_DIR, out / VIDEO]
+    for path in superseded:
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
+    sessions = len(published["sessions"])
+    say(
+        f"drs: {out}: {copied.name} (iteration {iteration}), record of {sessions} "
+        f"session{'s' if sessions != 1 else ''}, learning curve of {len(curve)} iterations"
+    )
+    if earlier.missing:
+        say(f"drs: warning: restored from {earlier.missing}, not here: the record and curve start after it")
+    elif len(curve) and len(curve) != curve.index.max() - curve.index.min() + 1:
+        say(
+            f"drs: warning: the learning curve has {len(curve)} of iterations {curve.index.min()}-{iteration}"
+        )
     if checkpoint_only:
         return paths
 
     say(f"drs: {out}: evaluating {episodes} episodes per terrain")
-    results = evaluation.write(copied, out / EVALUATION_DIR, episodes=episodes, workers=workers)
+    paths += evaluation.write(copied, out / EVALUATION_DIR, episodes=episodes, workers=workers)
     figure_dir = out / FIGURES_DIR
-    curves = pd.read_csv(curve, index_col="training_iteration")
-    paths += results
-    paths += figures.save(figures.training_figure(curves, out.name), figure_dir, "training", (".png",))
+    paths += figures.save(figures.training_figure(curve, out.name), figure_dir, "training", (".png",))
     episode_table = pd.read_csv(out / EVALUATION_DIR / "episodes.csv")
-    paths += figures.save(
-        figures.evaluation_figure(episode_table, str(out / EVALUATION_DIR)), figure_dir, "test", (".png",)
-    )
-    video = out / VIDEO
-    episode = render(copied, video, EPISODE_TERRAIN, EPISODE_SEED)  # its data draws the figures too
+    test_figure = figures.evaluation_figure(episode_table, str(out / EVALUATION_DIR))
+    paths += figures.save(test_figure, figure_dir, "test", (".png",))
+    episode = render(copied, out / VIDEO, EPISODE_TERRAIN, EPISODE_SEED)  # its data draws the figures too
     title = f"{copied.name}, {EPISODE_TERRAIN} seed {EPISODE_SEED} ({episode.steps} steps)"
-    paths += [video, *figures.episode_figures(episode, title, figure_dir, (".png",))]
-    say(f"drs: {out}: evaluation, figures, {video.name}")
+    paths += [out / VIDEO, *figures.episode_figures(episode, title, figure_dir, (".png",))]
+    say(f"drs: {out}: evaluation, figures, {VIDEO}")
     return paths

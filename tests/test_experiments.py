@@ -388,6 +388,29 @@ def test_a_record_that_cannot_be_written_leaves_the_old_one_whole(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == [run_record.RUN_RECORD_FILE]
 
 
+def test_a_session_line_is_written_as_it_starts_and_completed_once_at_its_end(tmp_path):
+    from types import SimpleNamespace
+
+    from tuning import run_record
+
+    run_record.write(str(tmp_path), {"name": "exp6", "sessions": [{"started": "s0", "ended": "e0"}]})
+    run_record.start_session(str(tmp_path), "s1", ["drs", "resume", "runs/exp6"])
+    opened = run_record.read(str(tmp_path))["sessions"][-1]
+    assert opened == {
+        "started": "s1",
+        "ended": None,
+        "command": ["drs", "resume", "runs/exp6"],
+        "iterations_reached": None,
+    }
+    result = SimpleNamespace(metrics={"training_iteration": 40}, path="/runs/exp6/PPO_1", checkpoint=None)
+    run_record.record_outcome(str(tmp_path), [result], "s1", ["drs", "resume", "runs/exp6"])
+    sessions = run_record.read(str(tmp_path))["sessions"]
+    assert [s["started"] for s in sessions] == ["s0", "s1"]
+    assert sessions[1]["ended"] is not None and sessions[1]["iterations_reached"] == 40
+    run_record.record_outcome(str(tmp_path), [result], "s2", [])  # no line opened: appended
+    assert [s["started"] for s in run_record.read(str(tmp_path))["sessions"]] == ["s0", "s1", "s2"]
+
+
 @pytest.mark.parametrize("value", [3, ["a"], None])
 def test_a_description_is_text(value):
     entry = {**experiment.load_file(THESIS)["exp6"], "description": value}

@@ -65,7 +65,7 @@ def test_measured_penalties_of_the_open_loop_trot():
     assert measured.steps > 100 and 0.5 < measured.mean_speed < 2.0
     assert 0 < measured.vertical_velocity < 0.5  # the trot moves the body up and down a little
     # The trot falls about 6.6 m out, 7 m before the first stump (flat, seed 0).
-    assert measured.steps_near_obstacles == 0
+    assert measured.steps_near_obstacles == 0 and np.isnan(measured.vertical_velocity_near_obstacles)
     assert measured.vertical_velocity_elsewhere == pytest.approx(measured.vertical_velocity)
     # With a 10 m margin its last few metres count as near: a split of the same steps.
     wide = measure_penalties("open-loop", open_loop_policy(), {}, [0], "flat", obstacle_margin=10.0)

@@ -514,7 +514,8 @@ def _publish(args: argparse.Namespace) -> int:
     from analysis.publish import publish
     from tuning.experiment import ConfigError
 
-    _check_evaluation_options(args.episodes, args.workers)
+    if not args.checkpoint_only:
+        _check_evaluation_options(args.episodes, args.workers)
     if not args.run_dir.is_dir():
         raise ConfigError(f"{args.run_dir}: no such run directory")
     try:

@@ -46,15 +46,20 @@ def filesystem(location: str):
 
 
 def write(run_dir: str, record: dict[str, Any]) -> None:
-    """Replace the record whole: written beside it, then moved over it (a rename on local
-    disks), so an interruption or a value YAML cannot hold leaves the old one intact."""
+    """Replace the record whole, so that an interruption or a value YAML cannot hold leaves
+    the old one intact: on a local disk written beside it and renamed over it; elsewhere in
+    one upload (an object store replaces an object whole; some cannot rename)."""
+    import pyarrow.fs
+
     text = yaml.safe_dump(record, sort_keys=False).encode()
     fs, path = filesystem(run_dir)
     fs.create_dir(path, recursive=True)
-    partial = f"{path}/{RUN_RECORD_FILE}.partial"
-    with fs.open_output_stream(partial) as stream:
+    local = isinstance(fs, pyarrow.fs.LocalFileSystem)
+    target = f"{path}/{RUN_RECORD_FILE}"
+    with fs.open_output_stream(f"{target}.partial" if local else target) as stream:
         stream.write(text)
-    fs.move(partial, f"{path}/{RUN_RECORD_FILE}")
+    if local:
+        os.replace(f"{target}.partial", target)
 
 
 def read(run_dir: str) -> dict[str, Any] | None:
@@ -95,9 +100,22 @@ def experiment(record: dict[str, Any]) -> Experiment:
     return Experiment(name=experiment_name(record), **copy.deepcopy(record["experiment"]))
 
 
+def start_session(run_dir: str, started: str, command: list[str]) -> None:
+    """This session's line, written as it starts (`ended: null`), so that a record copied
+    while the run trains (`drs publish --checkpoint-only`) names it; `record_outcome`
+    completes it. A session killed outright keeps `ended: null`."""
+    record = read(run_dir)
+    if record is None:
+        return
+    record.setdefault("sessions", []).append(
+        {"started": started, "ended": None, "command": command, "iterations_reached": None}
+    )
+    write(run_dir, record)
+
+
 def record_outcome(run_dir: str, results: Any, started: str, command: list[str]) -> None:
     """Add each trial's outcome (iterations reached, the first iteration algorithm 4 fired
-    at, -1 for never, the last checkpoint) and this session's line to the record."""
+    at, -1 for never, the last checkpoint) and complete this session's line."""
     record = read(run_dir)
     if record is None:
         return
@@ -112,9 +130,14 @@ def record_outcome(run_dir: str, results: Any, started: str, command: list[str])
         }
     now = datetime.datetime.now().isoformat(timespec="seconds")
     record["outcome"] = {"recorded": now, "trials": trials}
-    record.setdefault("sessions", []).append(
-        {"started": started, "ended": now, "command": command, "iterations_reached": max(reached, default=0)}
-    )
+    reached_most = max(reached, default=0)
+    session = {"started": started, "ended": now, "command": command, "iterations_reached": reached_most}
+    sessions = record.setdefault("sessions", [])
+    opened = [index for index, line in enumerate(sessions) if line.get("started") == started]
+    if opened:
+        sessions[opened[-1]] = session
+    else:  # a session started by code that did not write its line first
+        sessions.append(session)
     write(run_dir, record)
 
 

@@ -261,6 +261,7 @@ def run_experiment(
         quiet_tune(verbose)
         info = run_info(experiment, run_name)
         run_record.write(run_dir, info)
+        run_record.start_session(run_dir, info["started"], info["command"])
         resume_hint = f"(resume with: drs resume {run_dir})"
         print(f"drs: running {experiment.name!r} in {run_dir}  {resume_hint}", flush=True)
         print(f"drs: follow it with: tensorboard --logdir {run_dir}", flush=True)
@@ -301,6 +302,7 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
         if restart is None:
             print(f"drs: resuming {run_dir}", flush=True)
             started = datetime.datetime.now().isoformat(timespec="seconds")
+            run_record.start_session(run_dir, started, sys.argv)
             with checkpoint_on_interrupt():
                 results = tuner.fit()
             run_record.record_outcome(run_dir, results, started, sys.argv)
