@@ -112,3 +112,32 @@ def test_a_ctrl_c_before_tunes_loop_is_a_keyboard_interrupt():
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGUSR1)
             time.sleep(5)  # the handler runs at once
+
+
+def test_a_ctrl_c_while_a_side_by_side_run_starts_is_passed_on_to_it(tmp_path, monkeypatch):
+    from tuning import cli
+
+    started = []
+    real_popen = cli.subprocess.Popen
+
+    def popen_then_ctrl_c(command, **kwargs):
+        child = real_popen(["sleep", "60"], **kwargs)
+        started.append(child)
+        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C before drs has registered the child
+        time.sleep(0.1)  # the handler runs here, between Popen and the registration
+        return child
+
+    monkeypatch.setattr(cli.subprocess, "Popen", popen_then_ctrl_c)
+    args = cli.build_parser().parse_args(
+        ["run", "experiments/thesis.yaml", "--only", "exp5", "--only", "exp6", "--storage", str(tmp_path)]
+    )
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            cli._run_side_by_side(args, ["exp5", "exp6"], 2)
+        assert len(started) == 1  # the second run was never started
+        assert started[0].wait(10) == -signal.SIGINT
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    finally:
+        for child in started:
+            child.kill()
+            child.wait()

@@ -339,11 +339,12 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
                     "1",
                 ]
                 # Its own session, so that a terminal's Ctrl-C reaches it once, through this process.
-                with log.open("w") as output:
+                # A Ctrl-C while it starts waits until it is registered, so that it is passed on.
+                with _ctrl_c_deferred(), log.open("w") as output:
                     child = subprocess.Popen(
                         command, stdout=output, stderr=subprocess.STDOUT, start_new_session=True
                     )
-                running[name] = (child, log)
+                    running[name] = (child, log)
                 print(f"drs: {name}: started, output in {log}", flush=True)
             time.sleep(1)
             for name, (process, log) in list(running.items()):
@@ -360,6 +361,19 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
     finally:
         signal.signal(signal.SIGINT, previous)
     return status
+
+
+@contextlib.contextmanager
+def _ctrl_c_deferred() -> Iterator[None]:
+    """A Ctrl-C inside the block takes effect at its end, as a KeyboardInterrupt."""
+    pressed: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda number, frame: pressed.append(number))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt
 
 
 def _exit_status(returncode: int) -> int:
