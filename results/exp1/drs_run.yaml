@@ -71,12 +71,12 @@ experiment:
   max_failures: 0
   description: ''
 outcome:
-  recorded: '2026-12-15T05:52:20'
+  recorded: '2026-12-15T09:01:31'
   trials:
     PPO_QuadrupedWalker-v0_c04bf_00000_0_2026-12-15_04-41-10:
-      iterations: 182
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/exp1/PPO_QuadrupedWalker-v0_c04bf_00000_0_2026-12-15_04-41-10/checkpoint_000018
+      iterations: 797
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/exp1/PPO_QuadrupedWalker-v0_c04bf_00000_0_2026-12-15_04-41-10/checkpoint_000080
 sessions:
 - started: '2026-12-15T04:41:10'
   ended: '2026-12-15T05:52:20'
@@ -87,3 +87,10 @@ sessions:
   - --only
   - exp1
   iterations_reached: 182
+- started: '2026-12-15T06:37:16'
+  ended: '2026-12-15T09:01:31'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp1
+  iterations_reached: 797

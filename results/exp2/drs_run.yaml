@@ -71,12 +71,12 @@ experiment:
   max_failures: 0
   description: ''
 outcome:
-  recorded: '2026-12-15T05:52:24'
+  recorded: '2026-12-15T09:01:37'
   trials:
     PPO_QuadrupedWalker-v0_f76d2_00000_0_2026-12-15_04-35-33:
-      iterations: 187
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/exp2/PPO_QuadrupedWalker-v0_f76d2_00000_0_2026-12-15_04-35-33/checkpoint_000018
+      iterations: 740
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/exp2/PPO_QuadrupedWalker-v0_f76d2_00000_0_2026-12-15_04-35-33/checkpoint_000074
 sessions:
 - started: '2026-12-15T04:35:33'
   ended: '2026-12-15T05:52:24'
@@ -87,3 +87,10 @@ sessions:
   - --only
   - exp2
   iterations_reached: 187
+- started: '2026-12-15T06:37:15'
+  ended: '2026-12-15T09:01:37'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp2
+  iterations_reached: 740
