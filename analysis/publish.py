@@ -65,18 +65,13 @@ def check_destination(record: dict, run_dir: pathlib.Path, out: pathlib.Path) ->
     """Refuse to mix two runs' results in one directory, or to write into the run."""
     if out == run_dir or run_dir in out.parents or out in run_dir.parents:
         raise ValueError(f"--out {out}: inside the run directory or around it; choose results/<row>")
-    existing = run_record.read(str(out)) if (out / run_record.RUN_RECORD_FILE).is_file() else None
+    existing = run_record.read(str(out))
     if existing and _identity(existing) != _identity(record):
         (name, seed), (old_name, old_seed) = _identity(record), _identity(existing)
         raise ValueError(
             f"{out} holds {old_name} (seed {old_seed}); this run is {name} (seed {seed}): "
             "choose another --out"
         )
-
-
-def published_checkpoint(out: pathlib.Path) -> pathlib.Path | None:
-    complete = [path for path in out.glob("checkpoint_*") if path.is_dir() and checkpoints.is_complete(path)]
-    return max(complete, key=checkpoints.training_iteration, default=None)
 
 
 def same_checkpoint(a: pathlib.Path, b: pathlib.Path) -> bool:
@@ -97,7 +92,7 @@ def history(record: dict, out: pathlib.Path, depth: int = 0) -> History:
     origin = pathlib.Path(restored)
     if out in origin.parents or (not origin.exists() and origin.parent.name == out.name):
         # The row itself (here, or a clone of it elsewhere: results/<row>/checkpoint_*).
-        earlier = run_record.read(str(out)) if (out / run_record.RUN_RECORD_FILE).is_file() else {}
+        earlier = run_record.read(str(out))
         curve = out / CURVE_FILE
         return History(
             (earlier or {}).get("sessions", []),
@@ -175,7 +170,7 @@ def publish(
         raise FileNotFoundError(f"{trial}: no complete checkpoint")
     check_destination(record, run_dir, out)
     iteration = checkpoints.training_iteration(checkpoint)
-    previous = published_checkpoint(out)
+    previous, _ = checkpoints.newest_complete(out)
     if previous is not None and checkpoints.training_iteration(previous) > iteration:
         raise ValueError(
             f"{out} holds iteration {checkpoints.training_iteration(previous)} ({previous.name}); this "
