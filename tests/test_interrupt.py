@@ -131,12 +131,13 @@ def test_a_ctrl_c_while_a_side_by_side_run_starts_is_passed_on_to_it(tmp_path, m
     args = cli.build_parser().parse_args(
         ["run", "experiments/thesis.yaml", "--only", "exp5", "--only", "exp6", "--storage", str(tmp_path)]
     )
+    before = signal.getsignal(signal.SIGINT)  # SIG_IGN under `nohup ... &`, as a background CI job
     try:
         with pytest.raises(KeyboardInterrupt):
             cli._run_side_by_side(args, ["exp5", "exp6"], 2)
         assert len(started) == 1  # the second run was never started
         assert started[0].wait(10) == -signal.SIGINT
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+        assert signal.getsignal(signal.SIGINT) is before  # put back
     finally:
         for child in started:
             child.kill()
