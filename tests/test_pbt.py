@@ -149,34 +149,9 @@ def _assert_exploits_use_the_new_hyperparameters(run_dir: pathlib.Path) -> int:
     return corrected
 
 
-def test_tiny_sweep_exploits_and_the_learner_trains_with_the_perturbed_values(tmp_path, drs):
-    status, output = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "6", *TINY_SWEEP).wait(
-        400
-    )
-    assert status == 0, output[-3000:]
-    run_dir = tmp_path / "pbt"
-    # The donor's checkpoint carried another lr: without the fix the update would use it.
-    assert _assert_exploits_use_the_new_hyperparameters(run_dir) >= 1
-    seeds = {rows[0]["config"]["seed"] for rows in _result_rows(run_dir).values()}
-    assert seeds == {0, 1}  # one seed per member of the population
-
-    status, report_output = drs("pbt-report", str(run_dir), "--out", str(tmp_path / "report")).wait(120)
-    assert status == 0, report_output
-    out = tmp_path / "report"
-    assert (out / "pbt_returns.png").stat().st_size > 10_000 and (out / "pbt_returns.pdf").exists()
-    table = (out / "pbt_perturbations.csv").read_text().splitlines()
-    assert len(table) == 1 + len(read_exploits(run_dir)) and "lr (new)" in table[0]
-    fragment = yaml.safe_load((out / "pbt_best_config.yaml").read_text())
-    assert set(fragment) == set(yaml.safe_load(PBT.read_text())["pbt"]["scheduler"]["hyperparam_mutations"])
-    # The fragment drops into an experiment: exp6 with it validates.
-    entry = experiment.load_file(REPO / "experiments" / "thesis.yaml")["exp6"]
-    entry["config"].update(fragment)
-    experiment.validate("exp6", entry)
-    trials = read_trials(run_dir)
-    assert fragment["lr"] in {row["lr"] for row in trials["config"]}
-
-
-def test_an_interrupted_sweep_resumes_and_keeps_exploiting(tmp_path, drs):
+def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values_and_is_reported(
+    tmp_path, drs
+):
     process = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "10", *TINY_SWEEP)
     run_dir = tmp_path / "pbt"
     deadline = time.monotonic() + 300
@@ -198,7 +173,24 @@ def test_an_interrupted_sweep_resumes_and_keeps_exploiting(tmp_path, drs):
     last_iterations = {trial: trial_rows[-1]["training_iteration"] for trial, trial_rows in rows.items()}
     assert set(last_iterations.values()) == {10}, (last_iterations, output[-3000:])
     assert len(read_exploits(run_dir)) > exploits_before  # PBT went on perturbing after the restore
-    _assert_exploits_use_the_new_hyperparameters(run_dir)
+    # The donor's checkpoint carried another lr: without the fix the update would use it.
+    assert _assert_exploits_use_the_new_hyperparameters(run_dir) >= 1
+    seeds = {trial_rows[0]["config"]["seed"] for trial_rows in rows.values()}
+    assert seeds == {0, 1}  # one seed per member of the population
+
+    status, report_output = drs("pbt-report", str(run_dir), "--out", str(tmp_path / "report")).wait(120)
+    assert status == 0, report_output
+    out = tmp_path / "report"
+    assert (out / "pbt_returns.png").stat().st_size > 10_000 and (out / "pbt_returns.pdf").exists()
+    table = (out / "pbt_perturbations.csv").read_text().splitlines()
+    assert len(table) == 1 + len(read_exploits(run_dir)) and "lr (new)" in table[0]
+    fragment = yaml.safe_load((out / "pbt_best_config.yaml").read_text())
+    assert set(fragment) == set(yaml.safe_load(PBT.read_text())["pbt"]["scheduler"]["hyperparam_mutations"])
+    # The fragment drops into an experiment: exp6 with it validates.
+    entry = experiment.load_file(REPO / "experiments" / "thesis.yaml")["exp6"]
+    entry["config"].update(fragment)
+    experiment.validate("exp6", entry)
+    assert fragment["lr"] in {row["lr"] for row in read_trials(run_dir)["config"]}
 
 
 SAVE_SECONDS = 3.0

@@ -6,6 +6,8 @@ import math
 import pathlib
 import shutil
 import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -14,7 +16,7 @@ import yaml
 from tuning import checkpoints
 from tuning.run_record import RUN_RECORD_FILE
 
-TINY = [
+TINY_BATCH = [
     "--set",
     "train_batch_size=200",
     "--set",
@@ -26,10 +28,9 @@ TINY = [
     "--set",
     "rollout_fragment_length=100",  # 2 env runners x 100 steps
     "--set",
-    "_model_config.fcnet_hiddens=[32, 32]",
-    "--set",
     "checkpoint_config.checkpoint_frequency=1",
 ]
+TINY = [*TINY_BATCH, "--set", "_model_config.fcnet_hiddens=[32, 32]"]
 # The learner's torch.compile costs ~20 s per trial; the first test here runs it as a user
 # does (the default), the others switch it off.
 NO_COMPILE = ["--set", "learner_config_dict.compile_update=false"]
@@ -154,8 +155,10 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert (row / "rough_seed1000.mp4").stat().st_size > 1000
 
 
-def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs):
-    stop = 60  # iterations, at 0.7 s each on an idle machine: still going after the refusal check below
+def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs, capsys):
+    from tuning import cli
+
+    stop = 15  # iterations, at 0.7 s each on an idle machine: still going after the refusal check below
     # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
     # right after the resume, because the window is rebuilt from the trial's history.
     # No periodic checkpoint within the run: the one there is, Ctrl-C made.
@@ -168,8 +171,8 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
             break
         time.sleep(0.05)
     assert process.running(), "the run ended before it could be interrupted"
-    status, output = drs("resume", str(run_dir)).wait(120)  # one writer per run directory
-    assert status == 2 and "is being written by another drs process (pid" in output, output
+    assert cli.main(["resume", str(run_dir)]) == 2  # one writer per run directory; Ray not started
+    assert "is being written by another drs process (pid" in capsys.readouterr().err
     assert process.running()
     process.send_signal(signal.SIGINT)  # as Ctrl-C would
     status, output = process.wait(120)
@@ -197,7 +200,14 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
     assert sessions[-1]["command"][-2:] == ["resume", str(run_dir)]
 
 
-def test_sigterm_of_side_by_side_runs_checkpoints_each_and_stops(tmp_path, drs):
+def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
+    from tuning import cli
+
+    assert cli.main(["resume", str(tmp_path)]) == 2
+    assert "not a Tune run directory" in capsys.readouterr().err
+
+
+def test_side_by_side_runs_train_their_own_entries_at_once_and_sigterm_checkpoints_each(tmp_path, drs):
     # SIGTERM to the drs process alone, as `kill <pid>` sends it, started with SIGINT
     # ignored as `nohup drs run ... &` in a script starts it: drs turns it into a Ctrl-C
     # and passes that on once to each run (a terminal's Ctrl-C reaches them only through it).
@@ -218,53 +228,47 @@ def test_sigterm_of_side_by_side_runs_checkpoints_each_and_stops(tmp_path, drs):
     process.send_signal(signal.SIGTERM)
     status, output = process.wait(180)
     assert status == 143, output
-    for name in names:
-        trial = _trial_dir(tmp_path / name)
-        (checkpoint,) = trial.glob("checkpoint_*")  # the one Ctrl-C made
-        assert checkpoints.training_iteration(checkpoint) == _iterations(trial)[-1] < 300
-        assert f"drs: {name}: interrupted; continue with: drs resume" in output
-
-
-def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
-    from tuning import cli
-
-    assert cli.main(["resume", str(tmp_path)]) == 2
-    assert "not a Tune run directory" in capsys.readouterr().err
-
-
-def test_several_experiments_run_side_by_side_each_as_it_would_alone(tmp_path, drs):
-    process = drs(
-        "run",
-        "experiments/thesis.yaml",
-        "--only",
-        "exp5",
-        "--only",
-        "exp6",
-        "--stop-iters",
-        "2",
-        "--storage",
-        str(tmp_path),
-        "--max-concurrent",
-        "2",
-        *TINY,
-        *NO_COMPILE,
-    )
-    status, output = process.wait(600)
-    assert status == 0, output
     assert "2 experiments, 2 at a time" in output
     spans = {}
-    for name, penalty in (("exp5", "static"), ("exp6", "drs")):
-        assert f"drs: {name}: 2 iterations" in output
+    for name, penalty in zip(names, ("static", "drs")):
         trial = _trial_dir(tmp_path / name)
         results = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
-        assert [r["training_iteration"] for r in results] == [1, 2]
         assert results[-1]["config"]["env_config"]["penalty"] == penalty  # its own entry
+        (checkpoint,) = trial.glob("checkpoint_*")  # the one Ctrl-C made
+        assert checkpoints.training_iteration(checkpoint) == results[-1]["training_iteration"] < 300
+        assert f"drs: {name}: interrupted; continue with: drs resume" in output
         assert (tmp_path / f"{name}.log").is_file()
         info = yaml.safe_load((tmp_path / name / RUN_RECORD_FILE).read_text())  # written before Tune starts
         started = datetime.datetime.fromisoformat(info["started"]).timestamp()
         spans[name] = (started, results[-1]["timestamp"])
     (start_a, end_a), (start_b, end_b) = spans.values()
     assert start_a < end_b and start_b < end_a, spans  # the two runs were going at the same time
+
+
+def test_side_by_side_runs_start_as_others_end_and_drs_exits_with_the_worst(tmp_path, monkeypatch, capsys):
+    from tuning import cli
+
+    real_popen = cli.subprocess.Popen
+    started: list[tuple[str, subprocess.Popen]] = []
+
+    def a_run_that_ends(command, **kwargs):
+        """Each run prints its summary line after a second; exp5's input is bad (status 2)."""
+        name = command[command.index("--only") + 1]
+        assert sum(child.poll() is None for _, child in started) < 2, "a third run started beside two"
+        status = 2 if name == "exp5" else 0
+        script = f"import time; time.sleep(1); print('drs: {name}: 2 iterations'); raise SystemExit({status})"
+        started.append((name, real_popen([sys.executable, "-c", script], **kwargs)))
+        return started[-1][1]
+
+    monkeypatch.setattr(cli.subprocess, "Popen", a_run_that_ends)
+    names = ["baseline", "exp5", "exp6"]
+    args = cli.build_parser().parse_args(["run", "experiments/thesis.yaml", "--storage", str(tmp_path)])
+    assert cli._run_side_by_side(args, names, 2) == 2
+    assert [name for name, _ in started] == names
+    output = capsys.readouterr().out
+    for name in names:
+        assert f"drs: {name}: started, output in {tmp_path / name}.log" in output
+        assert f"drs: {name}: 2 iterations" in output  # its own last line, from its log
 
 
 def test_max_concurrent_must_be_positive(capsys):
@@ -274,31 +278,28 @@ def test_max_concurrent_must_be_positive(capsys):
     assert "--max-concurrent must be positive" in capsys.readouterr().err
 
 
-def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs):
-    window = ["--set", "entropy_convergence.window=3", *NO_COMPILE]
-    status, output = tiny_exp6(drs, tmp_path / "first", 2, *window).wait(300)
-    assert status == 0, output
-    first = _trial_dir(tmp_path / "first" / "exp6")
+def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs, committed_checkpoint):
     committed = tmp_path / "results" / "exp6"  # what a session commits: checkpoint + curve
-    status, output = drs("curve", str(tmp_path / "first" / "exp6"), "--out", str(committed)).wait(120)
-    assert status == 0, output
-    shutil.copytree(first / "checkpoint_000001", committed / "checkpoint_000001")
-    shutil.rmtree(tmp_path / "first")  # the run directory is gone, as in a new session
+    shutil.copytree(committed_checkpoint, committed / committed_checkpoint.name)
+    shutil.copy(committed_checkpoint.parent / "learning_curve.csv", committed)
+    reached = checkpoints.training_iteration(committed_checkpoint)
 
-    status, output = tiny_exp6(
-        drs, tmp_path / "second", 4, "--restore", str(committed / "checkpoint_000001"), *window
-    ).wait(300)
+    restore = ["--restore", str(committed / committed_checkpoint.name)]
+    status, output = drs(
+        "run", "experiments/thesis.yaml", "--only", "exp6", "--stop-iters", str(reached + 2),
+        "--storage", str(tmp_path), *restore, *TINY_BATCH, *NO_COMPILE,
+        "--set", "entropy_convergence.window=3",
+    ).wait(300)  # fmt: skip
     assert status == 0, output
     results = [
-        json.loads(line)
-        for line in (_trial_dir(tmp_path / "second" / "exp6") / "result.json").read_text().splitlines()
+        json.loads(line) for line in (_trial_dir(tmp_path / "exp6") / "result.json").read_text().splitlines()
     ]
-    assert [r["training_iteration"] for r in results] == [3, 4]  # continues at iteration 3
-    assert results[0]["num_env_steps_sampled_lifetime"] >= 3 * 200  # counters carried on
+    assert [r["training_iteration"] for r in results] == [reached + 1, reached + 2]  # continues after it
+    assert results[0]["num_env_steps_sampled_lifetime"] >= reached * 4000  # counters carried on
     assert math.isfinite(results[0]["drs"]["entropy_slope"])  # window from learning_curve.csv
-    info = yaml.safe_load((tmp_path / "second" / "exp6" / RUN_RECORD_FILE).read_text())
+    info = yaml.safe_load((tmp_path / "exp6" / RUN_RECORD_FILE).read_text())
     restored = info["experiment"]["config"]["learner_config_dict"]["restore_from"]
-    assert restored == str(committed / "checkpoint_000001")  # recorded
+    assert restored == restore[1]  # recorded
 
 
 def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):

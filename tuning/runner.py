@@ -289,11 +289,11 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
         raise ConfigError(f"{run_dir}: no such run directory")
     if not tune.Tuner.can_restore(run_dir):
         raise ConfigError(f"{run_dir}: not a Tune run directory (no experiment state to resume)")
-    init_ray(address)
-    import_rllib_algorithms()
-    register_env()
-    quiet_tune(verbose)
-    with run_record.exclusive(run_dir):  # refused while the run is still going
+    with run_record.exclusive(run_dir):  # refused while the run is still going, before Ray starts
+        init_ray(address)
+        import_rllib_algorithms()
+        register_env()
+        quiet_tune(verbose)
         if "://" not in run_dir:
             _drop_cut_lines(pathlib.Path(run_dir))
         tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
