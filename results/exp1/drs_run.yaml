@@ -71,12 +71,12 @@ experiment:
   max_failures: 0
   description: ''
 outcome:
-  recorded: '2026-12-15T09:01:31'
+  recorded: '2026-12-15T10:53:43'
   trials:
     PPO_QuadrupedWalker-v0_c04bf_00000_0_2026-12-15_04-41-10:
-      iterations: 797
+      iterations: 1000
       entropy_converged_at: 500
-      checkpoint: /work/main/runs/exp1/PPO_QuadrupedWalker-v0_c04bf_00000_0_2026-12-15_04-41-10/checkpoint_000080
+      checkpoint: /work/main/runs/exp1/PPO_QuadrupedWalker-v0_c04bf_00000_0_2026-12-15_04-41-10/checkpoint_000101
 sessions:
 - started: '2026-12-15T04:41:10'
   ended: '2026-12-15T05:52:20'
@@ -94,3 +94,10 @@ sessions:
   - resume
   - runs/exp1
   iterations_reached: 797
+- started: '2026-12-15T09:49:12'
+  ended: '2026-12-15T10:53:43'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp1
+  iterations_reached: 1000
