@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from envs.config import EnvConfig
 from envs.open_loop import SinusoidalGait
 from envs.quadruped_walker import QuadrupedWalker
 from tuning import checkpoints, run_record
@@ -110,6 +111,7 @@ class Episode:
 
     terrain: str
     seed: int
+    config: EnvConfig = field(default_factory=EnvConfig)  # the env's, as it ran: v*, threshold
     rewards: list[float] = field(default_factory=list)
     x_velocities: list[float] = field(default_factory=list)
     distances: list[float] = field(default_factory=list)
@@ -147,7 +149,7 @@ def run_episode(
     one per step."""
     env = QuadrupedWalker(**{**env_config, "terrain": terrain}, render_mode="rgb_array" if render else None)
     observation, _ = env.reset(seed=seed)
-    episode = Episode(terrain=terrain, seed=seed)
+    episode = Episode(terrain=terrain, seed=seed, config=env.config)
     if render:
         episode.frames.append(env.render())
     for step in range(max_steps or env.max_episode_steps):

@@ -294,13 +294,16 @@ def pd_error_figure(episode: Episode, title: str) -> plt.Figure:
     return figure
 
 
-def velocity_figure(episode: Episode, title: str, target: float = C.TARGET_VELOCITY) -> plt.Figure:
-    """Figure 4.17a: the x-velocity along the course, against v* and the band where the
-    velocity reward is positive; below it the return so far against the success threshold."""
+def velocity_figure(episode: Episode, title: str) -> plt.Figure:
+    """Figure 4.17a: the x-velocity along the course, against the episode's v* and, for the
+    velocity reward of eq. 4.5, the band where it is positive; below it the return so far
+    against the success threshold."""
     distance, velocity = np.asarray(episode.distances), np.asarray(episode.x_velocities)
+    target = episode.config.target_velocity
     figure, (speed, gained) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
-    low, high = velocity_reward_zeros(target)
-    speed.axhspan(low, high, color=BAND, alpha=0.25, label="velocity reward > 0")
+    if episode.config.reward == "velocity":  # eq. 4.1's velocity error has no such band
+        low, high = velocity_reward_zeros(target)
+        speed.axhspan(low, high, color=BAND, alpha=0.25, label="velocity reward > 0")
     speed.plot(distance, velocity, color=SMOOTH, linewidth=0.9, label="x-velocity")
     speed.axhline(target, color=THRESHOLD, linestyle=":", label=f"$v^*$ = {target:g} m/s")
     speed.set(
@@ -308,7 +311,7 @@ def velocity_figure(episode: Episode, title: str, target: float = C.TARGET_VELOC
     )
     speed.legend(fontsize=8, loc="lower right")
     gained.plot(distance, np.cumsum(episode.rewards), color=SMOOTH, linewidth=1.2, label="return so far")
-    gained.axhline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
+    gained.axhline(episode.config.success_threshold, **THRESHOLD_LINE)
     gained.set(xlabel="distance (m)", ylabel="return", title=_terms_title(episode.reward_terms))
     gained.legend(fontsize=8, loc="upper left")
     for axis in (speed, gained):

@@ -170,6 +170,23 @@ def test_render_gif_keeps_one_frame_in_every(tmp_path):
     assert len(imageio.mimread(out)) == 6  # frames 0, 4, ..., 20
 
 
+def test_the_velocity_figure_draws_the_episodes_own_target_band_and_threshold():
+    policy, _ = load_policy(OPEN_LOOP)
+    slow_config = {"target_velocity": 2.0, "success_threshold": 250.0}
+    slow = run_episode(policy, slow_config, "flat", seed=0, max_steps=5)
+    speed, gained = figures.velocity_figure(slow, "trot").axes
+    (band,) = speed.patches
+    corners = band.get_path().transformed(band.get_patch_transform()).vertices[:, 1]
+    np.testing.assert_allclose([corners.min(), corners.max()], figures.velocity_reward_zeros(2.0))
+    target = next(line for line in speed.lines if line.get_label().startswith("$v^*$"))
+    assert target.get_label() == "$v^*$ = 2 m/s" and set(target.get_ydata()) == {2.0}
+    threshold = next(line for line in gained.lines if line.get_label() == "success threshold")
+    assert set(threshold.get_ydata()) == {250.0}
+    baseline_config = {"reward": "baseline", "target_velocity": 2.0}
+    baseline = run_episode(policy, baseline_config, "flat", seed=0, max_steps=5)
+    assert not figures.velocity_figure(baseline, "trot").axes[0].patches  # eq. 4.1: no band
+
+
 def test_the_velocity_figure_states_the_episode_return_by_term():
     episode = run_episode(*load_policy(OPEN_LOOP), "flat", seed=0, max_steps=60)
     figure = figures.velocity_figure(episode, "trot")
