@@ -71,12 +71,12 @@ experiment:
   max_failures: 0
   description: ''
 outcome:
-  recorded: '2026-12-15T09:01:37'
+  recorded: '2026-12-15T11:18:10'
   trials:
     PPO_QuadrupedWalker-v0_f76d2_00000_0_2026-12-15_04-35-33:
-      iterations: 740
+      iterations: 1000
       entropy_converged_at: 500
-      checkpoint: /work/main/runs/exp2/PPO_QuadrupedWalker-v0_f76d2_00000_0_2026-12-15_04-35-33/checkpoint_000074
+      checkpoint: /work/main/runs/exp2/PPO_QuadrupedWalker-v0_f76d2_00000_0_2026-12-15_04-35-33/checkpoint_000100
 sessions:
 - started: '2026-12-15T04:35:33'
   ended: '2026-12-15T05:52:24'
@@ -94,3 +94,10 @@ sessions:
   - resume
   - runs/exp2
   iterations_reached: 740
+- started: '2026-12-15T09:49:11'
+  ended: '2026-12-15T11:18:10'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/exp2
+  iterations_reached: 1000
