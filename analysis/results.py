@@ -114,11 +114,14 @@ def _new_lidar_helps(rows: Rows) -> str:
         return missing
     exp2, exp4 = rows["exp2"], rows["exp4"]
     parts = [
-        f"{t}: exp4 {_rate(exp4, f'{t}_success')} against exp2 {_rate(exp2, f'{t}_success')}, "
-        f"{_above(exp4, f'{t}_success', exp2)}"
+        f"{t}: exp4 succeeds in {_rate(exp4, f'{t}_success')} against exp2's {_rate(exp2, f'{t}_success')}, "
+        f"{_above(exp4, f'{t}_success', exp2)}; it falls in {_rate(exp4, f'{t}_falling')} against "
+        f"{_rate(exp2, f'{t}_falling')} (exp2's rate {_above(exp2, f'{t}_falling', exp4)})"
         for t in TERRAIN_KINDS
     ]
-    return "; ".join(parts) + " (thesis: +6 points on both terrains)."
+    return "; ".join(parts) + (
+        " (thesis: success +6 points on both terrains; falling 13 % / 8 % for exp2, 14 % / 5 % for exp4)."
+    )
 
 
 def _drs_cuts_falling(rows: Rows) -> str:

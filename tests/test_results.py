@@ -69,6 +69,18 @@ def test_results_checks_the_conclusions_it_has_rows_for(tmp_path):
     assert f"drs table {tmp_path}/exp5/evaluation {tmp_path}/exp6/evaluation --table 4.3 --paper" in text
 
 
+def test_the_lidar_conclusion_compares_falling_too_where_neither_succeeds(tmp_path):
+    _row(tmp_path, "exp2", rough=(0, 10), flat=(1, 6))
+    _row(tmp_path, "exp4", rough=(0, 5), flat=(0, 4))
+    text = results.report(tmp_path)
+    within = "exp2's rate higher in the point estimate, within the intervals"
+    assert (
+        f"rough: exp4 succeeds in 0 % (0-4) against exp2's 0 % (0-4), not higher; "
+        f"it falls in 5 % (2-11) against 10 % (6-17) ({within})"
+    ) in text
+    assert "flat: exp4 succeeds in 0 % (0-4) against exp2's 1 % (0-5), not higher" in text
+
+
 def test_results_command_writes_the_file(tmp_path, capsys):
     _row(tmp_path, "exp3", rough=(0, 19), flat=(0, 17))
     out = tmp_path / "RESULTS.md"
