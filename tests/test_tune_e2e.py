@@ -156,6 +156,8 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
 
 
 def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs, capsys):
+    import ray
+
     from tuning import cli
 
     stop = 15  # iterations, at 0.7 s each on an idle machine: still going after the refusal check below
@@ -171,8 +173,9 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
             break
         time.sleep(0.05)
     assert process.running(), "the run ended before it could be interrupted"
-    assert cli.main(["resume", str(run_dir)]) == 2  # one writer per run directory; Ray not started
+    assert cli.main(["resume", str(run_dir)]) == 2  # one writer per run directory
     assert "is being written by another drs process (pid" in capsys.readouterr().err
+    assert not ray.is_initialized()  # refused before Ray starts: at once
     assert process.running()
     process.send_signal(signal.SIGINT)  # as Ctrl-C would
     status, output = process.wait(120)
