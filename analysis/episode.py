@@ -111,7 +111,7 @@ class Episode:
 
     terrain: str
     seed: int
-    config: EnvConfig = field(default_factory=EnvConfig)  # the env's, as it ran: v*, threshold
+    config: EnvConfig  # the env's, as it ran: v*, threshold
     rewards: list[float] = field(default_factory=list)
     x_velocities: list[float] = field(default_factory=list)
     distances: list[float] = field(default_factory=list)

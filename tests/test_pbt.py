@@ -161,7 +161,8 @@ def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values
         time.sleep(0.2)
     assert process.running(), "the sweep ended before it could be interrupted"
     process.send_signal(signal.SIGINT)
-    process.wait(120)
+    status, output = process.wait(120)
+    assert status == 130, output[-3000:]
     exploits_before = len(read_exploits(run_dir))
     resumed = drs("resume", str(run_dir))
     # A hang guard, not a speed check: without SynchronousPBT the restored synchronous sweep

@@ -16,7 +16,7 @@ import yaml
 from tuning import checkpoints
 from tuning.run_record import RUN_RECORD_FILE
 
-TINY_BATCH = [
+TINY_BUDGET = [
     "--set",
     "train_batch_size=200",
     "--set",
@@ -30,7 +30,7 @@ TINY_BATCH = [
     "--set",
     "checkpoint_config.checkpoint_frequency=1",
 ]
-TINY = [*TINY_BATCH, "--set", "_model_config.fcnet_hiddens=[32, 32]"]
+TINY = [*TINY_BUDGET, "--set", "_model_config.fcnet_hiddens=[32, 32]"]
 # The learner's torch.compile costs ~20 s per trial; the first test here runs it as a user
 # does (the default), the others switch it off.
 NO_COMPILE = ["--set", "learner_config_dict.compile_update=false"]
@@ -127,6 +127,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     for column in (
         "vf_explained_var_batch",
         "vf_clipped_fraction",
+        "entropy",  # what a restore's algorithm-4 window reads (tuning/callbacks.py)
         "entropy_converged_at",
         "reward/velocity",
     ):
@@ -155,10 +156,10 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert (row / "rough_seed1000.mp4").stat().st_size > 1000
 
 
-def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs, capsys):
-    import ray
+def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs, capsys, monkeypatch):
+    from ray import tune  # noqa: F401 - imported before the run starts: the refusal below costs only the lock
 
-    from tuning import cli
+    from tuning import cli, runner
 
     stop = 15  # iterations, at 0.7 s each on an idle machine: still going after the refusal check below
     # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
@@ -173,9 +174,9 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
             break
         time.sleep(0.05)
     assert process.running(), "the run ended before it could be interrupted"
-    assert cli.main(["resume", str(run_dir)]) == 2  # one writer per run directory
+    monkeypatch.setattr(runner, "init_ray", lambda *_: pytest.fail("drs resume started Ray before the lock"))
+    assert cli.main(["resume", str(run_dir)]) == 2  # one writer per run directory, refused at once
     assert "is being written by another drs process (pid" in capsys.readouterr().err
-    assert not ray.is_initialized()  # refused before Ray starts: at once
     assert process.running()
     process.send_signal(signal.SIGINT)  # as Ctrl-C would
     status, output = process.wait(120)
@@ -238,7 +239,7 @@ def test_side_by_side_runs_train_their_own_entries_at_once_and_sigterm_checkpoin
         results = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
         assert results[-1]["config"]["env_config"]["penalty"] == penalty  # its own entry
         (checkpoint,) = trial.glob("checkpoint_*")  # the one Ctrl-C made
-        assert checkpoints.training_iteration(checkpoint) == results[-1]["training_iteration"] < 300
+        assert checkpoints.training_iteration(checkpoint) == _iterations(trial)[-1] < 300
         assert f"drs: {name}: interrupted; continue with: drs resume" in output
         assert (tmp_path / f"{name}.log").is_file()
         info = yaml.safe_load((tmp_path / name / RUN_RECORD_FILE).read_text())  # written before Tune starts
@@ -252,24 +253,31 @@ def test_side_by_side_runs_start_as_others_end_and_drs_exits_with_the_worst(tmp_
     from tuning import cli
 
     real_popen = cli.subprocess.Popen
-    started: list[tuple[str, subprocess.Popen]] = []
+    started: list[tuple[str, list[str], int]] = []  # name, command, runs going beside it at its start
+    children: list[subprocess.Popen] = []
+    statuses = {"baseline": 1, "exp5": 2, "exp6": 1}  # the worst is neither the first nor the last
+    seconds = {"baseline": 0.5, "exp5": 3, "exp6": 4}  # exp6 takes baseline's place, exp5 ends first
 
     def a_run_that_ends(command, **kwargs):
-        """Each run prints its summary line after a second; exp5's input is bad (status 2)."""
+        """Each run prints its summary line after its seconds and exits with its status."""
         name = command[command.index("--only") + 1]
-        assert sum(child.poll() is None for _, child in started) < 2, "a third run started beside two"
-        status = 2 if name == "exp5" else 0
-        script = f"import time; time.sleep(1); print('drs: {name}: 2 iterations'); raise SystemExit({status})"
-        started.append((name, real_popen([sys.executable, "-c", script], **kwargs)))
-        return started[-1][1]
+        started.append((name, command, sum(child.poll() is None for child in children)))
+        script = f"import time; time.sleep({seconds[name]}); print('drs: {name}: 2 iterations')"
+        script += f"; exit({statuses[name]})"
+        children.append(real_popen([sys.executable, "-c", script], **kwargs))
+        return children[-1]
 
     monkeypatch.setattr(cli.subprocess, "Popen", a_run_that_ends)
-    names = ["baseline", "exp5", "exp6"]
-    args = cli.build_parser().parse_args(["run", "experiments/thesis.yaml", "--storage", str(tmp_path)])
-    assert cli._run_side_by_side(args, names, 2) == 2
-    assert [name for name, _ in started] == names
+    args = cli.build_parser().parse_args(
+        ["run", "experiments/thesis.yaml", "--storage", str(tmp_path), "--stop-iters", "2", "--set", "seed=3"]
+    )
+    assert cli._run_side_by_side(args, list(statuses), 2) == 2
+    assert [(name, beside) for name, _, beside in started] == [("baseline", 0), ("exp5", 1), ("exp6", 1)]
     output = capsys.readouterr().out
-    for name in names:
+    for name, command, _ in started:
+        assert command[-4:] == ["--only", name, "--max-concurrent", "1"]  # one experiment each
+        for option in (["--stop-iters", "2"], ["--set", "seed=3"], ["--storage", str(tmp_path)]):
+            assert any(command[i : i + 2] == option for i in range(len(command))), (option, command)
         assert f"drs: {name}: started, output in {tmp_path / name}.log" in output
         assert f"drs: {name}: 2 iterations" in output  # its own last line, from its log
 
@@ -287,10 +295,10 @@ def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs, committe
     shutil.copy(committed_checkpoint.parent / "learning_curve.csv", committed)
     reached = checkpoints.training_iteration(committed_checkpoint)
 
-    restore = ["--restore", str(committed / committed_checkpoint.name)]
+    checkpoint = committed / committed_checkpoint.name
     status, output = drs(
         "run", "experiments/thesis.yaml", "--only", "exp6", "--stop-iters", str(reached + 2),
-        "--storage", str(tmp_path), *restore, *TINY_BATCH, *NO_COMPILE,
+        "--storage", str(tmp_path), "--restore", str(checkpoint), *TINY_BUDGET, *NO_COMPILE,
         "--set", "entropy_convergence.window=3",
     ).wait(300)  # fmt: skip
     assert status == 0, output
@@ -302,7 +310,7 @@ def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs, committe
     assert math.isfinite(results[0]["drs"]["entropy_slope"])  # window from learning_curve.csv
     info = yaml.safe_load((tmp_path / "exp6" / RUN_RECORD_FILE).read_text())
     restored = info["experiment"]["config"]["learner_config_dict"]["restore_from"]
-    assert restored == restore[1]  # recorded
+    assert restored == str(checkpoint)  # recorded
 
 
 def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):
