@@ -161,7 +161,7 @@ def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path,
 
     from tuning import cli, runner
 
-    stop = 15  # iterations, at 0.7 s each on an idle machine: still going after the refusal check below
+    stop = 60  # iterations, 0.2-0.7 s each: still going after the refusal check below (15 was not)
     # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
     # right after the resume, because the window is rebuilt from the trial's history.
     # No periodic checkpoint within the run: the one there is, Ctrl-C made.
