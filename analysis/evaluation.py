@@ -24,6 +24,7 @@ import yaml
 
 from analysis.episode import checkpoint_env_config, checkpoint_policy, run_episode, validate_checkpoint
 from envs import constants as C
+from envs.config import EnvConfig
 from envs.constants import LEG_NAMES
 from envs.terrain import TERRAIN_KINDS
 from tuning import run_record
@@ -220,6 +221,14 @@ def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
         if info.get("training_seed") is not None
         else (record or {}).get("seed"),
     }
+
+
+def evaluated_threshold(evaluation_dir: pathlib.Path) -> float:
+    """The success threshold in the units of episodes.csv's returns (of the scaled reward),
+    from the env_config evaluation.yaml names; the default where there is none."""
+    info_path = evaluation_dir / "evaluation.yaml"
+    info = yaml.safe_load(info_path.read_text()) if info_path.is_file() else {}
+    return EnvConfig(**info.get("env_config", {})).scaled_success_threshold
 
 
 def writable_directory(out_dir: pathlib.Path) -> None:

@@ -68,9 +68,10 @@ def _return_band(axis: plt.Axes, curves: pd.DataFrame) -> bool:
     return True
 
 
-def training_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.Figure:
-    """(a) raw and smoothed mean return, the min-max band, the success threshold;
-    (b) the policy entropy. `curves` is `drs curve`'s table (one row per iteration)."""
+def training_figure(curves: pd.DataFrame, title: str, threshold: float, window: int = 20) -> plt.Figure:
+    """(a) raw and smoothed mean return, the min-max band, the success `threshold` (in the
+    returns' units: `recorded_threshold`); (b) the policy entropy. `curves` is `drs
+    curve`'s table (one row per iteration)."""
     figure, (returns, entropy) = plt.subplots(1, 2, figsize=(12, 4.2))
     iterations = curves.index
     _return_band(returns, curves)
@@ -82,7 +83,7 @@ def training_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.F
         linewidth=2,
         label=f"mean (smoothed, {window} iterations)",
     )
-    returns.axhline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
+    returns.axhline(threshold, **THRESHOLD_LINE)
     returns.set(title="(a) episode return", xlabel="training iteration", ylabel="return")
     returns.legend(fontsize=8, loc="lower right")
     if "entropy" in curves:
@@ -111,7 +112,7 @@ CURVE_PANELS = (
 )
 
 
-def curves_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.Figure:
+def curves_figure(curves: pd.DataFrame, title: str, threshold: float, window: int = 20) -> plt.Figure:
     """Every logged curve of a run in the training figure's style: raw and smoothed, the
     min-max band and the success threshold on the return."""
     figure, axes = plt.subplots(2, 4, figsize=(17, 6.5), sharex=True)
@@ -120,12 +121,12 @@ def curves_figure(curves: pd.DataFrame, title: str, window: int = 20) -> plt.Fig
             axis.plot(curves.index, curves[column], color=RAW, linewidth=1)
             axis.plot(curves.index, smooth(curves[column], window), color=SMOOTH, linewidth=2)
         if column == "episode_return_mean" and _return_band(axis, curves):
-            axis.axhline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
+            axis.axhline(threshold, **THRESHOLD_LINE)
             axis.legend(loc="lower right", fontsize=8)
             # The worst episodes (a fall after minutes at the wrong speed) reach -10,000: show
             # the band's typical range, not its outliers.
             low = min(curves["episode_return_min"].quantile(0.05), curves[column].min())
-            high = max(curves["episode_return_max"].max(), C.SUCCESS_THRESHOLD)
+            high = max(curves["episode_return_max"].max(), threshold)
             axis.set_ylim(bottom=low - 50, top=high + 50)
         axis.set_title(label, fontsize=10)
         axis.grid(alpha=0.3)
@@ -165,7 +166,7 @@ def comparison_figure(curves: dict[str, pd.DataFrame], window: int = 10) -> plt.
 
 
 # --- Test results (figures 4.2, 4.16) ---------------------------------------------------
-def evaluation_figure(episodes: pd.DataFrame, title: str) -> plt.Figure:
+def evaluation_figure(episodes: pd.DataFrame, title: str, threshold: float) -> plt.Figure:
     """(a) success / falling / other failure per terrain with 95 % Wilson intervals,
     (b) the return histogram with the success threshold, (c) the success rate of each
     batch of 10 episodes."""
@@ -193,7 +194,7 @@ def evaluation_figure(episodes: pd.DataFrame, title: str) -> plt.Figure:
     bars.set(title="(a) success / falling (95 % Wilson)", ylabel="rate", ylim=(0, 1.12))
     bars.legend(fontsize=8, loc="center right")
 
-    edges = np.histogram_bin_edges(np.append(episodes["return"], C.SUCCESS_THRESHOLD), bins=25)
+    edges = np.histogram_bin_edges(np.append(episodes["return"], threshold), bins=25)
     for terrain in terrains:
         returns = episodes.loc[episodes["terrain"] == terrain, "return"]
         histogram.hist(
@@ -203,7 +204,7 @@ def evaluation_figure(episodes: pd.DataFrame, title: str) -> plt.Figure:
             color=TERRAIN_COLOURS.get(terrain),
             label=f"{terrain}: min {returns.min():.0f}, mean {returns.mean():.1f}, max {returns.max():.0f}",
         )
-    histogram.axvline(C.SUCCESS_THRESHOLD, **THRESHOLD_LINE)
+    histogram.axvline(threshold, **THRESHOLD_LINE)
     histogram.set(title="(b) test returns", xlabel="episode return", ylabel="episodes")
     histogram.legend(fontsize=7)
 
@@ -311,7 +312,7 @@ def velocity_figure(episode: Episode, title: str) -> plt.Figure:
     )
     speed.legend(fontsize=8, loc="lower right")
     gained.plot(distance, np.cumsum(episode.rewards), color=SMOOTH, linewidth=1.2, label="return so far")
-    gained.axhline(episode.config.success_threshold, **THRESHOLD_LINE)
+    gained.axhline(episode.config.scaled_success_threshold, **THRESHOLD_LINE)
     gained.set(xlabel="distance (m)", ylabel="return", title=_terms_title(episode.reward_terms))
     gained.legend(fontsize=8, loc="upper left")
     for axis in (speed, gained):

@@ -4,10 +4,13 @@ drs curve RUN_DIR [--out DIR]
 """
 
 import pathlib
+from typing import Any
 
 import pandas as pd
 
 from analysis import figures
+from envs.config import EnvConfig
+from tuning import run_record
 
 TAG_PREFIX = "ray/tune/"
 # Column name -> TensorBoard tag (without the ray/tune/ prefix).
@@ -69,12 +72,22 @@ def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
     return read_curves(source)
 
 
-def write_curve(frame: pd.DataFrame, out_dir: pathlib.Path, title: str) -> tuple[pathlib.Path, pathlib.Path]:
+def recorded_threshold(record: dict[str, Any] | None) -> float:
+    """The success threshold in the units of the returns a run logs (of the scaled reward),
+    from the env_config of its run record; the default for a run without one."""
+    env_config = run_record.experiment(record).env_config if record else {}
+    return EnvConfig(**env_config).scaled_success_threshold
+
+
+def write_curve(
+    frame: pd.DataFrame, out_dir: pathlib.Path, title: str, threshold: float
+) -> tuple[pathlib.Path, pathlib.Path]:
     """learning_curve.csv and learning_curve.png in `out_dir`."""
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, png_path = out_dir / "learning_curve.csv", out_dir / "learning_curve.png"
     frame.to_csv(csv_path)
-    figures.save(figures.curves_figure(frame, title), out_dir, "learning_curve", suffixes=(".png",))
+    figure = figures.curves_figure(frame, title, threshold)
+    figures.save(figure, out_dir, "learning_curve", suffixes=(".png",))
     return csv_path, png_path
 
 
@@ -82,4 +95,5 @@ def export(
     run_dir: pathlib.Path, out_dir: pathlib.Path, title: str | None = None
 ) -> tuple[pathlib.Path, pathlib.Path]:
     """`drs curve`: the run's learning curve, from its TensorBoard data."""
-    return write_curve(read_curves(run_dir), out_dir, title or pathlib.Path(run_dir).name)
+    threshold = recorded_threshold(run_record.read(str(run_dir)))
+    return write_curve(read_curves(run_dir), out_dir, title or pathlib.Path(run_dir).name, threshold)

@@ -27,7 +27,7 @@ import pandas as pd
 import yaml
 
 from analysis import evaluation, figures
-from analysis.learning_curve import read_curves, write_curve
+from analysis.learning_curve import read_curves, recorded_threshold, write_curve
 from analysis.video import render
 from tuning import checkpoints, run_record
 from tuning.experiment import RESTORE_KEY
@@ -188,7 +188,8 @@ def publish(
     copied, superseded = put_checkpoint(checkpoint, out)
     published = published_record(record, earlier.sessions, iteration)
     run_record.write(str(out), published)
-    paths = [copied, out / run_record.RUN_RECORD_FILE, *write_curve(curve, out, out.name)]
+    threshold = recorded_threshold(record)
+    paths = [copied, out / run_record.RUN_RECORD_FILE, *write_curve(curve, out, out.name, threshold)]
     if changed:  # what the old checkpoint made goes with it
         superseded += [out / EVALUATION_DIR, out / FIGURES_DIR, out / VIDEO]
     for path in superseded:
@@ -213,9 +214,10 @@ def publish(
     say(f"drs: {out}: evaluating {episodes} episodes per terrain")
     paths += evaluation.write(copied, out / EVALUATION_DIR, episodes=episodes, workers=workers)
     figure_dir = out / FIGURES_DIR
-    paths += figures.save(figures.training_figure(curve, out.name), figure_dir, "training", (".png",))
+    training = figures.training_figure(curve, out.name, threshold)
+    paths += figures.save(training, figure_dir, "training", (".png",))
     episode_table = pd.read_csv(out / EVALUATION_DIR / "episodes.csv")
-    test_figure = figures.evaluation_figure(episode_table, str(out / EVALUATION_DIR))
+    test_figure = figures.evaluation_figure(episode_table, str(out / EVALUATION_DIR), threshold)
     paths += figures.save(test_figure, figure_dir, "test", (".png",))
     episode = render(copied, out / VIDEO, EPISODE_TERRAIN, EPISODE_SEED)  # its data draws the figures too
     title = f"{copied.name}, {EPISODE_TERRAIN} seed {EPISODE_SEED} ({episode.steps} steps)"

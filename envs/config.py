@@ -65,6 +65,12 @@ class EnvConfig:
             scale=float(self.reward_scale),
         )
 
+    @property
+    def scaled_success_threshold(self) -> float:
+        """The success threshold in the units of the returns RLlib logs and `drs evaluate`
+        writes: those are of the scaled reward, the threshold is the unscaled return's."""
+        return float(self.success_threshold) * float(self.reward_scale)
+
     @classmethod
     def parameters(cls) -> tuple[str, ...]:
         return tuple(field.name for field in dataclasses.fields(cls))

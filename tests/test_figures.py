@@ -2,19 +2,22 @@
 and the videos' frames and overlay."""
 
 import pathlib
+import shutil
 
 import imageio.v2 as imageio
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 
-from analysis import figures
+from analysis import figures, learning_curve
 from analysis.episode import OPEN_LOOP, load_policy, run_episode
 from envs import constants as C
 from envs.rewards import velocity_reward
 from tuning.cli import main
 
-EXP6 = pathlib.Path(__file__).parent.parent / "results" / "exp6_ray_clamp"
+REPO = pathlib.Path(__file__).parent.parent
+EXP6 = REPO / "results" / "exp6_ray_clamp"
 CHECKPOINT = EXP6 / "checkpoint_000013"
 
 
@@ -60,6 +63,35 @@ def test_plot_training_defaults_to_the_run_directory(learning_curve_csv):
     _assert_images(learning_curve_csv.parent, ["training"])
 
 
+def _threshold_lines(axis, vertical: bool = False) -> set[float]:
+    """Where the axis's success-threshold lines stand (data coordinates)."""
+    lines = [line for line in axis.lines if line.get_label() == "success threshold"]
+    return {float(value) for line in lines for value in (line.get_xdata() if vertical else line.get_ydata())}
+
+
+def test_training_and_test_figures_draw_the_runs_threshold_in_the_units_of_its_returns(
+    learning_curve_csv, tmp_path, monkeypatch
+):
+    drawn = []
+    save = figures.save
+    monkeypatch.setattr(figures, "save", lambda figure, *args: drawn.append(figure) or save(figure, *args))
+    record = yaml.safe_load((REPO / "results" / "exp6" / "drs_run.yaml").read_text())
+    record["experiment"]["config"]["env_config"].update(success_threshold=250.0, reward_scale=5.0)
+    (learning_curve_csv.parent / "drs_run.yaml").write_text(yaml.safe_dump(record))
+    evaluation = tmp_path / "evaluation"
+    shutil.copytree(REPO / "results" / "exp6" / "evaluation", evaluation)
+    info = yaml.safe_load((evaluation / "evaluation.yaml").read_text())
+    info["env_config"].update(success_threshold=200.0, reward_scale=2.0)
+    (evaluation / "evaluation.yaml").write_text(yaml.safe_dump(info))
+
+    assert main(["plot", "training", str(learning_curve_csv), "--out", str(tmp_path / "out")]) == 0
+    assert main(["plot", "test", str(evaluation), "--out", str(tmp_path / "out")]) == 0
+    training, test = drawn
+    assert _threshold_lines(training.axes[0]) == {1250.0}  # RLlib's returns are of the scaled reward
+    assert _threshold_lines(test.axes[1], vertical=True) == {400.0}
+    assert learning_curve.recorded_threshold(None) == C.SUCCESS_THRESHOLD  # a run without a record
+
+
 def test_plot_test_from_the_committed_evaluation(tmp_path):
     assert main(["plot", "test", str(EXP6 / "evaluation"), "--out", str(tmp_path)]) == 0
     _assert_images(tmp_path, ["test"])
@@ -78,7 +110,7 @@ def test_success_batches_in_the_test_figure_follow_the_episodes():
             "gait": "trotting",
         }
     )
-    figure = figures.evaluation_figure(episodes, "synthetic")
+    figure = figures.evaluation_figure(episodes, "synthetic", 300.0)
     batches = figure.axes[2]
     assert [bar.get_height() for bar in batches.patches] == pytest.approx([0.7, 0.2])
     stacked = figure.axes[0].patches  # success, fell, other failure
@@ -172,7 +204,7 @@ def test_render_gif_keeps_one_frame_in_every(tmp_path):
 
 def test_the_velocity_figure_draws_the_episodes_own_target_band_and_threshold():
     policy, _ = load_policy(OPEN_LOOP)
-    slow_config = {"target_velocity": 2.0, "success_threshold": 250.0}
+    slow_config = {"target_velocity": 2.0, "success_threshold": 250.0, "reward_scale": 2.0}
     slow = run_episode(policy, slow_config, "flat", seed=0, max_steps=5)
     speed, gained = figures.velocity_figure(slow, "trot").axes
     (band,) = speed.patches
@@ -180,8 +212,7 @@ def test_the_velocity_figure_draws_the_episodes_own_target_band_and_threshold():
     np.testing.assert_allclose([corners.min(), corners.max()], figures.velocity_reward_zeros(2.0))
     target = next(line for line in speed.lines if line.get_label().startswith("$v^*$"))
     assert target.get_label() == "$v^*$ = 2 m/s" and set(target.get_ydata()) == {2.0}
-    threshold = next(line for line in gained.lines if line.get_label() == "success threshold")
-    assert set(threshold.get_ydata()) == {250.0}
+    assert _threshold_lines(gained) == {500.0}  # the return so far is of the scaled reward
     baseline_config = {"reward": "baseline", "target_velocity": 2.0}
     baseline = run_episode(policy, baseline_config, "flat", seed=0, max_steps=5)
     assert not figures.velocity_figure(baseline, "trot").axes[0].patches  # eq. 4.1: no band

@@ -587,7 +587,9 @@ def _results(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from analysis import figures
-    from analysis.learning_curve import read_training_curves
+    from analysis.evaluation import evaluated_threshold
+    from analysis.learning_curve import read_training_curves, recorded_threshold
+    from tuning import run_record
     from tuning.experiment import ConfigError
 
     out = args.out or DEFAULT_FIGURES
@@ -597,14 +599,15 @@ def _plot(args: argparse.Namespace) -> int:
         if args.figure == "training":
             curves = read_training_curves(args.source)
             run_dir = args.source.parent if args.source.is_file() else args.source
-            figure = figures.training_figure(curves, run_dir.resolve().name, args.window)
+            threshold = recorded_threshold(run_record.read(str(run_dir)))
+            figure = figures.training_figure(curves, run_dir.resolve().name, threshold, args.window)
             paths = figures.save(figure, args.out or run_dir, "training")
         elif args.figure == "compare":
             paths = _plot_compare(args, out)
         elif args.figure == "test":
             directory = args.source if args.source.is_dir() else args.source.parent
             episodes = figures.pd.read_csv(directory / "episodes.csv")
-            figure = figures.evaluation_figure(episodes, str(directory))
+            figure = figures.evaluation_figure(episodes, str(directory), evaluated_threshold(directory))
             paths = figures.save(figure, args.out or directory, "test")
         elif args.figure == "episode":
             paths = _plot_episode(args, out)
