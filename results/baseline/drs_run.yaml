@@ -1,14 +1,16 @@
 name: baseline
 experiment_name: baseline
-started: '2026-12-15T10:59:13'
+started: '2026-12-15T12:31:06'
 command:
 - .venv/bin/drs
 - run
 - experiments/thesis.yaml
 - --only
 - baseline
+- --restore
+- results/baseline/checkpoint_000027
 seed: 0
-git_commit: b67ba4e4b6e7af2571c402a78463a55935bf3deb
+git_commit: ce9c5a5743028a412948b77448e7bf632a2c70f1
 python: 3.11.7
 host: vm
 packages:
@@ -58,6 +60,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/main/results/baseline/checkpoint_000027
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -80,10 +88,21 @@ sessions:
   - --only
   - baseline
   iterations_reached: 277
+- started: '2026-12-15T12:31:06'
+  ended: '2026-12-15T14:39:05'
+  command:
+  - .venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - baseline
+  - --restore
+  - results/baseline/checkpoint_000027
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-15T12:00:07'
+  recorded: '2026-12-15T14:39:05'
   trials:
-    PPO_QuadrupedWalker-v0_901e6_00000_0_2026-12-15_10-59-13:
-      iterations: 277
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/baseline/PPO_QuadrupedWalker-v0_901e6_00000_0_2026-12-15_10-59-13/checkpoint_000027
+    PPO_QuadrupedWalker-v0_6623c_00000_0_2026-12-15_12-31-06:
+      iterations: 1000
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/baseline/PPO_QuadrupedWalker-v0_6623c_00000_0_2026-12-15_12-31-06/checkpoint_000072
