@@ -237,6 +237,16 @@ def threshold_sensitivity(
     return pd.DataFrame(records)
 
 
+def _trained(label: str, row_dir: pathlib.Path) -> str | None:
+    """The "What was trained" line of a row directory (results/<row>/ or <row>_seed<N>/);
+    None where nothing of it is there yet."""
+    if (row_dir / "evaluation" / "summary.csv").is_file():
+        return f"| {label} | {training_budget(row_dir)} | {evaluated_checkpoint(row_dir / 'evaluation')} |"
+    if (row_dir / "learning_curve.csv").is_file():
+        return f"| {label} | in training: {training_budget(row_dir)} | not yet |"
+    return None
+
+
 def report(results: pathlib.Path) -> str:
     directories = row_directories(results)
     rows = {name: tables.measured_row(path, tables.thesis_entries()) for name, path in directories.items()}
@@ -254,13 +264,9 @@ def report(results: pathlib.Path) -> str:
         "| --- | --- | --- |",
     ]
     for name in tables.TABLES["4.3"]:
-        if name in directories:
-            evaluated = evaluated_checkpoint(directories[name])
-            lines.append(f"| {name} | {training_budget(directories[name].parent)} | {evaluated} |")
-        elif (results / name / "learning_curve.csv").is_file():
-            lines.append(f"| {name} | in training: {training_budget(results / name)} | not yet |")
-        else:
-            lines.append(f"| {name} | not trained yet | - |")
+        lines.append(_trained(name, results / name) or f"| {name} | not trained yet | - |")
+        other_seeds = sorted(results.glob(f"{name}_seed*"))
+        lines += filter(None, (_trained(directory.name, directory) for directory in other_seeds))
     for table, title in TABLE_TITLES.items():
         lines += ["", f"## {title}", ""]
         present = [directories[name] for name in tables.TABLES[table] if name in directories]

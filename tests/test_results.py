@@ -112,9 +112,13 @@ def test_a_row_in_training_says_how_far_it_is(tmp_path):
         "time_this_iter_s": [20.0, 7180.0],
     }
     pd.DataFrame(curve).to_csv(tmp_path / "exp5" / "learning_curve.csv", index=False)
+    (tmp_path / "exp6_seed1").mkdir()  # another seed, in training too
+    pd.DataFrame(curve).to_csv(tmp_path / "exp6_seed1" / "learning_curve.csv", index=False)
     text = results.report(tmp_path)
-    assert "| exp5 | in training: 630 iterations, 2.53M env steps, 2.0 h training | not yet |" in text
-    assert "| exp4 | not trained yet | - |" in text
+    trained = text.split("## What was trained")[1].split("##")[0]
+    assert "| exp5 | in training: 630 iterations, 2.53M env steps, 2.0 h training | not yet |" in trained
+    assert "| exp4 | not trained yet | - |" in trained
+    assert trained.index("| exp6 |") < trained.index("| exp6_seed1 | in training: 630 iterations")
 
 
 def test_the_returns_of_finished_episodes_say_why_a_row_that_finishes_fails(tmp_path):
