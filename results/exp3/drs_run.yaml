@@ -1,14 +1,16 @@
 name: exp3
 experiment_name: exp3
-started: '2026-12-15T11:21:17'
+started: '2026-12-15T12:31:07'
 command:
 - .venv/bin/drs
 - run
 - experiments/thesis.yaml
 - --only
 - exp3
+- --restore
+- results/exp3/checkpoint_000017
 seed: 0
-git_commit: 499f7a6c9946c2b77ef74fcd9c2b5ae37e3c48ec
+git_commit: ce9c5a5743028a412948b77448e7bf632a2c70f1
 python: 3.11.7
 host: vm
 packages:
@@ -58,6 +60,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/main/results/exp3/checkpoint_000017
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -80,10 +88,21 @@ sessions:
   - --only
   - exp3
   iterations_reached: 171
+- started: '2026-12-15T12:31:07'
+  ended: '2026-12-15T14:59:33'
+  command:
+  - .venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp3
+  - --restore
+  - results/exp3/checkpoint_000017
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-15T12:00:10'
+  recorded: '2026-12-15T14:59:33'
   trials:
-    PPO_QuadrupedWalker-v0_a5b5c_00000_0_2026-12-15_11-21-18:
-      iterations: 171
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/exp3/PPO_QuadrupedWalker-v0_a5b5c_00000_0_2026-12-15_11-21-18/checkpoint_000017
+    PPO_QuadrupedWalker-v0_66fdb_00000_0_2026-12-15_12-31-07:
+      iterations: 1000
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/exp3/PPO_QuadrupedWalker-v0_66fdb_00000_0_2026-12-15_12-31-07/checkpoint_000082
