@@ -88,10 +88,17 @@ sessions:
   - --storage
   - runs/seed1
   iterations_reached: 66
+- started: '2026-12-15T15:03:32'
+  ended: '2026-12-15T15:17:17'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed1/exp5
+  iterations_reached: 149
 outcome:
-  recorded: '2026-12-15T14:52:42'
+  recorded: '2026-12-15T15:17:17'
   trials:
     PPO_QuadrupedWalker-v0_956ff_00000_0_2026-12-15_14-41-16:
-      iterations: 66
+      iterations: 149
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed1/exp5/PPO_QuadrupedWalker-v0_956ff_00000_0_2026-12-15_14-41-16/checkpoint_000006
+      checkpoint: /work/main/runs/seed1/exp5/PPO_QuadrupedWalker-v0_956ff_00000_0_2026-12-15_14-41-16/checkpoint_000015
