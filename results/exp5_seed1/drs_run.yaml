@@ -95,10 +95,17 @@ sessions:
   - resume
   - runs/seed1/exp5
   iterations_reached: 149
+- started: '2026-12-15T15:39:20'
+  ended: '2026-12-15T18:01:27'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed1/exp5
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-15T15:17:17'
+  recorded: '2026-12-15T18:01:27'
   trials:
     PPO_QuadrupedWalker-v0_956ff_00000_0_2026-12-15_14-41-16:
-      iterations: 149
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed1/exp5/PPO_QuadrupedWalker-v0_956ff_00000_0_2026-12-15_14-41-16/checkpoint_000015
+      iterations: 1000
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/seed1/exp5/PPO_QuadrupedWalker-v0_956ff_00000_0_2026-12-15_14-41-16/checkpoint_000101
