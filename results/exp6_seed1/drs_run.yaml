@@ -88,10 +88,17 @@ sessions:
   - --storage
   - runs/seed1
   iterations_reached: 78
+- started: '2026-12-15T15:39:20'
+  ended: '2026-12-15T18:09:32'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed1/exp6
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-15T15:17:19'
+  recorded: '2026-12-15T18:09:32'
   trials:
     PPO_QuadrupedWalker-v0_b1995_00000_0_2026-12-15_15-03-32:
-      iterations: 78
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed1/exp6/PPO_QuadrupedWalker-v0_b1995_00000_0_2026-12-15_15-03-32/checkpoint_000007
+      iterations: 1000
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/seed1/exp6/PPO_QuadrupedWalker-v0_b1995_00000_0_2026-12-15_15-03-32/checkpoint_000100
