@@ -42,12 +42,18 @@ def row_directories(results: pathlib.Path) -> dict[str, pathlib.Path]:
     }
 
 
+def row_seed_directories(results: pathlib.Path, row: str) -> list[pathlib.Path]:
+    """A row's directories, whether or not they exist: results/<row>/ (seed 0), then its
+    other seeds' results/<row>_seed<N>/."""
+    return [results / row, *sorted(results.glob(f"{row}_seed*"))]
+
+
 def seed_directories(results: pathlib.Path) -> dict[str, list[pathlib.Path]]:
     """The evaluation directories of each row of table 4.3 trained with more than one
     seed: results/<row>/ and results/<row>_seed<N>/."""
     found = {}
     for row in tables.TABLES["4.3"]:
-        candidates = [results / row, *sorted(results.glob(f"{row}_seed*"))]
+        candidates = row_seed_directories(results, row)
         evaluations = [c / "evaluation" for c in candidates if (c / "evaluation" / "summary.csv").is_file()]
         if len(evaluations) > 1:
             found[row] = evaluations
@@ -264,8 +270,8 @@ def report(results: pathlib.Path) -> str:
         "| --- | --- | --- |",
     ]
     for name in tables.TABLES["4.3"]:
-        lines.append(_trained(name, results / name) or f"| {name} | not trained yet | - |")
-        other_seeds = sorted(results.glob(f"{name}_seed*"))
+        row_dir, *other_seeds = row_seed_directories(results, name)
+        lines.append(_trained(name, row_dir) or f"| {name} | not trained yet | - |")
         lines += filter(None, (_trained(directory.name, directory) for directory in other_seeds))
     for table, title in TABLE_TITLES.items():
         lines += ["", f"## {title}", ""]
