@@ -8,11 +8,13 @@ A row's result is `results/<row>/` for the rows of table 4.3 (baseline, exp1 ...
 its evaluation/ (drs evaluate), drs_run.yaml and learning_curve.csv. Rows not there yet
 are reported as missing, and a conclusion that needs them as not yet checked. The same
 row trained with another seed N is `results/<row>_seed<N>/`; where a row has several
-seeds, a section reports them (drs seeds).
+seeds, a section reports them (drs seeds), and where exp5 and exp6 both have, the DRS
+conclusions are checked on their means over the seeds as well.
 """
 
 import datetime
 import pathlib
+import re
 from collections.abc import Callable
 
 import pandas as pd
@@ -24,7 +26,8 @@ from envs import constants as C
 from envs.terrain import TERRAIN_KINDS
 from tuning import checkpoints
 
-Rows = dict[str, tables.Measured]
+Rates = dict[str, float | None]  # <rate>, <rate>_low, <rate>_high for each of tables.RATE_COLUMNS
+Rows = dict[str, Rates]
 NEARBY_THRESHOLDS = (250.0, 275.0, 300.0, 325.0, 350.0)  # "How much hangs on the threshold"
 TABLE_TITLES = {
     "4.1": "Table 4.1: target velocity (experiments 1-3)",
@@ -44,8 +47,13 @@ def row_directories(results: pathlib.Path) -> dict[str, pathlib.Path]:
 
 def row_seed_directories(results: pathlib.Path, row: str) -> list[pathlib.Path]:
     """A row's directories, whether or not they exist: results/<row>/ (seed 0), then its
-    other seeds' results/<row>_seed<N>/."""
-    return [results / row, *sorted(results.glob(f"{row}_seed*"))]
+    other seeds' results/<row>_seed<N>/ in the order of N (seed2 before seed10)."""
+    other_seeds = {}
+    for directory in results.glob(f"{row}_seed*"):
+        match = re.fullmatch(rf"{re.escape(row)}_seed(\d+)", directory.name)
+        if match:
+            other_seeds[int(match[1])] = directory
+    return [results / row, *(other_seeds[seed] for seed in sorted(other_seeds))]
 
 
 def seed_directories(results: pathlib.Path) -> dict[str, list[pathlib.Path]]:
@@ -60,17 +68,17 @@ def seed_directories(results: pathlib.Path) -> dict[str, list[pathlib.Path]]:
     return found
 
 
-def _rate(row: tables.Measured, column: str) -> str:
-    value, low, high = (row.values.get(f"{column}{suffix}") for suffix in ("", "_low", "_high"))
+def _rate(row: Rates, column: str) -> str:
+    value, low, high = (row.get(f"{column}{suffix}") for suffix in ("", "_low", "_high"))
     interval = f" ({100 * low:.0f}-{100 * high:.0f})" if low is not None else ""
     return f"{100 * value:.0f} %{interval}"
 
 
-def _above(row: tables.Measured, column: str, other: tables.Measured) -> str:
+def _above(row: Rates, column: str, other: Rates) -> str:
     """How `row`'s rate compares with `other`'s: beyond the intervals, in the point
     estimates only, or not at all."""
-    value, other_value = row.values[column], other.values[column]
-    if row.values.get(f"{column}_low", value) > other.values.get(f"{column}_high", other_value):
+    value, other_value = row[column], other[column]
+    if row.get(f"{column}_low", value) > other.get(f"{column}_high", other_value):
         return "higher beyond the 95 % intervals"
     if value > other_value:
         return "higher in the point estimate, within the intervals"
@@ -93,7 +101,7 @@ def _drs_is_best(rows: Rows) -> str:
         verdicts = [
             f"{name} {_rate(rows[name], success)}: {_above(exp6, success, rows[name])}" for name in others
         ]
-        lowest = all(exp6.values[falling] <= rows[name].values[falling] for name in others if name != "exp1")
+        lowest = all(exp6[falling] <= rows[name][falling] for name in others if name != "exp1")
         lines.append(
             f"{terrain.capitalize()}: exp6 succeeds in {_rate(exp6, success)} of episodes; against "
             + "; ".join(verdicts)
@@ -110,7 +118,7 @@ def _v5_fails(rows: Rows) -> str:
         return _needs(rows, ("exp3",)) or ""
     exp3 = rows["exp3"]
     rates = ", ".join(f"{t} {_rate(exp3, f'{t}_success')}" for t in TERRAIN_KINDS)
-    fails = all(exp3.values[f"{t}_success"] == 0 for t in TERRAIN_KINDS)
+    fails = all(exp3[f"{t}_success"] == 0 for t in TERRAIN_KINDS)
     return f"exp3 (v* = 5 m/s) succeeds in {rates}: the claim {'holds' if fails else 'does not hold'}."
 
 
@@ -136,7 +144,7 @@ def _drs_cuts_falling(rows: Rows) -> str:
         return missing
     parts = []
     for t in TERRAIN_KINDS:
-        exp5, exp6 = rows["exp5"].values[f"{t}_falling"], rows["exp6"].values[f"{t}_falling"]
+        exp5, exp6 = rows["exp5"][f"{t}_falling"], rows["exp6"][f"{t}_falling"]
         ratio = "no falls in exp6" if exp6 == 0 else f"{exp5 / exp6:.1f}x"
         parts.append(
             f"{t}: exp5 falls in {_rate(rows['exp5'], f'{t}_falling')}, exp6 in "
@@ -144,6 +152,36 @@ def _drs_cuts_falling(rows: Rows) -> str:
             f"{_above(rows['exp5'], f'{t}_falling', rows['exp6'])})"
         )
     return "; ".join(parts) + " (thesis: 25 % / 17 % against 7 % / 5 %, about 3.5x)."
+
+
+def seed_means(aggregated: pd.DataFrame) -> Rows:
+    """Each experiment's rates averaged over its seeds (`seeds.aggregate`), with the bounds
+    of the bootstrap over the seeds in place of the Wilson interval."""
+    return {
+        record["Exp."]: {
+            f"{rate}{suffix}": record.get(f"{rate}_mean{suffix}")
+            for rate in tables.RATE_COLUMNS
+            for suffix in ("", "_low", "_high")
+        }
+        for record in aggregated.to_dict("records")
+    }
+
+
+def _drs_over_seeds(aggregated: pd.DataFrame) -> str | None:
+    """The DRS conclusions on the means over the seeds, where exp5 and exp6 both have several."""
+    means, seeds_of = seed_means(aggregated), dict(zip(aggregated["Exp."], aggregated["seeds"], strict=True))
+    if "exp5" not in means or "exp6" not in means:
+        return None
+    success = "; ".join(
+        f"{t}: exp6 succeeds in {_rate(means['exp6'], f'{t}_success')} against exp5's "
+        f"{_rate(means['exp5'], f'{t}_success')}, {_above(means['exp6'], f'{t}_success', means['exp5'])}"
+        for t in TERRAIN_KINDS
+    )
+    return (
+        f"Means over the seeds (exp5: seeds {seeds_of['exp5']}; exp6: seeds {seeds_of['exp6']}), with 95 % "
+        "bootstrap intervals over the seeds, which with so few seeds span at most the seeds' own range. "
+        f"Success, {success}. Falling, {_drs_cuts_falling(means)}"
+    )
 
 
 CONCLUSIONS: tuple[tuple[str, Callable[[Rows], str]], ...] = (
@@ -172,7 +210,7 @@ def training_budget(row_dir: pathlib.Path) -> str:
         parts.append(f"seed {record.get('seed')}")
         sessions = record.get("sessions")
         if sessions:
-            parts.append(f"{len(sessions)} recorded sessions")
+            parts.append(f"{len(sessions)} recorded session{'s' if len(sessions) > 1 else ''}")
     return ", ".join(parts) or "no learning curve committed"
 
 
@@ -255,7 +293,8 @@ def _trained(label: str, row_dir: pathlib.Path) -> str | None:
 
 def report(results: pathlib.Path) -> str:
     directories = row_directories(results)
-    rows = {name: tables.measured_row(path, tables.thesis_entries()) for name, path in directories.items()}
+    entries = tables.thesis_entries()
+    rows = {name: tables.measured_row(path, entries).values for name, path in directories.items()}
     lines = [
         "# Results: tables 4.1-4.3 reproduced",
         "",
@@ -302,16 +341,20 @@ def report(results: pathlib.Path) -> str:
             "",
             tables.render(threshold_sensitivity(directories), "markdown").rstrip(),
         ]
-    several = seed_directories(results)
+    several, over_seeds = seed_directories(results), None
     if several:
         lines += ["", "## Several seeds", ""]
         everything = [directory for directories in several.values() for directory in directories]
         frame = seeds.per_seed(everything)
-        lines.append(seeds.render(frame, seeds.aggregate(frame), "markdown").rstrip())
+        aggregated = seeds.aggregate(frame)
+        lines.append(seeds.render(frame, aggregated, "markdown").rstrip())
         lines += ["", f"Regenerate: `drs seeds {' '.join(map(str, everything))}`"]
+        over_seeds = _drs_over_seeds(aggregated)
     lines += ["", "## The thesis's conclusions, checked", ""]
     for title, check in CONCLUSIONS:
         lines += [f"**{title}.** {check(rows)}", ""]
+    if over_seeds:
+        lines += [f"**Over the seeds: DRS (exp6) against exp5.** {over_seeds}", ""]
     return "\n".join(lines).rstrip() + "\n"
 
 

@@ -103,6 +103,29 @@ def test_a_row_with_several_seeds_gets_a_section_and_keeps_seed_0_in_the_tables(
     assert "68% (58-76)" in table_4_3 and "50% (40-60)" not in table_4_3  # the thesis's row: seed 0
 
 
+def test_the_drs_conclusions_are_checked_on_the_seed_means_where_exp5_and_exp6_have_several(tmp_path):
+    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
+    _row(tmp_path, "exp6", rough=(80, 6), flat=(85, 5), seed=1, directory_name="exp6_seed1")
+    text = results.report(tmp_path)
+    assert "**Over the seeds" not in text  # exp5 has no second seed: nothing to compare over seeds
+    _row(tmp_path, "exp5", rough=(42, 8), flat=(58, 8))
+    _row(tmp_path, "exp5", rough=(22, 16), flat=(14, 22), seed=1, directory_name="exp5_seed1")
+    paragraph = results.report(tmp_path).split("**Over the seeds: DRS (exp6) against exp5.**")[1]
+    assert paragraph.startswith(" Means over the seeds (exp5: seeds 0, 1; exp6: seeds 0, 1)")
+    # rough success: exp6 averages 74 % over (68, 80), exp5 32 % over (42, 22)
+    assert "rough: exp6 succeeds in 74 % (68-80) against exp5's 32 % (22-42), higher beyond" in paragraph
+    # rough falling: 12 % over (8, 16) against 6 % over (6, 6), 2.0x
+    assert "rough: exp5 falls in 12 % (8-16), exp6 in 6 % (6-6) (2.0x; exp5's rate higher beyond" in paragraph
+    assert "flat: exp5 falls in 15 % (8-22), exp6 in 4 % (2-5) (4.3x;" in paragraph
+
+
+def test_other_seeds_are_listed_in_the_order_of_their_number(tmp_path):
+    for name in ("exp6_seed10", "exp6_seed2", "exp6_seedling", "exp6_seed1"):
+        (tmp_path / name).mkdir()
+    names = [directory.name for directory in results.row_seed_directories(tmp_path, "exp6")]
+    assert names == ["exp6", "exp6_seed1", "exp6_seed2", "exp6_seed10"]
+
+
 def test_a_row_in_training_says_how_far_it_is(tmp_path):
     _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
     (tmp_path / "exp5").mkdir()
