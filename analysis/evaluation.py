@@ -223,12 +223,16 @@ def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
     }
 
 
-def evaluated_threshold(evaluation_dir: pathlib.Path) -> float:
-    """The success threshold in the units of episodes.csv's returns (of the scaled reward),
-    from the env_config evaluation.yaml names; the default where there is none."""
+def evaluated_env_config(evaluation_dir: pathlib.Path) -> EnvConfig:
+    """The env_config evaluation.yaml names; the default where there is none."""
     info_path = evaluation_dir / "evaluation.yaml"
     info = yaml.safe_load(info_path.read_text()) if info_path.is_file() else {}
-    return EnvConfig(**info.get("env_config", {})).scaled_success_threshold
+    return EnvConfig(**info.get("env_config", {}))
+
+
+def evaluated_threshold(evaluation_dir: pathlib.Path) -> float:
+    """The success threshold in the units of episodes.csv's returns (of the scaled reward)."""
+    return evaluated_env_config(evaluation_dir).scaled_success_threshold
 
 
 def writable_directory(out_dir: pathlib.Path) -> None:

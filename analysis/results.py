@@ -21,7 +21,7 @@ import pandas as pd
 import yaml
 
 from analysis import seeds, tables
-from analysis.evaluation import finished_without_falling
+from analysis.evaluation import evaluated_env_config, finished_without_falling
 from envs import constants as C
 from envs.terrain import TERRAIN_KINDS
 from tuning import checkpoints
@@ -261,13 +261,16 @@ def threshold_sensitivity(
 ) -> pd.DataFrame:
     """Per row and terrain, the success rate the same episodes would have at other return
     thresholds (finished without falling and above T), and the quartiles of the returns
-    of the finished episodes: how much a table cell hangs on the one threshold."""
+    of the finished episodes: how much a table cell hangs on the one threshold. Thresholds
+    and quartiles are of the unscaled return, whatever reward_scale a row trained with."""
     records = []
     for name, directory in directories.items():
         episodes = pd.read_csv(directory / "episodes.csv")
+        scale = evaluated_env_config(directory).reward_scale
         for terrain, group in episodes.groupby("terrain", sort=False):
             finished = finished_without_falling(group)
-            returns = group.loc[finished, "return"]
+            unscaled = group["return"] / scale
+            returns = unscaled[finished]
             quartiles = (
                 " / ".join(f"{value:.0f}" for value in returns.quantile([0.25, 0.5, 0.75]))
                 if len(returns)
@@ -275,7 +278,7 @@ def threshold_sensitivity(
             )
             record = {"row": name, "terrain": terrain, "finished: return quartiles": quartiles}
             for threshold in thresholds:
-                rate = (finished & (group["return"] > threshold)).mean()
+                rate = (finished & (unscaled > threshold)).mean()
                 record[f"success at {threshold:g}"] = f"{rate:.0%}"
             records.append(record)
     return pd.DataFrame(records)

@@ -167,3 +167,18 @@ def test_the_success_rate_at_nearby_thresholds_shows_how_much_hangs_on_300(tmp_p
     assert "| exp3 | rough | - | 0% | 0% | 0% | 0% | 0% |" in section  # all fell
     frame = results.threshold_sensitivity({"exp6": tmp_path / "exp6" / "evaluation"}, (200.0, 300.0))
     assert frame.loc[0, "success at 200"] == "94%" and frame.loc[0, "success at 300"] == "68%"
+
+
+def test_the_nearby_thresholds_are_of_the_unscaled_return_whatever_the_reward_scale(tmp_path):
+    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
+    directory = tmp_path / "exp6" / "evaluation"
+    unscaled = results.threshold_sensitivity({"exp6": directory}, (200.0, 300.0))
+    info = yaml.safe_load((directory / "evaluation.yaml").read_text())
+    info["env_config"]["reward_scale"] = 5.0  # as PBT trains: every return five times larger
+    (directory / "evaluation.yaml").write_text(yaml.safe_dump(info))
+    episodes = pd.read_csv(directory / "episodes.csv")
+    episodes["return"] *= 5.0
+    episodes.to_csv(directory / "episodes.csv", index=False)
+    scaled = results.threshold_sensitivity({"exp6": directory}, (200.0, 300.0))
+    pd.testing.assert_frame_equal(scaled, unscaled)
+    assert scaled.loc[0, "finished: return quartiles"] == "250 / 350 / 350"
