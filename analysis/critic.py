@@ -43,6 +43,7 @@ def critic_statistics(
         features = module.encoder.critic_encoder.net(observations)  # the last tanh layer
         values = module.vf(features).squeeze(-1)
     head = module.vf.net.mlp[0]
+    weights, bias = head.weight.detach(), head.bias.detach()
     return {
         "states": len(observations),
         "value_mean": float(values.mean()),
@@ -50,6 +51,6 @@ def critic_statistics(
         "value_min": float(values.min()),
         "value_max": float(values.max()),
         "saturated_share": float((features.abs() > SATURATED).float().mean()),
-        "head_weight_mean_abs": float(head.weight.abs().mean()),
-        "head_bias": float(head.bias.item()),
+        "head_weight_mean_abs": float(weights.abs().mean()),
+        "head_bias": float(bias.item()),
     }

@@ -27,7 +27,7 @@ from envs import constants as C
 from envs.config import EnvConfig
 from envs.constants import LEG_NAMES
 from envs.terrain import TERRAIN_KINDS
-from tuning import run_record
+from tuning import checkpoints, run_record
 
 CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
 TROT_SYNCHRONY = 0.6  # share of steps with diagonal pairs in step and the pairs opposed
@@ -205,13 +205,13 @@ def evaluated_run(checkpoint: pathlib.Path) -> dict[str, Any]:
 
 
 def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
-    """The experiment and training seed of an evaluation directory's checkpoint: as its
+    """The experiment, training seed and iteration of an evaluation directory's checkpoint: as its
     evaluation.yaml says, else from the run record of the checkpoint it names, else from
     the record of the results directory it lies in (results/<row>/evaluation, written
     before evaluation.yaml named them). A key nothing names is None."""
     info = yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())
-    checkpoint = evaluation_dir / str(info.get("checkpoint", ""))
-    record = run_record.of_checkpoint(checkpoint) if checkpoint.is_dir() else None
+    checkpoint = evaluated_checkpoint(evaluation_dir)
+    record = run_record.of_checkpoint(checkpoint) if checkpoint else None
     beside = evaluation_dir.parent / run_record.RUN_RECORD_FILE
     if record is None and beside.is_file():
         record = yaml.safe_load(beside.read_text())
@@ -220,7 +220,19 @@ def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
         "training_seed": info["training_seed"]
         if info.get("training_seed") is not None
         else (record or {}).get("seed"),
+        "iteration": checkpoints.training_iteration(checkpoint) if checkpoint else None,
     }
+
+
+def evaluated_checkpoint(evaluation_dir: pathlib.Path) -> pathlib.Path | None:
+    """The checkpoint evaluation.yaml names: relative to the evaluation directory or, where
+    the two were moved, beside it (results/<row>/checkpoint_N); None where it is neither."""
+    info = yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())
+    named = pathlib.Path(str(info.get("checkpoint", "")))
+    for candidate in (evaluation_dir / named, evaluation_dir.parent / named.name):
+        if (candidate / "algorithm_state.pkl").is_file():
+            return candidate
+    return None
 
 
 def evaluated_env_config(evaluation_dir: pathlib.Path) -> EnvConfig:

@@ -21,13 +21,14 @@ import pandas as pd
 import yaml
 
 from analysis import seeds, tables
-from analysis.evaluation import evaluated_env_config, finished_without_falling
+from analysis.evaluation import evaluated_checkpoint, evaluated_env_config, finished_without_falling
 from envs import constants as C
 from envs.terrain import TERRAIN_KINDS
 from tuning import checkpoints
 
 Rates = dict[str, float | None]  # <rate>, <rate>_low, <rate>_high for each of tables.RATE_COLUMNS
 Rows = dict[str, Rates]
+COLLAPSED_EXPLAINED_VARIANCE = 0.005  # below this in every one of the last iterations
 NEARBY_THRESHOLDS = (250.0, 275.0, 300.0, 325.0, 350.0)  # "How much hangs on the threshold"
 TABLE_TITLES = {
     "4.1": "Table 4.1: target velocity (experiments 1-3)",
@@ -214,13 +215,28 @@ def training_budget(row_dir: pathlib.Path) -> str:
     return ", ".join(parts) or "no learning curve committed"
 
 
-def evaluated_checkpoint(evaluation_dir: pathlib.Path) -> str:
+def critic_fit(row_dir: pathlib.Path, window: int = 10) -> str:
+    """The share of the return's variance the critic explained (over each iteration's batch),
+    averaged over the last `window` iterations of the learning curve; a critic that explains
+    nothing at all there predicts one value for every state: it has collapsed
+    (docs/fidelity.md, "The initial weights decide whether the critic survives")."""
+    curve = row_dir / "learning_curve.csv"
+    frame = pd.read_csv(curve) if curve.is_file() else pd.DataFrame()
+    if "vf_explained_var_batch" not in frame.columns:
+        return "-"
+    last = frame["vf_explained_var_batch"].tail(window)
+    mean = f"{round(last.mean(), 2) + 0.0:.2f}"  # + 0.0: no "-0.00"
+    if last.abs().max() < COLLAPSED_EXPLAINED_VARIANCE:
+        return f"{mean}: collapsed, one value for every state"
+    return mean
+
+
+def evaluated(evaluation_dir: pathlib.Path) -> str:
     """The checkpoint an evaluation ran and its training iteration."""
-    named = pathlib.Path(yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())["checkpoint"])
-    for candidate in (evaluation_dir / named, evaluation_dir.parent / named.name):  # relative, or moved
-        if (candidate / "algorithm_state.pkl").is_file():
-            return f"{candidate.name} (iteration {checkpoints.training_iteration(candidate)})"
-    return named.name
+    checkpoint = evaluated_checkpoint(evaluation_dir)
+    if checkpoint:
+        return f"{checkpoint.name} (iteration {checkpoints.training_iteration(checkpoint)})"
+    return pathlib.Path(yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())["checkpoint"]).name
 
 
 def _points(value: float) -> str:
@@ -288,9 +304,12 @@ def _trained(label: str, row_dir: pathlib.Path) -> str | None:
     """The "What was trained" line of a row directory (results/<row>/ or <row>_seed<N>/);
     None where nothing of it is there yet."""
     if (row_dir / "evaluation" / "summary.csv").is_file():
-        return f"| {label} | {training_budget(row_dir)} | {evaluated_checkpoint(row_dir / 'evaluation')} |"
+        return (
+            f"| {label} | {training_budget(row_dir)} | {critic_fit(row_dir)} | "
+            f"{evaluated(row_dir / 'evaluation')} |"
+        )
     if (row_dir / "learning_curve.csv").is_file():
-        return f"| {label} | in training: {training_budget(row_dir)} | not yet |"
+        return f"| {label} | in training: {training_budget(row_dir)} | {critic_fit(row_dir)} | not yet |"
     return None
 
 
@@ -308,12 +327,15 @@ def report(results: pathlib.Path) -> str:
         "",
         "## What was trained",
         "",
-        "| row | budget | evaluated |",
-        "| --- | --- | --- |",
+        "The critic column: the share of the return's variance the critic explained, mean of the "
+        "last 10 iterations (`vf_explained_var_batch`).",
+        "",
+        "| row | budget | critic | evaluated |",
+        "| --- | --- | --- | --- |",
     ]
     for name in tables.TABLES["4.3"]:
         row_dir, *other_seeds = row_seed_directories(results, name)
-        lines.append(_trained(name, row_dir) or f"| {name} | not trained yet | - |")
+        lines.append(_trained(name, row_dir) or f"| {name} | not trained yet | - | - |")
         lines += filter(None, (_trained(directory.name, directory) for directory in other_seeds))
     for table, title in TABLE_TITLES.items():
         lines += ["", f"## {title}", ""]

@@ -35,17 +35,23 @@ def training_seed(results_dir: pathlib.Path) -> int:
 
 
 def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:
-    """One row per evaluation: experiment (label), seed and the rates; a seed evaluated
+    """One row per evaluation: experiment (label), seed, the training iteration of the
+    evaluated checkpoint ("-" where it is not there to read) and the rates; a seed evaluated
     twice for one experiment is an error."""
     entries = tables.thesis_entries()
     rows = []
-    for directory in results_dirs:
-        measured = tables.measured_row(pathlib.Path(directory), entries)
-        seed = training_seed(pathlib.Path(directory))
+    for directory in map(pathlib.Path, results_dirs):
+        measured = tables.measured_row(directory, entries)
+        iteration = recorded_run(directory)["iteration"]
         rows.append(
-            {"Exp.": measured.label, "seed": seed, **{rate: measured.values.get(rate) for rate in RATES}}
+            {
+                "Exp.": measured.label,
+                "seed": training_seed(directory),
+                "iteration": "-" if iteration is None else str(iteration),
+                **{rate: measured.values.get(rate) for rate in RATES},
+            }
         )
-    frame = pd.DataFrame(rows, columns=["Exp.", "seed", *RATES])
+    frame = pd.DataFrame(rows, columns=["Exp.", "seed", "iteration", *RATES])
     repeated = frame[frame.duplicated(["Exp.", "seed"], keep=False)]
     if not repeated.empty:
         first = repeated.iloc[0]

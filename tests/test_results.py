@@ -133,14 +133,19 @@ def test_a_row_in_training_says_how_far_it_is(tmp_path):
         "training_iteration": [1, 630],
         "env_steps": [4000.0, 2526139.0],
         "time_this_iter_s": [20.0, 7180.0],
+        "vf_explained_var_batch": [0.0, 0.8],
     }
     pd.DataFrame(curve).to_csv(tmp_path / "exp5" / "learning_curve.csv", index=False)
-    (tmp_path / "exp6_seed1").mkdir()  # another seed, in training too
-    pd.DataFrame(curve).to_csv(tmp_path / "exp6_seed1" / "learning_curve.csv", index=False)
+    (tmp_path / "exp6_seed1").mkdir()  # another seed, in training too, with a critic that collapsed
+    collapsed = {**curve, "vf_explained_var_batch": [-0.0002, 0.0]}
+    pd.DataFrame(collapsed).to_csv(tmp_path / "exp6_seed1" / "learning_curve.csv", index=False)
     text = results.report(tmp_path)
     trained = text.split("## What was trained")[1].split("##")[0]
-    assert "| exp5 | in training: 630 iterations, 2.53M env steps, 2.0 h training | not yet |" in trained
-    assert "| exp4 | not trained yet | - |" in trained
+    budget = "630 iterations, 2.53M env steps, 2.0 h training"
+    assert f"| exp5 | in training: {budget} | 0.40 | not yet |" in trained
+    assert "| exp4 | not trained yet | - | - |" in trained
+    assert "| exp6 | no learning curve committed | - | checkpoint_000099 |" in trained
+    assert f"| exp6_seed1 | in training: {budget} | 0.00: collapsed, one value for every state |" in trained
     assert trained.index("| exp6 |") < trained.index("| exp6_seed1 | in training: 630 iterations")
 
 

@@ -1,6 +1,8 @@
 """`drs seeds`: several training seeds of one experiment, per seed and aggregated (mean and
 interquartile mean with a bootstrap interval over the seeds)."""
 
+import pickle
+
 import numpy as np
 import pytest
 import yaml
@@ -96,3 +98,18 @@ def test_the_training_seed_of_an_older_evaluation_comes_from_the_record_beside_i
         seeds.training_seed(evaluation)
     (row / "drs_run.yaml").write_text(yaml.safe_dump({"name": "exp6", "seed": 2, "experiment": {}}))
     assert seeds.training_seed(evaluation) == 2
+
+
+def test_each_seed_says_which_iteration_was_evaluated(tmp_path):
+    # A seed stopped early is evaluated at a checkpoint of its own: the per-seed table shows it.
+    directories = [_seed_results(tmp_path, "exp5", seed, 0.4, 0.5) for seed in (0, 1, 2)]
+    for directory, iteration, layout in ((directories[0], 1000, "inside"), (directories[1], 136, "beside")):
+        checkpoint = (directory if layout == "inside" else directory.parent) / f"checkpoint_{iteration:06d}"
+        checkpoint.mkdir()
+        (checkpoint / "algorithm_state.pkl").write_bytes(pickle.dumps({"training_iteration": iteration}))
+        info = yaml.safe_load((directory / "evaluation.yaml").read_text())
+        named = checkpoint.name if layout == "inside" else f"../elsewhere/{checkpoint.name}"  # moved
+        (directory / "evaluation.yaml").write_text(yaml.safe_dump({**info, "checkpoint": named}))
+    frame = seeds.per_seed(directories)
+    assert frame["iteration"].tolist() == ["1000", "136", "-"]  # seed 2's checkpoint is not there
+    assert "| exp5 | 1 | 136 | 40%" in seeds.render(frame, seeds.aggregate(frame, resamples=10), "markdown")
