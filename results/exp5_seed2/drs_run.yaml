@@ -88,10 +88,17 @@ sessions:
   - --storage
   - runs/seed2
   iterations_reached: 70
+- started: '2026-12-15T18:46:21'
+  ended: '2026-12-15T19:02:16'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp5
+  iterations_reached: 136
 outcome:
-  recorded: '2026-12-15T18:26:58'
+  recorded: '2026-12-15T19:02:16'
   trials:
     PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49:
-      iterations: 70
+      iterations: 136
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49/checkpoint_000006
+      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49/checkpoint_000013
