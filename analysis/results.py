@@ -168,9 +168,21 @@ def seed_means(aggregated: pd.DataFrame) -> Rows:
     }
 
 
-def _drs_over_seeds(aggregated: pd.DataFrame) -> str | None:
+def _seeds_of(per_seed: pd.DataFrame, experiment: str) -> str:
+    """ "seeds 0, 1, 2", and which of them were evaluated at an earlier iteration than the last."""
+    group = per_seed[per_seed["Exp."] == experiment]
+    text = "seeds " + ", ".join(str(seed) for seed in group["seed"])
+    iterations = pd.to_numeric(group["iteration"], errors="coerce")
+    earlier = group[iterations < iterations.max()]
+    if not earlier.empty:
+        at = ", ".join(f"{row.seed} at iteration {row.iteration}" for row in earlier.itertuples())
+        text += f", evaluated at iteration {iterations.max():.0f} except {at}"
+    return text
+
+
+def _drs_over_seeds(per_seed: pd.DataFrame, aggregated: pd.DataFrame) -> str | None:
     """The DRS conclusions on the means over the seeds, where exp5 and exp6 both have several."""
-    means, seeds_of = seed_means(aggregated), dict(zip(aggregated["Exp."], aggregated["seeds"], strict=True))
+    means = seed_means(aggregated)
     if "exp5" not in means or "exp6" not in means:
         return None
     success = "; ".join(
@@ -178,8 +190,9 @@ def _drs_over_seeds(aggregated: pd.DataFrame) -> str | None:
         f"{_rate(means['exp5'], f'{t}_success')}, {_above(means['exp6'], f'{t}_success', means['exp5'])}"
         for t in TERRAIN_KINDS
     )
+    which = "; ".join(f"{name}: {_seeds_of(per_seed, name)}" for name in ("exp5", "exp6"))
     return (
-        f"Means over the seeds (exp5: seeds {seeds_of['exp5']}; exp6: seeds {seeds_of['exp6']}), with 95 % "
+        f"Means over the seeds ({which}), with 95 % "
         "bootstrap intervals over the seeds, which with so few seeds span at most the seeds' own range. "
         f"Success, {success}. Falling, {_drs_cuts_falling(means)}"
     )
@@ -374,7 +387,7 @@ def report(results: pathlib.Path) -> str:
         aggregated = seeds.aggregate(frame)
         lines.append(seeds.render(frame, aggregated, "markdown").rstrip())
         lines += ["", f"Regenerate: `drs seeds {' '.join(map(str, everything))}`"]
-        over_seeds = _drs_over_seeds(aggregated)
+        over_seeds = _drs_over_seeds(frame, aggregated)
     lines += ["", "## The thesis's conclusions, checked", ""]
     for title, check in CONCLUSIONS:
         lines += [f"**{title}.** {check(rows)}", ""]

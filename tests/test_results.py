@@ -1,6 +1,8 @@
 """`drs results`: RESULTS.md from results/<row>/, the thesis's conclusions checked from the
 measured rates and their intervals."""
 
+import pickle
+
 import pandas as pd
 import yaml
 
@@ -112,6 +114,14 @@ def test_the_drs_conclusions_are_checked_on_the_seed_means_where_exp5_and_exp6_h
     _row(tmp_path, "exp5", rough=(22, 16), flat=(14, 22), seed=1, directory_name="exp5_seed1")
     paragraph = results.report(tmp_path).split("**Over the seeds: DRS (exp6) against exp5.**")[1]
     assert paragraph.startswith(" Means over the seeds (exp5: seeds 0, 1; exp6: seeds 0, 1)")
+    for directory, iteration in (("exp5", 1000), ("exp5_seed1", 136)):  # seed 1 was stopped early
+        checkpoint = tmp_path / directory / "checkpoint_000099"  # the one evaluation.yaml names
+        checkpoint.mkdir()
+        (checkpoint / "algorithm_state.pkl").write_bytes(pickle.dumps({"training_iteration": iteration}))
+    paragraph = results.report(tmp_path).split("**Over the seeds: DRS (exp6) against exp5.**")[1]
+    assert "(exp5: seeds 0, 1, evaluated at iteration 1000 except 1 at iteration 136; exp6: seeds 0, 1)" in (
+        paragraph
+    )
     # rough success: exp6 averages 74 % over (68, 80), exp5 32 % over (42, 22)
     assert "rough: exp6 succeeds in 74 % (68-80) against exp5's 32 % (22-42), higher beyond" in paragraph
     # rough falling: 12 % over (8, 16) against 6 % over (6, 6), 2.0x
