@@ -88,10 +88,17 @@ sessions:
   - --storage
   - runs/seed2
   iterations_reached: 82
+- started: '2026-12-15T18:46:21'
+  ended: '2026-12-15T19:07:57'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp6
+  iterations_reached: 203
 outcome:
-  recorded: '2026-12-15T18:26:59'
+  recorded: '2026-12-15T19:07:57'
   trials:
     PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49:
-      iterations: 82
+      iterations: 203
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49/checkpoint_000008
+      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49/checkpoint_000021
