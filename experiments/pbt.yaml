@@ -2,20 +2,20 @@
 # (figure 4.15), on the DRS task (experiment 6) with the reward scaled by 5.
 #   drs run experiments/pbt.yaml            # 4 trials, 2 at a time on 2 cores
 #   drs pbt-report runs/pbt                 # figure, perturbation table, best config
-# On a cluster, scale by configuration alone, e.g.:
-#   drs run experiments/pbt.yaml --set num_samples=16 --set max_concurrent_trials=16 \
-#       --set num_env_runners=4
+# The whole population exists from the start; as many members train at a time as the CPUs
+# hold (one each here), the others wait PAUSED at the perturbation point, where synchronous
+# PBT compares all four. On a cluster, scale by configuration alone, e.g.:
+#   drs run experiments/pbt.yaml --set num_samples=16 --set num_env_runners=4
 
 pbt:
   base: thesis.yaml:exp6  # appendix-A PPO, DRS environment; the keys below change it
-  num_samples: 4  # population size
-  max_concurrent_trials: 2  # one CPU each (no remote env runners): fits 2 cores
+  num_samples: 4  # population size; no max_concurrent_trials: Tune would create only that many
   stop:
     training_iteration: 300
   checkpoint_config:
     checkpoint_frequency: 10  # a checkpoint at every perturbation: exploits need one
   config:
-    num_env_runners: 0  # sample in the trial's own process
+    num_env_runners: 0  # sample in the trial's own process: one CPU a trial, 2 at a time on 2 cores
     env_config:
       reward_scale: 5.0  # "the reward is scaled up by a factor of 5 in this experiment"
   scheduler:

@@ -63,7 +63,10 @@ def test_pbt_file_is_the_drs_task_with_reward_scale_5_and_fits_two_cores():
     assert set(entry["scheduler"]["hyperparam_mutations"]) >= REQUIRED_MUTATIONS
     config = entry["config"]
     cpus_per_trial = config["num_env_runners"] * config["num_cpus_per_env_runner"] + 1
-    assert entry["max_concurrent_trials"] * cpus_per_trial <= 2
+    assert 2 // cpus_per_trial == 2  # two members train at a time on 2 cores
+    # The whole population exists at once: Tune's max_concurrent_trials would create only
+    # that many members until one finished, and PBT would compare within those alone.
+    assert "max_concurrent_trials" not in entry
     scheduler = build_scheduler(entry["scheduler"])
     assert scheduler._perturbation_interval == 10 and scheduler._quantile_fraction == 0.25
     assert (
@@ -100,6 +103,7 @@ def test_perturbed_values_are_kept_inside_their_spaces():
         ("scheduler.perturbation_interval=15", "must divide scheduler.perturbation_interval (15)"),
         ("scheduler.quantile_fraction=0.9", "quantile_fraction: out of range"),
         ("scheduler.mode=maximum", "mode: must be 'min' or 'max'"),
+        ("max_concurrent_trials=2", "max_concurrent_trials (2) below the population (num_samples = 4)"),
     ],
 )
 def test_bad_scheduler_blocks_are_rejected(capsys, override, expected):

@@ -370,6 +370,14 @@ def validate(name: str, entry: dict) -> None:
     _require_type(entry["description"], str, f"{where}: description")
     if "scheduler" in entry:
         validate_scheduler(entry["scheduler"], f"{where}: scheduler", _validate_config)
+        population, at_once = entry.get("num_samples", 1), entry.get("max_concurrent_trials")
+        if at_once is not None and at_once < population:
+            raise ConfigError(
+                f"{where}: max_concurrent_trials ({at_once}) below the population (num_samples = "
+                f"{population}): Tune would create only {at_once} members until one finished, and PBT "
+                "would exploit within those alone. Leave it out: the population trains together, "
+                "as many at a time as the CPUs hold, the others paused at the perturbation point"
+            )
         interval = entry["scheduler"].get("perturbation_interval")
         frequency = checkpoints.get("checkpoint_frequency", 0)
         if entry["scheduler"].get("time_attr", "training_iteration") == "training_iteration" and (
