@@ -95,10 +95,17 @@ sessions:
   - resume
   - runs/seed2/exp5
   iterations_reached: 136
+- started: '2026-12-15T20:42:13'
+  ended: '2026-12-15T21:19:16'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp5
+  iterations_reached: 275
 outcome:
-  recorded: '2026-12-15T19:02:16'
+  recorded: '2026-12-15T21:19:16'
   trials:
     PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49:
-      iterations: 136
+      iterations: 275
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49/checkpoint_000013
+      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49/checkpoint_000028

@@ -95,10 +95,17 @@ sessions:
   - resume
   - runs/seed2/exp6
   iterations_reached: 203
+- started: '2026-12-15T20:42:13'
+  ended: '2026-12-15T21:19:13'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp6
+  iterations_reached: 402
 outcome:
-  recorded: '2026-12-15T19:07:57'
+  recorded: '2026-12-15T21:19:13'
   trials:
     PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49:
-      iterations: 203
+      iterations: 402
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49/checkpoint_000021
+      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49/checkpoint_000042
