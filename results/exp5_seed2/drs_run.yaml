@@ -102,10 +102,17 @@ sessions:
   - resume
   - runs/seed2/exp5
   iterations_reached: 275
+- started: '2026-12-15T21:21:01'
+  ended: '2026-12-15T21:35:57'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp5
+  iterations_reached: 335
 outcome:
-  recorded: '2026-12-15T21:19:16'
+  recorded: '2026-12-15T21:35:57'
   trials:
     PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49:
-      iterations: 275
+      iterations: 335
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49/checkpoint_000028
+      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49/checkpoint_000035

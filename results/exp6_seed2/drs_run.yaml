@@ -102,10 +102,17 @@ sessions:
   - resume
   - runs/seed2/exp6
   iterations_reached: 402
+- started: '2026-12-15T21:21:01'
+  ended: '2026-12-15T21:35:59'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp6
+  iterations_reached: 489
 outcome:
-  recorded: '2026-12-15T21:19:13'
+  recorded: '2026-12-15T21:35:59'
   trials:
     PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49:
-      iterations: 402
+      iterations: 489
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49/checkpoint_000042
+      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49/checkpoint_000051
