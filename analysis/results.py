@@ -206,19 +206,18 @@ CONCLUSIONS: tuple[tuple[str, Callable[[Rows], str]], ...] = (
 )
 
 
-def training_budget(row_dir: pathlib.Path) -> str:
+def training_budget(row_dir: pathlib.Path, curve: pd.DataFrame | None) -> str:
     """Iterations, env steps and training time (the sum of the iterations' times) of a
     row's learning curve, and the sessions of its record."""
-    curve, record_path = row_dir / "learning_curve.csv", row_dir / "drs_run.yaml"
+    record_path = row_dir / "drs_run.yaml"
     parts = []
-    if curve.is_file():
-        frame = pd.read_csv(curve)
-        last = frame.iloc[-1]
+    if curve is not None:
+        last = curve.iloc[-1]
         parts.append(
             f"{int(last['training_iteration'])} iterations, {last['env_steps'] / 1e6:.2f}M env steps"
         )
-        if "time_this_iter_s" in frame.columns:
-            parts.append(f"{frame['time_this_iter_s'].sum() / 3600:.1f} h training")
+        if "time_this_iter_s" in curve.columns:
+            parts.append(f"{curve['time_this_iter_s'].sum() / 3600:.1f} h training")
     if record_path.is_file():
         record = yaml.safe_load(record_path.read_text())
         parts.append(f"seed {record.get('seed')}")
@@ -228,16 +227,14 @@ def training_budget(row_dir: pathlib.Path) -> str:
     return ", ".join(parts) or "no learning curve committed"
 
 
-def critic_fit(row_dir: pathlib.Path, window: int = 10) -> str:
+def critic_fit(curve: pd.DataFrame | None, window: int = 10) -> str:
     """The share of the return's variance the critic explained (over each iteration's batch),
     averaged over the last `window` iterations of the learning curve; a critic that explains
     nothing at all there predicts one value for every state: it has collapsed
     (docs/fidelity.md, "The initial weights decide whether the critic survives")."""
-    curve = row_dir / "learning_curve.csv"
-    frame = pd.read_csv(curve) if curve.is_file() else pd.DataFrame()
-    if "vf_explained_var_batch" not in frame.columns:
+    if curve is None or "vf_explained_var_batch" not in curve.columns:
         return "-"
-    last = frame["vf_explained_var_batch"].tail(window)
+    last = curve["vf_explained_var_batch"].tail(window)
     mean = f"{round(last.mean(), 2) + 0.0:.2f}"  # + 0.0: no "-0.00"
     if last.abs().max() < COLLAPSED_EXPLAINED_VARIANCE:
         return f"{mean}: collapsed, one value for every state"
@@ -316,13 +313,13 @@ def threshold_sensitivity(
 def _trained(label: str, row_dir: pathlib.Path) -> str | None:
     """The "What was trained" line of a row directory (results/<row>/ or <row>_seed<N>/);
     None where nothing of it is there yet."""
+    curve_path = row_dir / "learning_curve.csv"
+    curve = pd.read_csv(curve_path) if curve_path.is_file() else None
+    budget, critic = training_budget(row_dir, curve), critic_fit(curve)
     if (row_dir / "evaluation" / "summary.csv").is_file():
-        return (
-            f"| {label} | {training_budget(row_dir)} | {critic_fit(row_dir)} | "
-            f"{evaluated(row_dir / 'evaluation')} |"
-        )
-    if (row_dir / "learning_curve.csv").is_file():
-        return f"| {label} | in training: {training_budget(row_dir)} | {critic_fit(row_dir)} | not yet |"
+        return f"| {label} | {budget} | {critic} | {evaluated(row_dir / 'evaluation')} |"
+    if curve is not None:
+        return f"| {label} | in training: {budget} | {critic} | not yet |"
     return None
 
 

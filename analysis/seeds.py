@@ -26,9 +26,10 @@ RATES = tables.RATE_COLUMNS
 BOOTSTRAP_SEED = 0  # the resampling is itself seeded: the same intervals every time
 
 
-def training_seed(results_dir: pathlib.Path) -> int:
-    """The seed the evaluated checkpoint was trained with (`evaluation.recorded_run`)."""
-    seed = recorded_run(results_dir)["training_seed"]
+def training_seed(results_dir: pathlib.Path, run: dict | None = None) -> int:
+    """The seed the evaluated checkpoint was trained with (`evaluation.recorded_run`, or
+    `run` where the caller has read it already)."""
+    seed = (run or recorded_run(results_dir))["training_seed"]
     if seed is None:
         raise ValueError(f"{results_dir}: names no training seed (evaluated before drs recorded it?)")
     return int(seed)
@@ -41,12 +42,12 @@ def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:
     entries = tables.thesis_entries()
     rows = []
     for directory in map(pathlib.Path, results_dirs):
-        measured = tables.measured_row(directory, entries)
-        iteration = recorded_run(directory)["iteration"]
+        measured, run = tables.measured_row(directory, entries), recorded_run(directory)
+        iteration = run["iteration"]
         rows.append(
             {
                 "Exp.": measured.label,
-                "seed": training_seed(directory),
+                "seed": training_seed(directory, run),
                 "iteration": "-" if iteration is None else str(iteration),
                 **{rate: measured.values.get(rate) for rate in RATES},
             }
