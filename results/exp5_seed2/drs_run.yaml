@@ -1,6 +1,6 @@
 name: exp5
 experiment_name: exp5
-started: '2026-12-15T18:11:49'
+started: '2026-12-17T21:15:49'
 command:
 - .venv/bin/drs
 - run
@@ -11,8 +11,10 @@ command:
 - seed=2
 - --storage
 - runs/seed2
+- --restore
+- results/exp5_seed2/checkpoint_000035
 seed: 2
-git_commit: 83f33887803b9c01cd82f4925e2bb865643fcedd
+git_commit: 6fdc7853322e808d8e2acdb9cb2b02cb0ee39153
 python: 3.11.7
 host: vm
 packages:
@@ -62,6 +64,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/main/results/exp5_seed2/checkpoint_000035
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -109,10 +117,25 @@ sessions:
   - resume
   - runs/seed2/exp5
   iterations_reached: 335
+- started: '2026-12-17T21:15:49'
+  ended: '2026-12-17T21:25:07'
+  command:
+  - .venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp5
+  - --set
+  - seed=2
+  - --storage
+  - runs/seed2
+  - --restore
+  - results/exp5_seed2/checkpoint_000035
+  iterations_reached: 355
 outcome:
-  recorded: '2026-12-15T21:35:57'
+  recorded: '2026-12-17T21:25:07'
   trials:
-    PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49:
-      iterations: 335
+    PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49:
+      iterations: 355
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_ff4f8_00000_0_2026-12-15_18-11-49/checkpoint_000035
+      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49/checkpoint_000002
