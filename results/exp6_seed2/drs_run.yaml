@@ -1,6 +1,6 @@
 name: exp6
 experiment_name: exp6
-started: '2026-12-15T18:11:49'
+started: '2026-12-17T21:15:42'
 command:
 - .venv/bin/drs
 - run
@@ -11,8 +11,10 @@ command:
 - seed=2
 - --storage
 - runs/seed2
+- --restore
+- results/exp6_seed2/checkpoint_000051
 seed: 2
-git_commit: 83f33887803b9c01cd82f4925e2bb865643fcedd
+git_commit: 6fdc7853322e808d8e2acdb9cb2b02cb0ee39153
 python: 3.11.7
 host: vm
 packages:
@@ -62,6 +64,12 @@ experiment:
       penalty: drs
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/main/results/exp6_seed2/checkpoint_000051
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -109,10 +117,25 @@ sessions:
   - resume
   - runs/seed2/exp6
   iterations_reached: 489
+- started: '2026-12-17T21:15:42'
+  ended: '2026-12-17T23:17:08'
+  command:
+  - .venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp6
+  - --set
+  - seed=2
+  - --storage
+  - runs/seed2
+  - --restore
+  - results/exp6_seed2/checkpoint_000051
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-15T21:35:59'
+  recorded: '2026-12-17T23:17:08'
   trials:
-    PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49:
-      iterations: 489
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_ff503_00000_0_2026-12-15_18-11-49/checkpoint_000051
+    PPO_QuadrupedWalker-v0_04158_00000_0_2026-12-17_21-15-42:
+      iterations: 1000
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/seed2/exp6/PPO_QuadrupedWalker-v0_04158_00000_0_2026-12-17_21-15-42/checkpoint_000051
