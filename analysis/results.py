@@ -69,6 +69,26 @@ def seed_directories(results: pathlib.Path) -> dict[str, list[pathlib.Path]]:
     return found
 
 
+def seeds_in_training(results: pathlib.Path) -> dict[str, list[str]]:
+    """Per row of table 4.3, its seed directories with a committed learning curve and no
+    evaluation yet, as "exp5_seed2 (in training, iteration 355)": what the means over the
+    seeds leave out."""
+    found: dict[str, list[str]] = {}
+    for row in tables.TABLES["4.3"]:
+        for directory in row_seed_directories(results, row):
+            curve = directory / "learning_curve.csv"
+            if curve.is_file() and not (directory / "evaluation" / "summary.csv").is_file():
+                iteration = pd.read_csv(curve, usecols=["training_iteration"])["training_iteration"].iloc[-1]
+                found.setdefault(row, []).append(f"{directory.name} (in training, iteration {iteration})")
+    return found
+
+
+def _left_out(in_training: dict[str, list[str]], rows: tuple[str, ...]) -> str:
+    """The sentence naming the seeds of `rows` that the means over the seeds leave out."""
+    names = [name for row in rows for name in in_training.get(row, [])]
+    return f" Not in these means, not evaluated yet: {', '.join(names)}." if names else ""
+
+
 def _rate(row: Rates, column: str) -> str:
     value, low, high = (row.get(f"{column}{suffix}") for suffix in ("", "_low", "_high"))
     interval = f" ({100 * low:.0f}-{100 * high:.0f})" if low is not None else ""
@@ -180,7 +200,9 @@ def _seeds_of(per_seed: pd.DataFrame, experiment: str) -> str:
     return text
 
 
-def _drs_over_seeds(per_seed: pd.DataFrame, aggregated: pd.DataFrame) -> str | None:
+def _drs_over_seeds(
+    per_seed: pd.DataFrame, aggregated: pd.DataFrame, in_training: dict[str, list[str]]
+) -> str | None:
     """The DRS conclusions on the means over the seeds, where exp5 and exp6 both have several."""
     means = seed_means(aggregated)
     if "exp5" not in means or "exp6" not in means:
@@ -193,8 +215,8 @@ def _drs_over_seeds(per_seed: pd.DataFrame, aggregated: pd.DataFrame) -> str | N
     which = "; ".join(f"{name}: {_seeds_of(per_seed, name)}" for name in ("exp5", "exp6"))
     return (
         f"Means over the seeds ({which}), with 95 % "
-        "bootstrap intervals over the seeds, which with so few seeds span at most the seeds' own range. "
-        f"Success, {success}. Falling, {_drs_cuts_falling(means)}"
+        "bootstrap intervals over the seeds, which with so few seeds span at most the seeds' own range."
+        f"{_left_out(in_training, ('exp5', 'exp6'))} Success, {success}. Falling, {_drs_cuts_falling(means)}"
     )
 
 
@@ -383,8 +405,11 @@ def report(results: pathlib.Path) -> str:
         frame = seeds.per_seed(everything)
         aggregated = seeds.aggregate(frame)
         lines.append(seeds.render(frame, aggregated, "markdown").rstrip())
+        in_training = seeds_in_training(results)
+        if in_training:
+            lines += ["", _left_out(in_training, tuple(in_training)).strip()]
         lines += ["", f"Regenerate: `drs seeds {' '.join(map(str, everything))}`"]
-        over_seeds = _drs_over_seeds(frame, aggregated)
+        over_seeds = _drs_over_seeds(frame, aggregated, in_training)
     lines += ["", "## The thesis's conclusions, checked", ""]
     for title, check in CONCLUSIONS:
         lines += [f"**{title}.** {check(rows)}", ""]

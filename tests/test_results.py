@@ -129,6 +129,27 @@ def test_the_drs_conclusions_are_checked_on_the_seed_means_where_exp5_and_exp6_h
     assert "flat: exp5 falls in 15 % (8-22), exp6 in 4 % (2-5) (4.3x;" in paragraph
 
 
+def test_the_means_over_the_seeds_name_the_seeds_still_in_training_they_leave_out(tmp_path):
+    for directory, seed, rates in (
+        ("exp5", 0, ((42, 8), (58, 8))),
+        ("exp5_seed1", 1, ((22, 16), (14, 22))),
+        ("exp6", 0, ((68, 6), (77, 2))),
+        ("exp6_seed1", 1, ((80, 6), (85, 5))),
+    ):
+        _row(tmp_path, directory.split("_")[0], *rates, seed=seed, directory_name=directory)
+    text = results.report(tmp_path)
+    assert "Not in these means" not in text
+    (tmp_path / "exp5_seed2").mkdir()  # committed checkpoint-only: a curve, no evaluation
+    curve = {"training_iteration": [1, 355], "env_steps": [4000.0, 1420000.0]}
+    pd.DataFrame(curve).to_csv(tmp_path / "exp5_seed2" / "learning_curve.csv", index=False)
+    text = results.report(tmp_path)
+    left_out = "Not in these means, not evaluated yet: exp5_seed2 (in training, iteration 355)."
+    assert left_out in text.split("## Several seeds")[1].split("## ")[0]
+    paragraph = text.split("**Over the seeds: DRS (exp6) against exp5.**")[1]
+    assert paragraph.startswith(" Means over the seeds (exp5: seeds 0, 1; exp6: seeds 0, 1)")
+    assert left_out in paragraph
+
+
 def test_other_seeds_are_listed_in_the_order_of_their_number(tmp_path):
     for name in ("exp6_seed10", "exp6_seed2", "exp6_seedling", "exp6_seed1"):
         (tmp_path / name).mkdir()
