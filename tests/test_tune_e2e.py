@@ -313,6 +313,34 @@ def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs, committe
     assert restored == str(checkpoint)  # recorded
 
 
+def test_a_restored_run_resumes_after_publish_replaced_the_checkpoint_it_came_from(
+    tmp_path, drs, committed_checkpoint
+):
+    from tuning import cli
+
+    committed = tmp_path / "results" / "exp6"  # a row committed at the end of a session
+    origin = committed / committed_checkpoint.name
+    shutil.copytree(committed_checkpoint, origin)
+    for name in ("learning_curve.csv", RUN_RECORD_FILE):
+        shutil.copy(committed_checkpoint.parent / name, committed)
+    stop = checkpoints.training_iteration(committed_checkpoint) + 60
+    process = drs(
+        "run", "experiments/thesis.yaml", "--only", "exp6", "--stop-iters", str(stop),
+        "--storage", str(tmp_path), "--restore", str(origin), *TINY_BUDGET, *NO_COMPILE,
+        "--set", "checkpoint_config.checkpoint_frequency=1",
+    )  # fmt: skip
+    _wait_for("PPO_*/checkpoint_000001", tmp_path / "exp6", process)
+    process.send_signal(signal.SIGINT)  # the end of the next session
+    status, output = process.wait(120)
+    assert status == 130, output
+    assert cli.main(["publish", str(tmp_path / "exp6"), "--out", str(committed), "--checkpoint-only"]) == 0
+    assert not origin.exists()  # replaced by the run's own newest checkpoint
+
+    status, output = drs("resume", str(tmp_path / "exp6")).wait(300)
+    assert status == 0, output  # Tune restores the trial's own checkpoint; the origin is not read
+    assert _iterations(_trial_dir(tmp_path / "exp6"))[-1] == stop
+
+
 def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):
     from tuning import cli
 

@@ -68,6 +68,23 @@ def _result_entropies(lines: list[str]) -> dict[int, float]:
     return entropies
 
 
+def _has_own_checkpoint(algorithm: Any) -> bool:
+    """Whether this trial has saved a checkpoint of its own: then it is being resumed or
+    retried, Tune restores that checkpoint after setup, and the `--restore` origin is not
+    needed. It may be gone by then: `drs publish` of the run replaces the row's checkpoint
+    it was restored from."""
+    import pyarrow.fs
+
+    storage = getattr(algorithm, "_storage", None)
+    if storage is None:
+        return False
+    selector = pyarrow.fs.FileSelector(storage.trial_fs_path, allow_not_found=True)
+    return any(
+        info.type == pyarrow.fs.FileType.Directory and info.base_name.startswith("checkpoint_")
+        for info in storage.storage_filesystem.get_file_info(selector)
+    )
+
+
 def _learner_hyperparameters(learner: Any) -> dict[str, float]:
     """The learning rate in the optimizers, the clip_param the loss reads, and whether the
     minibatch update runs torch.compile'd (tuning/learner.py)."""
@@ -178,8 +195,8 @@ class ThesisMetrics(RLlibCallback):
 
         self._convergence = _new_convergence(algorithm)
         origin = algorithm.config.learner_config_dict.get(RESTORE_KEY)
-        if origin:  # weights, optimizer, iteration and counters; Tune's own restore follows
-            algorithm.restore_from_path(origin)  # for a trial resumed or exploited later
+        if origin and not _has_own_checkpoint(algorithm):  # weights, optimizer, iteration, counters
+            algorithm.restore_from_path(origin)
             self.on_checkpoint_loaded(algorithm=algorithm)  # restore_from_path does not call it
 
         runners = algorithm.env_runner_group
