@@ -17,7 +17,9 @@ def test_the_collapsed_critic_predicts_one_value_for_every_state():
 
 def test_the_normc_critic_tells_states_apart():
     stats = critic_statistics(RESULTS / "qddot_per_step" / "checkpoint_000024", episodes=1)
-    assert stats["value_std"] > 5.0 and stats["value_max"] - stats["value_min"] > 100.0
+    # Orders of magnitude above the collapsed critic's std of < 1e-3. The episode, and with it
+    # these numbers, differ between CPUs (an Intel VM: range above 100; an AMD one: 96, std 8.8).
+    assert stats["value_std"] > 1.0 and stats["value_max"] - stats["value_min"] > 20.0
 
 
 def test_drs_critic_prints_one_line_per_checkpoint_and_rejects_bad_input(tmp_path, capsys):
