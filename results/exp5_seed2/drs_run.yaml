@@ -132,10 +132,24 @@ sessions:
   - --restore
   - results/exp5_seed2/checkpoint_000035
   iterations_reached: 355
+- started: '2026-12-17T23:20:38'
+  ended: '2026-12-17T23:20:51'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp5
+  iterations_reached: 355
+- started: '2026-12-17T23:26:08'
+  ended: '2026-12-17T23:43:06'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp5
+  iterations_reached: 407
 outcome:
-  recorded: '2026-12-17T21:25:07'
+  recorded: '2026-12-17T23:43:06'
   trials:
     PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49:
-      iterations: 355
+      iterations: 407
       entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49/checkpoint_000002
+      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49/checkpoint_000008
