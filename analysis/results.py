@@ -69,20 +69,6 @@ def seed_directories(results: pathlib.Path) -> dict[str, list[pathlib.Path]]:
     return found
 
 
-def seeds_in_training(results: pathlib.Path) -> dict[str, list[str]]:
-    """Per row of table 4.3, its seed directories with a committed learning curve and no
-    evaluation yet, as "exp5_seed2 (in training, iteration 355)": what the means over the
-    seeds leave out."""
-    found: dict[str, list[str]] = {}
-    for row in tables.TABLES["4.3"]:
-        for directory in row_seed_directories(results, row):
-            curve = directory / "learning_curve.csv"
-            if curve.is_file() and not (directory / "evaluation" / "summary.csv").is_file():
-                iteration = pd.read_csv(curve, usecols=["training_iteration"])["training_iteration"].iloc[-1]
-                found.setdefault(row, []).append(f"{directory.name} (in training, iteration {iteration})")
-    return found
-
-
 def _left_out(in_training: dict[str, list[str]], rows: tuple[str, ...]) -> str:
     """The sentence naming the seeds of `rows` that the means over the seeds leave out."""
     names = [name for row in rows for name in in_training.get(row, [])]
@@ -332,17 +318,19 @@ def threshold_sensitivity(
     return pd.DataFrame(records)
 
 
-def _trained(label: str, row_dir: pathlib.Path) -> str | None:
-    """The "What was trained" line of a row directory (results/<row>/ or <row>_seed<N>/);
-    None where nothing of it is there yet."""
+def _trained(label: str, row_dir: pathlib.Path) -> tuple[str | None, int | None]:
+    """The "What was trained" line of a row directory (results/<row>/ or <row>_seed<N>/),
+    None where nothing of it is there yet; and its last iteration where it is in training
+    (a learning curve, no evaluation): what the means over the seeds leave out."""
     curve_path = row_dir / "learning_curve.csv"
     curve = pd.read_csv(curve_path) if curve_path.is_file() else None
     budget, critic = training_budget(row_dir, curve), critic_fit(curve)
     if (row_dir / "evaluation" / "summary.csv").is_file():
-        return f"| {label} | {budget} | {critic} | {evaluated(row_dir / 'evaluation')} |"
+        return f"| {label} | {budget} | {critic} | {evaluated(row_dir / 'evaluation')} |", None
     if curve is not None:
-        return f"| {label} | in training: {budget} | {critic} | not yet |"
-    return None
+        line = f"| {label} | in training: {budget} | {critic} | not yet |"
+        return line, int(curve["training_iteration"].iloc[-1])
+    return None, None
 
 
 def report(results: pathlib.Path) -> str:
@@ -365,10 +353,17 @@ def report(results: pathlib.Path) -> str:
         "| row | budget | critic | evaluated |",
         "| --- | --- | --- | --- |",
     ]
+    in_training: dict[str, list[str]] = {}  # per row, its seed directories still in training
     for name in tables.TABLES["4.3"]:
-        row_dir, *other_seeds = row_seed_directories(results, name)
-        lines.append(_trained(name, row_dir) or f"| {name} | not trained yet | - | - |")
-        lines += filter(None, (_trained(directory.name, directory) for directory in other_seeds))
+        for index, directory in enumerate(row_seed_directories(results, name)):
+            line, iteration = _trained(name if index == 0 else directory.name, directory)
+            if index == 0 and line is None:
+                line = f"| {name} | not trained yet | - | - |"
+            if line is not None:
+                lines.append(line)
+            if iteration is not None:
+                pending = f"{directory.name} (in training, iteration {iteration})"
+                in_training.setdefault(name, []).append(pending)
     for table, title in TABLE_TITLES.items():
         lines += ["", f"## {title}", ""]
         present = [directories[name] for name in tables.TABLES[table] if name in directories]
@@ -405,7 +400,6 @@ def report(results: pathlib.Path) -> str:
         frame = seeds.per_seed(everything)
         aggregated = seeds.aggregate(frame)
         lines.append(seeds.render(frame, aggregated, "markdown").rstrip())
-        in_training = seeds_in_training(results)
         if in_training:
             lines += ["", _left_out(in_training, tuple(in_training)).strip()]
         lines += ["", f"Regenerate: `drs seeds {' '.join(map(str, everything))}`"]
