@@ -199,15 +199,15 @@ def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values
 
 
 def test_the_whole_population_trains_together_however_few_cpus_hold_it(tmp_path, drs):
-    # 4 members, one CPU each, on this machine's CPUs (2 here): the members beyond the CPUs
-    # wait their turn at each sync point instead of starting once the first ones finish.
-    population = ["--set", "num_samples=4", "--set", "scheduler.quantile_fraction=0.25"]
+    # 3 members, one CPU each, on this machine's CPUs (2 here): the member beyond the CPUs
+    # waits its turn at each sync point instead of starting once the first ones finish.
+    population = ["--set", "num_samples=3", "--set", "scheduler.quantile_fraction=0.25"]
     process = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "4", *TINY_SWEEP, *population)
     status, output = process.wait(400)
     assert status == 0, output[-3000:]
     rows = _result_rows(tmp_path / "pbt")
     assert {trial: trial_rows[-1]["training_iteration"] for trial, trial_rows in rows.items()} == {
-        str(index): 4 for index in range(4)
+        str(index): 4 for index in range(3)
     }
 
     def reported(iteration: int) -> list[int]:

@@ -289,56 +289,44 @@ def test_max_concurrent_must_be_positive(capsys):
     assert "--max-concurrent must be positive" in capsys.readouterr().err
 
 
-def test_a_new_run_continues_from_a_committed_checkpoint(tmp_path, drs, committed_checkpoint):
-    committed = tmp_path / "results" / "exp6"  # what a session commits: checkpoint + curve
-    shutil.copytree(committed_checkpoint, committed / committed_checkpoint.name)
-    shutil.copy(committed_checkpoint.parent / "learning_curve.csv", committed)
-    reached = checkpoints.training_iteration(committed_checkpoint)
-
-    checkpoint = committed / committed_checkpoint.name
-    status, output = drs(
-        "run", "experiments/thesis.yaml", "--only", "exp6", "--stop-iters", str(reached + 2),
-        "--storage", str(tmp_path), "--restore", str(checkpoint), *TINY_BUDGET, *NO_COMPILE,
-        "--set", "entropy_convergence.window=3",
-    ).wait(300)  # fmt: skip
-    assert status == 0, output
-    results = [
-        json.loads(line) for line in (_trial_dir(tmp_path / "exp6") / "result.json").read_text().splitlines()
-    ]
-    assert [r["training_iteration"] for r in results] == [reached + 1, reached + 2]  # continues after it
-    assert results[0]["num_env_steps_sampled_lifetime"] >= reached * 4000  # counters carried on
-    assert math.isfinite(results[0]["drs"]["entropy_slope"])  # window from learning_curve.csv
-    info = yaml.safe_load((tmp_path / "exp6" / RUN_RECORD_FILE).read_text())
-    restored = info["experiment"]["config"]["learner_config_dict"]["restore_from"]
-    assert restored == str(checkpoint)  # recorded
-
-
-def test_a_restored_run_resumes_after_publish_replaced_the_checkpoint_it_came_from(
+def test_a_run_continues_from_a_committed_checkpoint_and_resumes_after_publish_replaced_it(
     tmp_path, drs, committed_checkpoint
 ):
+    """The workflow across sessions: `--restore` the committed row, Ctrl-C at the session's
+    end, `publish --checkpoint-only` over that row (which removes the checkpoint the run came
+    from), then `drs resume` in the next session."""
     from tuning import cli
 
-    committed = tmp_path / "results" / "exp6"  # a row committed at the end of a session
+    committed = tmp_path / "results" / "exp6"  # what a session commits: checkpoint, curve, record
     origin = committed / committed_checkpoint.name
     shutil.copytree(committed_checkpoint, origin)
     for name in ("learning_curve.csv", RUN_RECORD_FILE):
         shutil.copy(committed_checkpoint.parent / name, committed)
-    stop = checkpoints.training_iteration(committed_checkpoint) + 60
+    reached = checkpoints.training_iteration(committed_checkpoint)
+    stop = reached + 20  # iterations, 0.2-1 s each: still going when the interrupt comes
     process = drs(
         "run", "experiments/thesis.yaml", "--only", "exp6", "--stop-iters", str(stop),
         "--storage", str(tmp_path), "--restore", str(origin), *TINY_BUDGET, *NO_COMPILE,
-        "--set", "checkpoint_config.checkpoint_frequency=1",
+        "--set", "entropy_convergence.window=3",
     )  # fmt: skip
-    _wait_for("PPO_*/checkpoint_000001", tmp_path / "exp6", process)
+    run_dir = tmp_path / "exp6"
+    _wait_for("PPO_*/checkpoint_000001", run_dir, process)
     process.send_signal(signal.SIGINT)  # the end of the next session
     status, output = process.wait(120)
     assert status == 130, output
-    assert cli.main(["publish", str(tmp_path / "exp6"), "--out", str(committed), "--checkpoint-only"]) == 0
-    assert not origin.exists()  # replaced by the run's own newest checkpoint
+    results = [json.loads(line) for line in (_trial_dir(run_dir) / "result.json").read_text().splitlines()]
+    iterations = [r["training_iteration"] for r in results]
+    assert iterations == list(range(reached + 1, reached + 1 + len(iterations)))  # continues after it
+    assert results[0]["num_env_steps_sampled_lifetime"] >= reached * 4000  # counters carried on
+    assert math.isfinite(results[0]["drs"]["entropy_slope"])  # window from learning_curve.csv
+    info = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())
+    assert info["experiment"]["config"]["learner_config_dict"]["restore_from"] == str(origin)  # recorded
 
-    status, output = drs("resume", str(tmp_path / "exp6")).wait(300)
+    assert cli.main(["publish", str(run_dir), "--out", str(committed), "--checkpoint-only"]) == 0
+    assert not origin.exists()  # replaced by the run's own newest checkpoint
+    status, output = drs("resume", str(run_dir)).wait(300)
     assert status == 0, output  # Tune restores the trial's own checkpoint; the origin is not read
-    assert _iterations(_trial_dir(tmp_path / "exp6"))[-1] == stop
+    assert _iterations(_trial_dir(run_dir))[len(iterations) :] == list(range(iterations[-1] + 1, stop + 1))
 
 
 def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):
