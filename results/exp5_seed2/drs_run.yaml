@@ -146,10 +146,17 @@ sessions:
   - resume
   - runs/seed2/exp5
   iterations_reached: 407
+- started: '2026-12-18T00:25:43'
+  ended: '2026-12-18T02:28:05'
+  command:
+  - .venv/bin/drs
+  - resume
+  - runs/seed2/exp5
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-17T23:43:06'
+  recorded: '2026-12-18T02:28:05'
   trials:
     PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49:
-      iterations: 407
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49/checkpoint_000008
+      iterations: 1000
+      entropy_converged_at: 500
+      checkpoint: /work/main/runs/seed2/exp5/PPO_QuadrupedWalker-v0_087fa_00000_0_2026-12-17_21-15-49/checkpoint_000068
