@@ -12,7 +12,7 @@ EXPERIMENT ?= exp6
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[train,dev]'
+	$(BIN)/python -m pip install --quiet -e '.[train,jax,dev]'
 	touch $@
 
 train: $(BIN)/.installed

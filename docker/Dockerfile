@@ -35,7 +35,7 @@ COPY tuning ./tuning
 COPY analysis ./analysis
 # The project itself: every dependency is pinned in pyproject.toml.
 # hadolint ignore=DL3013
-RUN pip install --no-cache-dir ".[train]"
+RUN pip install --no-cache-dir ".[train,jax]"
 COPY experiments ./experiments
 
 RUN useradd --create-home --uid 1000 drs && mkdir /runs && chown 1000:1000 /runs

@@ -42,7 +42,11 @@ def _minibatch_plans() -> Iterator[list]:
 
 
 def _first_iteration(
-    learner: str, vf_clip: str = "ray", compile_update: bool = False, extra: tuple[str, ...] = ()
+    learner: str,
+    vf_clip: str = "ray",
+    compile_update: bool = False,
+    extra: tuple[str, ...] = (),
+    jax: bool = True,
 ) -> tuple[dict, dict, dict]:
     import ray
 
@@ -53,6 +57,7 @@ def _first_iteration(
             f"learner={learner}",
             f"vf_clip={vf_clip}",
             f"learner_config_dict.compile_update={str(compile_update).lower()}",
+            f"learner_config_dict.jax_update={str(jax).lower()}",
             *extra,
         ],
     )
@@ -67,10 +72,10 @@ def _first_iteration(
     assert type(algorithm.learner_group._learner).__name__ == (
         "LeanPPOTorchLearner" if learner == "lean" else "PPOTorchLearner"
     )
-    if learner == "lean":  # did the update run the learner's own minibatch step?
-        step = algorithm.learner_group._learner._minibatch_step
-        result["own_step"] = step is not None
-        result["compiled"] = getattr(step, "compiled", None) is not None
+    if learner == "lean":  # did the update run the learner's own minibatch steps, and how?
+        result["update_program"] = algorithm.learner_group._learner.update_program
+        result["own_step"] = result["update_program"] != "rllib"
+        result["compiled"] = result["update_program"] in ("jax", "torch-compiled")
         (optimizer,) = algorithm.learner_group._learner._named_optimizers.values()
         result["adam_steps"] = {float(state["step"]) for state in optimizer.state.values()}
     algorithm.stop()
@@ -93,7 +98,7 @@ def test_same_seed_same_initial_weights_and_sampled_batch(both_learners):
 
 def test_first_iteration_losses_and_updated_weights_agree(both_learners):
     (rllib, rllib_before, rllib_after), (lean, _, lean_after) = both_learners
-    assert lean["own_step"]  # the lean learner's own minibatch step, not RLlib's path
+    assert lean["update_program"] == "jax"  # the whole update as one XLA program, not RLlib's path
     # Every minibatch of the plan was an Adam step (about 400 samples / 20 x 3 epochs), and
     # torch's Adam state, which checkpoints save, counts them.
     assert lean["adam_steps"] == {float(lean["minibatches"])} and 60 <= lean["minibatches"] <= 70
@@ -263,11 +268,33 @@ def _assert_same_update(first: tuple, second: tuple, relative: float) -> None:
 
 @pytest.fixture(scope="module")
 def eager_ppo2():
-    return _first_iteration("lean", vf_clip="ppo2", compile_update=False)
+    eager = _first_iteration("lean", vf_clip="ppo2", compile_update=False, jax=False)
+    assert eager[0]["update_program"] == "torch-eager"
+    return eager
+
+
+def test_the_jax_update_learns_what_the_torch_update_learns(eager_ppo2):
+    whole = _first_iteration("lean", vf_clip="ppo2")
+    assert whole[0]["update_program"] == "jax"
+    _assert_same_update(eager_ppo2, whole, relative=1e-3)
+    torch_state, jax_state = (
+        eager_ppo2[0]["learners"]["default_policy"],
+        whole[0]["learners"]["default_policy"],
+    )
+    for key in ("vf_clipped_fraction", "mean_kl_loss_last_epoch", "curr_kl_coeff", "vf_explained_var"):
+        assert jax_state[key] == pytest.approx(torch_state[key], rel=1e-3, abs=1e-6), key
+    assert whole[0]["adam_steps"] == eager_ppo2[0]["adam_steps"]
+
+
+def test_without_jax_the_update_runs_in_torch_with_the_same_results(eager_ppo2, monkeypatch):
+    monkeypatch.setattr(learner_module.jax_update, "available", lambda: False)
+    fallback = _first_iteration("lean", vf_clip="ppo2", compile_update=False)
+    assert fallback[0]["update_program"] == "torch-eager"
+    _assert_same_update(eager_ppo2, fallback, relative=0.0)  # the torch code path, bit for bit
 
 
 def test_the_compiled_update_learns_what_the_eager_one_learns(eager_ppo2):
-    compiled = _first_iteration("lean", vf_clip="ppo2", compile_update=True)
+    compiled = _first_iteration("lean", vf_clip="ppo2", compile_update=True, jax=False)
     assert compiled[0]["compiled"] and not eager_ppo2[0]["compiled"]
     _assert_same_update(eager_ppo2, compiled, relative=1e-3)  # fused kernels round differently
 
@@ -280,7 +307,7 @@ def test_without_a_working_compiler_the_update_runs_eagerly_with_the_same_result
         return fails
 
     monkeypatch.setattr(torch, "compile", broken)
-    fallback = _first_iteration("lean", vf_clip="ppo2", compile_update=True)
+    fallback = _first_iteration("lean", vf_clip="ppo2", compile_update=True, jax=False)
     assert not fallback[0]["compiled"]
     _assert_same_update(eager_ppo2, fallback, relative=0.0)  # the eager code path, bit for bit
 

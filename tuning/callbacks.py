@@ -86,8 +86,9 @@ def _has_own_checkpoint(algorithm: Any) -> bool:
 
 
 def _learner_hyperparameters(learner: Any) -> dict[str, float]:
-    """The learning rate in the optimizers, the clip_param the loss reads, and whether the
-    minibatch update runs torch.compile'd (tuning/learner.py)."""
+    """The learning rate in the optimizers, the clip_param the loss reads, and what runs
+    the update (tuning/learner.py's update_program; "rllib" for RLlib's own learner) and
+    whether that is compiled."""
     module_id = next(iter(learner.module.keys()))
     lrs = {
         g["lr"]
@@ -97,7 +98,8 @@ def _learner_hyperparameters(learner: Any) -> dict[str, float]:
     return {
         "lr": float(next(iter(lrs))) if len(lrs) == 1 else float("nan"),
         "clip_param": float(learner.config.get_config_for_module(module_id).clip_param),
-        "compiled": getattr(getattr(learner, "_minibatch_step", None), "compiled", None) is not None,
+        "update": getattr(learner, "update_program", "rllib"),
+        "compiled": getattr(learner, "update_program", "rllib") in ("jax", "torch-compiled"),
     }
 
 
@@ -174,8 +176,9 @@ class ThesisMetrics(RLlibCallback):
     are not finite fails with TrainingFailure at that iteration (training_failure).
 
     Also, in each training result, under `drs/`: torch_threads (the learner process's torch
-    thread count, to show the pinning at work), learner_lr, learner_clip_param and
-    learner_compiled (what the learner actually uses), after a checkpoint restore the lr found in the restored
+    thread count, to show the pinning at work), learner_lr, learner_clip_param,
+    learner_update ("jax", "torch-compiled", "torch-eager" or "rllib") and learner_compiled
+    (what the learner actually uses), after a checkpoint restore the lr found in the restored
     optimizer and the lr applied, and where the trial runs on a cluster: the Ray node ids
     of the algorithm (and its local learner) and of the env runners, and the node count.
 
@@ -230,6 +233,7 @@ class ThesisMetrics(RLlibCallback):
             "learner_lr": learner["lr"],
             "learner_clip_param": learner["clip_param"],
             "learner_compiled": learner["compiled"],
+            "learner_update": learner["update"],  # a string: in result.json, not in TensorBoard
             **self._placement,
         }
         if self._restored is not None:

@@ -13,10 +13,16 @@ from tuning.experiment import ConfigError
 # One torch/OpenMP thread per process unless the user says otherwise: on 2 cores the
 # learner and the env runners oversubscribe the CPU and an iteration grows from 20 s to
 # minutes. Set before torch is imported anywhere in this process; Ray's workers inherit
-# the variables (and get them through the runtime env on a cluster).
-THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS")
-for _variable in THREAD_VARIABLES:
-    os.environ.setdefault(_variable, "1")
+# the variables (and get them through the runtime env on a cluster). XLA (the learner's
+# JAX update, tuning/jax_update.py) reads its thread settings from XLA_FLAGS.
+ONE_THREAD = {
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "XLA_FLAGS": "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1",
+}
+THREAD_VARIABLES = tuple(ONE_THREAD)
+for _variable, _value in ONE_THREAD.items():
+    os.environ.setdefault(_variable, _value)
 
 
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:

@@ -53,8 +53,7 @@ PPOTorchLearner unchanged, which only knows `vf_clip: ray`).
 import functools
 import logging
 import math
-from collections import deque
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -72,6 +71,8 @@ from ray.rllib.evaluation.postprocessing import Postprocessing
 from ray.rllib.utils.minibatch_utils import MiniBatchCyclicIterator
 from ray.rllib.utils.torch_utils import explained_variance
 
+from tuning import jax_update
+
 VF_CLIP_KEY = "vf_clip"  # in config.learner_config_dict
 VF_CLIPPED_FRACTION_KEY = "vf_clipped_fraction"  # share of samples whose value gradient is cut
 KL_LAST_EPOCH_KEY = "mean_kl_loss_last_epoch"
@@ -79,6 +80,9 @@ VF_EXPLAINED_VAR_BATCH_KEY = "vf_explained_var_batch"
 # In config.learner_config_dict: torch.compile the minibatch forward and loss (the default;
 # about 20 s of compiling when a trial starts, eager where no compiler works).
 COMPILE_KEY = "compile_update"
+# In config.learner_config_dict: the whole update as one XLA program (tuning/jax_update.py;
+# the default where JAX is installed), else one torch call per minibatch step.
+JAX_KEY = "jax_update"
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 logger = logging.getLogger(__name__)
@@ -335,6 +339,22 @@ def _store_adam_state(
             }
 
 
+class _Steps(NamedTuple):
+    """What the Adam steps of one update leave: the parameters, Adam's moments and step
+    count, the last minibatch's total loss, statistics, values and value targets, and per
+    step (rows) the share of samples the value clip cut and the KL (columns)."""
+
+    params: Tensors
+    exp_avg: Tensors
+    exp_avg_sq: Tensors
+    step: torch.Tensor
+    total_loss: torch.Tensor
+    stats: dict[str, torch.Tensor]
+    per_step: torch.Tensor
+    values: torch.Tensor
+    targets: torch.Tensor
+
+
 KL_COEFF_STATE = "curr_kl_coeffs"  # in the learner's state: module id -> coefficient
 
 
@@ -342,6 +362,7 @@ class LeanPPOTorchLearner(PPOTorchLearner):
     _off_policyness_logged_at: int | None = None
     _planned_minibatches: tuple[int, int, bool] | None = None  # size, count, shuffle
     _minibatch_step: Any = None  # minibatch_step for this learner's module, possibly compiled
+    _jax_layouts: dict  # module id -> its networks for tuning/jax_update.py, or None: the torch path
 
     @property
     def vf_clip_mode(self) -> str:
@@ -350,6 +371,7 @@ class LeanPPOTorchLearner(PPOTorchLearner):
     def build(self) -> None:
         super().build()
         self._networks: dict[str, ActorCritic] = {}  # per module: the layers minibatch_step uses
+        self._jax_layouts = {}
         if self._learner_connector is not None:
             self._learner_connector.remove("GeneralAdvantageEstimation")
             self._learner_connector.append(
@@ -461,41 +483,139 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         return self._update_all_minibatches(batch, *plan)
 
     def _update_all_minibatches(self, batch: dict, minibatch_size: int, count: int, shuffle: bool) -> tuple:
-        """Every Adam step of one update on tensors gathered once, in RLlib's minibatch
-        order, each one `minibatch_step` (loss, gradients and Adam in one function); the
-        statistics RLlib would report (the last minibatch's; the clipped share and the KL
-        over the last epoch)."""
+        """Every Adam step of one update in RLlib's minibatch order, as one XLA program
+        (tuning/jax_update.py) or one `minibatch_step` call per step; the statistics RLlib
+        would report (the last minibatch's; the clipped share and the KL over the last
+        epoch)."""
         (module_id,) = batch
         module_batch = batch[module_id]
         config = self.config.get_config_for_module(module_id)
         self._compute_off_policyness(batch)
         rows = len(module_batch)
-        plan = torch.from_numpy(cyclic_minibatch_indices(rows, minibatch_size, count, shuffle))
-        gathered = {
-            name: None if value is None else value[plan]
-            for name, value in {"obs": module_batch[Columns.OBS], **_loss_inputs(module_batch)}.items()
-        }
+        plan = cyclic_minibatch_indices(rows, minibatch_size, count, shuffle)
+        columns = {"obs": module_batch[Columns.OBS], **_loss_inputs(module_batch)}
         network, optimizer = self._networks[module_id], self._plain_adam(module_id)
-        step = self._minibatch_step_for(module_id, config, optimizer)
         kl_coeff, entropy_coeff = self._coefficients(module_id, config)
-        params, exp_avg, exp_avg_sq, step_count = _adam_state(network, optimizer)
-        lr = torch.tensor(float(optimizer.param_groups[0]["lr"]))
+        state = _adam_state(network, optimizer)
+        lr = float(optimizer.param_groups[0]["lr"])
+        layers = self._jax_layers(module_id)
+        steps = self._jax_steps if layers is not None else self._torch_steps
+        done = steps(module_id, config, optimizer, state, lr, columns, plan, kl_coeff, entropy_coeff)
+        _store_adam_state(network, optimizer, done.params, done.exp_avg, done.exp_avg_sq, done.step)
         window = max(1, min(count, -(-rows // minibatch_size)))  # about one epoch
-        recent: deque[torch.Tensor] = deque(maxlen=window)  # (clipped share, KL) per step
-        for index in range(count):
+        stats = dict(done.stats)
+        stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = done.per_step[-window:].mean(dim=0)
+        self._log_loss_stats(module_id, stats, done.targets, done.values, window=1, epoch_kl=last_epoch_kl)
+        return {}, {module_id: done.total_loss}, {}
+
+    def _torch_steps(
+        self, module_id, config, optimizer, state, lr, columns, plan, kl_coeff, entropy_coeff
+    ) -> _Steps:
+        """The update as one `minibatch_step` call per Adam step (compiled or eager)."""
+        plan = torch.from_numpy(plan)
+        gathered = {name: None if value is None else value[plan] for name, value in columns.items()}
+        step = self._minibatch_step_for(module_id, config, optimizer)
+        params, exp_avg, exp_avg_sq, step_count = state
+        lr = torch.tensor(lr)
+        per_step = []  # (clipped share, KL) per step
+        for index in range(len(plan)):
             minibatch = {name: None if value is None else value[index] for name, value in gathered.items()}
             step_count = step_count + 1
             params, exp_avg, exp_avg_sq, total_loss, stats, values = step(
                 params, exp_avg, exp_avg_sq, step_count, lr, minibatch, kl_coeff, entropy_coeff
             )
-            recent.append(torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]))
-        _store_adam_state(network, optimizer, params, exp_avg, exp_avg_sq, step_count)
-        stats = dict(stats)
-        stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = torch.stack(list(recent)).mean(dim=0)
-        self._log_loss_stats(
-            module_id, stats, minibatch["value_targets"], values, window=1, epoch_kl=last_epoch_kl
+            per_step.append(torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]))
+        return _Steps(
+            params,
+            exp_avg,
+            exp_avg_sq,
+            step_count,
+            total_loss,
+            stats,
+            torch.stack(per_step),
+            values,
+            minibatch["value_targets"],
         )
-        return {}, {module_id: total_loss}, {}
+
+    def _jax_steps(
+        self, module_id, config, optimizer, state, lr, columns, plan, kl_coeff, entropy_coeff
+    ) -> _Steps:
+        """The update as one XLA program (tuning/jax_update.py), on the same numbers."""
+        params, exp_avg, exp_avg_sq, step_count = state
+        beta1, beta2 = optimizer.param_groups[0]["betas"]
+        settings = self._loss_settings(config)
+        hyper = {
+            "lr": lr,
+            "clip_param": settings["clip_param"],
+            "vf_clip_param": settings["vf_clip_param"],
+            "vf_loss_coeff": settings["vf_loss_coeff"],
+            "entropy_coeff": float(entropy_coeff),
+            "kl_coeff": 0.0 if kl_coeff is None else float(kl_coeff),
+        }
+
+        def host(tensors: Tensors) -> dict[str, np.ndarray]:
+            return {name: tensor.detach().numpy() for name, tensor in tensors.items()}
+
+        out = jax_update.run_update(
+            self._jax_layers(module_id),
+            host(params),
+            host(exp_avg),
+            host(exp_avg_sq),
+            float(step_count),
+            hyper,
+            {name: None if value is None else value.numpy() for name, value in columns.items()},
+            plan,
+            vf_clip_mode=settings["vf_clip_mode"],
+            use_kl=kl_coeff is not None,
+            adam=(beta1, beta2, optimizer.param_groups[0]["eps"]),
+        )
+
+        def tensors(arrays: dict[str, np.ndarray]) -> Tensors:
+            return {name: torch.from_numpy(array) for name, array in arrays.items()}
+
+        stats = {name: torch.tensor(values[-1]) for name, values in out["stats"].items()}
+        per_step = torch.from_numpy(
+            np.stack([out["stats"][VF_CLIPPED_FRACTION_KEY], out["stats"][LEARNER_RESULTS_KL_KEY]], axis=1)
+        )
+        return _Steps(
+            tensors(out["params"]),
+            tensors(out["exp_avg"]),
+            tensors(out["exp_avg_sq"]),
+            torch.tensor(out["step"]),
+            torch.tensor(out["total"][-1]),
+            stats,
+            per_step,
+            torch.from_numpy(out["values"]),
+            torch.from_numpy(out["targets"]),
+        )
+
+    def _jax_layers(self, module_id: str) -> dict | None:
+        """The module's networks as tuning/jax_update.py reads them, if the update runs
+        there: `jax_update` true (the default), JAX installed, and only layers it knows."""
+        if module_id in self._jax_layouts:
+            return self._jax_layouts[module_id]
+        layers = None
+        if self.config.learner_config_dict.get(JAX_KEY, True):
+            if not jax_update.available():
+                logger.warning("JAX is not installed: the learner runs its torch update ('.[jax]')")
+            else:
+                try:
+                    layers = jax_update.network_layers(self._networks[module_id])
+                except jax_update.UnsupportedNetwork as error:
+                    logger.warning("the learner runs its torch update: JAX does not know %s", error)
+        self._jax_layouts[module_id] = layers
+        return layers
+
+    @property
+    def update_program(self) -> str:
+        """What ran the last update: "jax", "torch-compiled", "torch-eager", or "rllib"
+        (RLlib's own minibatch path)."""
+        if any(layers is not None for layers in self._jax_layouts.values()):
+            return "jax"
+        if self._minibatch_step is None:
+            return "rllib"
+        compiled = getattr(self._minibatch_step, "compiled", None) is not None
+        return "torch-compiled" if compiled else "torch-eager"
 
     def _plain_adam(self, module_id: str) -> torch.optim.Adam | None:
         """The module's one optimizer, if `minibatch_step` can do its step: a plain Adam

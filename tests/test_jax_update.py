@@ -1,0 +1,174 @@
+"""tuning/jax_update.py, the whole update as one XLA program, step for step against the
+torch path's `minibatch_step` (the same loss, the same Adam, the same minibatches): both
+value clips, with and without the KL term, masked rows, non-finite gradients, and the
+networks it reads off RLlib's module (or refuses to)."""
+
+import numpy as np
+import pytest
+import torch
+
+from tuning import jax_update
+from tuning.learner import ActorCritic, cyclic_minibatch_indices, minibatch_step
+
+ROWS, STEPS, MINIBATCH, OBS, ACTIONS, HIDDEN = 200, 30, 20, 6, 2, 16
+ADAM = (0.9, 0.999, 1e-8)
+
+
+class TorchMLPHead(torch.nn.Module):
+    """RLlib's head as jax_update reads it (by its class name): `.net`, `clip_log_std`."""
+
+    def __init__(self, outputs: int) -> None:
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(HIDDEN, outputs))
+        self.clip_log_std = False
+
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class _Module(torch.nn.Module):
+    """The layout of RLlib's default PPO module that ActorCritic reads (encoders with a
+    `.net`, heads with a `_forward`), small."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        torch.manual_seed(0)
+
+        def mlp(inputs: int, outputs: int) -> torch.nn.Sequential:
+            return torch.nn.Sequential(
+                torch.nn.Linear(inputs, HIDDEN),
+                torch.nn.Tanh(),
+                torch.nn.Linear(HIDDEN, outputs),
+                torch.nn.Tanh(),
+            )
+
+        self.encoder = torch.nn.Module()
+        self.encoder.actor_encoder, self.encoder.critic_encoder = torch.nn.Module(), torch.nn.Module()
+        self.encoder.actor_encoder.net, self.encoder.critic_encoder.net = mlp(OBS, HIDDEN), mlp(OBS, HIDDEN)
+        self.pi, self.vf = TorchMLPHead(2 * ACTIONS), TorchMLPHead(1)
+
+
+def _batch(seed: int = 0) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    batch = {
+        "obs": rng.standard_normal((ROWS, OBS), np.float32),
+        "dist_inputs": (0.3 * rng.standard_normal((ROWS, 2 * ACTIONS))).astype(np.float32),
+        "actions": rng.standard_normal((ROWS, ACTIONS), np.float32),
+        "logp": (rng.standard_normal(ROWS) - 3).astype(np.float32),
+        "advantages": rng.standard_normal(ROWS).astype(np.float32),
+        "value_targets": (30 * rng.standard_normal(ROWS)).astype(np.float32),  # far: the clip cuts
+        "vf_preds": rng.standard_normal(ROWS).astype(np.float32),
+        "mask": rng.random(ROWS) > 0.1,  # RLlib's loss mask drops some rows
+    }
+    return batch
+
+
+def _both(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple[dict, dict, list]:
+    """The same STEPS Adam steps through run_update and through minibatch_step."""
+    network = ActorCritic(_Module())
+    params = {name: param.detach().numpy().copy() for name, param in network.named_parameters()}
+    zeros = {name: np.zeros_like(value) for name, value in params.items()}
+    np.random.seed(1)
+    plan = cyclic_minibatch_indices(ROWS, MINIBATCH, STEPS, True)
+    hyper = {"lr": 1e-3, "clip_param": 0.3, "vf_clip_param": 10.0, "vf_loss_coeff": 0.62}
+    hyper.update(entropy_coeff=0.01, kl_coeff=kl_coeff or 0.0)
+    whole = jax_update.run_update(
+        jax_update.network_layers(network),
+        params,
+        zeros,
+        zeros,
+        0.0,
+        hyper,
+        batch,
+        plan,
+        vf_clip_mode=vf_clip_mode,
+        use_kl=kl_coeff is not None,
+        adam=ADAM,
+    )
+    current = {name: torch.from_numpy(value.copy()) for name, value in params.items()}
+    first = {name: torch.zeros_like(value) for name, value in current.items()}
+    second = {name: torch.zeros_like(value) for name, value in current.items()}
+    columns = {name: torch.from_numpy(value) for name, value in batch.items()}
+    settings = {"clip_param": 0.3, "vf_clip_param": 10.0, "vf_clip_mode": vf_clip_mode, "vf_loss_coeff": 0.62}
+    step, per_step = torch.tensor(0.0), []
+    for rows in plan:
+        minibatch = {name: value[torch.from_numpy(rows)] for name, value in columns.items()}
+        step = step + 1
+        current, first, second, total, stats, values = minibatch_step(
+            network,
+            current,
+            first,
+            second,
+            step,
+            torch.tensor(1e-3),
+            minibatch,
+            None if kl_coeff is None else torch.tensor(kl_coeff),
+            0.01,
+            loss_settings=settings,
+            adam=ADAM,
+        )
+        per_step.append({name: float(value) for name, value in stats.items()} | {"total": float(total)})
+    stepped = {"params": current, "exp_avg": first, "exp_avg_sq": second, "values": values}
+    return whole, stepped, per_step
+
+
+@pytest.mark.parametrize(("vf_clip_mode", "kl_coeff"), [("ppo2", 1.0), ("ray", 1.0), ("ppo2", None)])
+def test_every_step_matches_the_torch_minibatch_step(vf_clip_mode, kl_coeff):
+    batch = _batch()
+    whole, stepped, per_step = _both(batch, vf_clip_mode, kl_coeff)
+    assert whole["step"] == STEPS
+    start = jax_update.network_layers(ActorCritic(_Module()))  # same seed: the starting weights
+    assert (
+        set(whole["params"])
+        == set(stepped["params"])
+        == {layer[i] for part in start.values() for layer in part if layer[0] == "linear" for i in (1, 2)}
+    )
+    moved = max(
+        float(np.abs(whole["params"][n] - p.detach().numpy()).max())
+        for n, p in ActorCritic(_Module()).named_parameters()
+    )
+    assert moved > 1e-3  # the steps trained
+    for key in ("params", "exp_avg", "exp_avg_sq"):
+        for name, value in stepped[key].items():
+            np.testing.assert_allclose(
+                whole[key][name], value.numpy(), rtol=1e-4, atol=1e-6 * max(moved, 1e-3)
+            )
+    np.testing.assert_allclose(whole["values"], stepped["values"].numpy(), rtol=1e-4, atol=1e-5)
+    for index in (0, STEPS // 2, STEPS - 1):
+        for name, value in per_step[index].items():
+            reported = whole["total"][index] if name == "total" else whole["stats"][name][index]
+            assert reported == pytest.approx(value, rel=1e-4, abs=1e-5), (index, name)
+    assert 0 < np.mean(whole["stats"]["vf_clipped_fraction"]) < 1  # both branches of the clip ran
+
+
+def test_a_nan_gradient_is_zeroed_as_the_torch_step_zeroes_it():
+    batch = _batch()
+    batch["advantages"][np.flatnonzero(batch["mask"])[:3]] = np.nan  # NaN loss -> NaN gradients
+    whole, stepped, _ = _both(batch, "ppo2", 1.0)
+    for name, value in stepped["params"].items():
+        assert np.isfinite(whole["params"][name]).all()
+        np.testing.assert_allclose(whole["params"][name], value.numpy(), rtol=1e-5, atol=1e-7)
+
+
+def test_rllibs_default_module_is_read_with_its_log_std_clip():
+    from envs import QuadrupedWalker
+    from tuning import experiment
+    from tuning.runner import build_ppo_config
+
+    entry = experiment.load_file("experiments/thesis.yaml")["exp6"]
+    module = (
+        build_ppo_config(experiment.Experiment.from_entry("exp6", entry))
+        .get_multi_rl_module_spec(env=QuadrupedWalker())
+        .build()["default_policy"]
+    )
+    layers = jax_update.network_layers(ActorCritic(module))
+    assert [layer[0] for layer in layers["actor"]] == ["linear", "tanh", "linear", "tanh"]
+    assert layers["pi"][-1] == ("clip_log_std", 20.0)  # RLlib clamps the policy's log stds
+    assert [layer[0] for layer in layers["vf"]] == ["linear"]
+
+
+def test_a_layer_it_does_not_know_is_refused():
+    module = _Module()
+    module.encoder.actor_encoder.net.append(torch.nn.LayerNorm(OBS))
+    with pytest.raises(jax_update.UnsupportedNetwork, match="LayerNorm"):
+        jax_update.network_layers(ActorCritic(module))

@@ -1,0 +1,237 @@
+"""One iteration's whole PPO update, every minibatch step, as one XLA program (JAX).
+
+tuning/learner.py's own minibatch loop makes each of appendix A's 4000 Adam steps one call
+from Python into a compiled torch graph; the calls, not the arithmetic, are most of its
+time (BENCHMARKS.md). Here `jax.lax.scan` runs all the steps inside one program, which is
+compiled once per trial and called once per iteration.
+
+What it computes is what tuning/learner.py's `minibatch_step` computes, step for step:
+- the networks are read off the torch module (`network_layers`: linear layers, tanh or
+  relu, the policy head's log-std clip), so the forward pass is the module's;
+- `ppo_loss`: RLlib's PPO loss on a diagonal Gaussian over the rows the loss mask keeps,
+  with the `ppo2` or `ray` value clip and the optional KL term;
+- non-finite gradients made finite as RLlib makes them (`nan_to_num`);
+- torch.optim.Adam's step formula (`adam_update`);
+- the minibatches are the rows of `plan`, which the learner draws in RLlib's order.
+
+The parameters and Adam's moments go in and come out as numpy arrays keyed by the torch
+parameter names, so the module, torch's optimizer and the checkpoints hold them as before.
+
+JAX is optional (`pip install -e '.[jax]'`, which `make` installs): without it, or for a
+network this file cannot read, the learner runs its torch path. XLA runs on one thread
+(XLA_FLAGS, set in tuning/cluster.py with the other thread variables).
+"""
+
+import functools
+import importlib.util
+import math
+from typing import Any
+
+import numpy as np
+
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+# One layer of a network: ("linear", weight name, bias name), ("tanh",), ("relu",) or
+# ("clip_log_std", bound); a network is a tuple of them.
+Layer = tuple
+Arrays = dict[str, np.ndarray]
+# The settings of the loss that are numbers (traced: changing one does not recompile).
+HYPERPARAMETERS = ("lr", "clip_param", "vf_clip_param", "vf_loss_coeff", "entropy_coeff", "kl_coeff")
+
+
+class UnsupportedNetwork(ValueError):
+    """The torch module has a layer this file does not translate."""
+
+
+def available() -> bool:
+    """Whether JAX is installed (without importing it)."""
+    return importlib.util.find_spec("jax") is not None
+
+
+def network_layers(network: Any) -> dict[str, tuple[Layer, ...]]:
+    """The four parts of tuning.learner.ActorCritic (actor and critic encoders, policy and
+    value heads) as layer tuples, with the torch parameter names of ActorCritic. Raises
+    UnsupportedNetwork for anything but Linear, Tanh, ReLU and RLlib's MLP wrappers."""
+    return {part: tuple(_layers(getattr(network, part), part)) for part in ("actor", "critic", "pi", "vf")}
+
+
+def _layers(module: Any, prefix: str) -> list[Layer]:
+    import torch
+
+    name = type(module).__name__
+    if isinstance(module, torch.nn.Linear):
+        if module.bias is None:
+            raise UnsupportedNetwork(f"{prefix}: a linear layer without bias")
+        return [("linear", f"{prefix}.weight", f"{prefix}.bias")]
+    if isinstance(module, torch.nn.Tanh):
+        return [("tanh",)]
+    if isinstance(module, torch.nn.ReLU):
+        return [("relu",)]
+    if isinstance(module, torch.nn.Identity):
+        return []
+    if isinstance(module, torch.nn.Sequential):
+        return [
+            layer for key, child in module.named_children() for layer in _layers(child, f"{prefix}.{key}")
+        ]
+    if name == "TorchMLP":  # RLlib: forward is self.mlp(inputs)
+        return _layers(module.mlp, f"{prefix}.mlp")
+    if name == "TorchMLPHead":  # RLlib: self.net, then the log stds clamped if clip_log_std
+        layers = _layers(module.net, f"{prefix}.net")
+        if module.clip_log_std:
+            layers.append(("clip_log_std", float(module.log_std_clip_param_const)))
+        return layers
+    raise UnsupportedNetwork(f"{prefix}: {name}")
+
+
+def _forward(jnp: Any, layers: tuple[Layer, ...], params: dict, x: Any) -> Any:
+    for layer in layers:
+        kind = layer[0]
+        if kind == "linear":
+            x = x @ params[layer[1]].T + params[layer[2]]
+        elif kind == "tanh":
+            x = jnp.tanh(x)
+        elif kind == "relu":
+            x = jnp.maximum(x, 0.0)
+        else:  # clip_log_std
+            mean, log_std = jnp.split(x, 2, axis=-1)
+            x = jnp.concatenate([mean, jnp.clip(log_std, -layer[1], layer[1])], axis=-1)
+    return x
+
+
+def ppo_loss(
+    jnp: Any, dist_inputs: Any, values: Any, batch: dict, hyper: dict, vf_clip_mode: str, use_kl: bool
+) -> tuple[Any, dict]:
+    """tuning.learner.ppo_loss in jax.numpy, term for term (see there)."""
+    mask = batch["mask"]
+    valid = mask.sum()
+
+    def mean(data: Any) -> Any:
+        return jnp.where(mask, data, 0.0).sum() / valid
+
+    mean_now, log_std_now = jnp.split(dist_inputs, 2, axis=-1)
+    mean_then, log_std_then = jnp.split(batch["dist_inputs"], 2, axis=-1)
+    std_now, std_then = jnp.exp(log_std_now), jnp.exp(log_std_then)
+    log_std_now = jnp.log(std_now)
+    logp = (-((batch["actions"] - mean_now) ** 2) / (2 * std_now**2) - log_std_now - LOG_SQRT_2PI).sum(-1)
+    ratio = jnp.exp(logp - batch["logp"])
+    advantages = batch["advantages"]
+    clip = hyper["clip_param"]
+    surrogate = jnp.minimum(advantages * ratio, advantages * jnp.clip(ratio, 1 - clip, 1 + clip))
+    entropy = (0.5 + LOG_SQRT_2PI + log_std_now).sum(-1)
+    variance_ratio = (std_then / std_now) ** 2
+    kl = 0.5 * (variance_ratio + ((mean_then - mean_now) / std_now) ** 2 - 1 - jnp.log(variance_ratio)).sum(
+        -1
+    )
+    mean_kl = mean(kl)
+    targets, vf_clip = batch["value_targets"], hyper["vf_clip_param"]
+    squared_error = (values - targets) ** 2
+    if vf_clip_mode == "ray":
+        vf_loss, vf_cut = jnp.clip(squared_error, 0, vf_clip), squared_error > vf_clip
+    else:
+        old = batch["vf_preds"]
+        clipped_error = (old + jnp.clip(values - old, -vf_clip, vf_clip) - targets) ** 2
+        vf_loss, vf_cut = jnp.maximum(squared_error, clipped_error), clipped_error > squared_error
+    total = mean(-surrogate + hyper["vf_loss_coeff"] * vf_loss - hyper["entropy_coeff"] * entropy)
+    if use_kl:
+        total = total + hyper["kl_coeff"] * mean_kl
+    stats = {
+        "policy_loss": -mean(surrogate),
+        "vf_loss": mean(vf_loss),
+        "vf_loss_unclipped": mean(squared_error),
+        "entropy": mean(entropy),
+        "mean_kl_loss": mean_kl,
+        "vf_clipped_fraction": mean(vf_cut.astype(jnp.float32)),
+    }
+    return total, stats
+
+
+@functools.cache
+def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple[float, float, float]) -> Any:
+    """The jitted update for one network layout and the loss's static settings."""
+    import jax
+    import jax.numpy as jnp
+
+    parts = dict(layers)
+    beta1, beta2, eps = adam
+
+    def loss_of(params: dict, minibatch: dict, hyper: dict) -> tuple:
+        dist_inputs = _forward(
+            jnp, parts["pi"], params, _forward(jnp, parts["actor"], params, minibatch["obs"])
+        )
+        values = _forward(jnp, parts["vf"], params, _forward(jnp, parts["critic"], params, minibatch["obs"]))
+        values = values[..., 0]
+        total, stats = ppo_loss(jnp, dist_inputs, values, minibatch, hyper, vf_clip_mode, use_kl)
+        return total, (stats, values)
+
+    def adam_step(params: dict, grads: dict, exp_avg: dict, exp_avg_sq: dict, step: Any, lr: Any) -> tuple:
+        step_size = lr / (1 - beta1**step)
+        bias_correction2_sqrt = jnp.sqrt(1 - beta2**step)
+        first = {n: exp_avg[n] + (1 - beta1) * (grads[n] - exp_avg[n]) for n in params}  # torch's lerp
+        second = {n: exp_avg_sq[n] * beta2 + (1 - beta2) * grads[n] * grads[n] for n in params}
+        new = {
+            n: params[n] - step_size * first[n] / (jnp.sqrt(second[n]) / bias_correction2_sqrt + eps)
+            for n in params
+        }
+        return new, first, second
+
+    def update(params: dict, exp_avg: dict, exp_avg_sq: dict, step: Any, hyper: dict, batch: dict, plan: Any):
+        def one_step(carry: tuple, rows: Any) -> tuple:
+            params, exp_avg, exp_avg_sq, step, _, _ = carry
+            minibatch = {name: column[rows] for name, column in batch.items()}
+            (total, (stats, values)), grads = jax.value_and_grad(loss_of, has_aux=True)(
+                params, minibatch, hyper
+            )
+            grads = {name: jnp.nan_to_num(grad) for name, grad in grads.items()}
+            step = step + 1
+            params, exp_avg, exp_avg_sq = adam_step(params, grads, exp_avg, exp_avg_sq, step, hyper["lr"])
+            # The last step's values and targets ride in the carry: stacked per step as
+            # scan outputs they cost as much as the update itself on XLA's CPU backend.
+            return (params, exp_avg, exp_avg_sq, step, values, minibatch["value_targets"]), (total, stats)
+
+        rows = jnp.zeros(plan.shape[1], jnp.float32)
+        return jax.lax.scan(one_step, (params, exp_avg, exp_avg_sq, step, rows, rows), plan)
+
+    return jax.jit(update)
+
+
+def run_update(
+    layers: dict[str, tuple[Layer, ...]],
+    params: Arrays,
+    exp_avg: Arrays,
+    exp_avg_sq: Arrays,
+    step: float,
+    hyper: dict[str, float],
+    batch: Arrays,
+    plan: np.ndarray,
+    *,
+    vf_clip_mode: str,
+    use_kl: bool,
+    adam: tuple[float, float, float],
+) -> dict[str, Any]:
+    """Every minibatch step of `plan` (row indices, one row per Adam step) on `batch`, as
+    one program. Returns the new parameters and Adam moments and step count (numpy), per
+    step the total loss and the statistics, and the last step's values and value targets."""
+    import jax.numpy as jnp
+
+    update = _compiled_update(tuple(sorted(layers.items())), vf_clip_mode, use_kl, adam)
+    as_jax = {name: jnp.asarray(array) for name, array in batch.items() if array is not None}
+    if vf_clip_mode == "ray":
+        as_jax.pop("vf_preds", None)
+    numbers = {name: jnp.float32(hyper.get(name, 0.0)) for name in HYPERPARAMETERS}
+    (params, exp_avg, exp_avg_sq, step, values, targets), (total, stats) = update(
+        params, exp_avg, exp_avg_sq, jnp.float32(step), numbers, as_jax, jnp.asarray(plan, dtype=jnp.int32)
+    )
+
+    def host(tree: dict) -> Arrays:
+        return {name: np.array(array) for name, array in tree.items()}
+
+    return {
+        "params": host(params),
+        "exp_avg": host(exp_avg),
+        "exp_avg_sq": host(exp_avg_sq),
+        "step": float(step),
+        "total": np.array(total),
+        "stats": host(stats),
+        "values": np.array(values),
+        "targets": np.array(targets),
+    }
