@@ -7,8 +7,10 @@ minibatch 20, 20 epochs), split into sampling and learner time, for:
   lean-1rv  ... and 5 vectorised envs in its one env runner
   lean-2r   ... and 2 env runners (both cores sample while the learner waits)
   lean-2rv  ... and 2 env runners x 5 vectorised envs each (experiments/thesis.yaml's layout)
-  lean-compiled-2rv ... with the minibatch forward torch.compile'd (compile_update)
+  lean-compiled-2rv ... with each minibatch step torch.compile'd (compile_update)
+  jax-2rv   ... with the whole update one XLA program (jax_update, the default)
   rllib-2rv RLlib's learner with that sampling
+All lean variants but jax-2rv run the learner's torch path (jax_update=false).
 The first five sample one stream (1 env runner, 1 env) as appendix A's layout did;
 rollout_fragment_length stays appendix A's 200 (2 x 5 x 200 = 2000 steps per round).
 
@@ -28,14 +30,16 @@ from tuning.runner import build_ppo_config, register_env  # pins OMP/MKL threads
 
 # Sampling layouts: appendix A's single stream, and experiments/thesis.yaml's default.
 ONE_STREAM = ["num_env_runners=1", "num_envs_per_env_runner=1", "num_cpus_per_env_runner=1"]
+TORCH = "learner_config_dict.jax_update=false"  # the learner's torch path
 VARIANTS = {
     "stock": {"env": "BipedalWalker-v3", "learner": "rllib", "overrides": ONE_STREAM},
     "rllib": {"learner": "rllib", "overrides": ONE_STREAM},
-    "lean": {"learner": "lean", "overrides": ONE_STREAM},
-    "lean-1rv": {"learner": "lean", "overrides": [*ONE_STREAM, "num_envs_per_env_runner=5"]},
-    "lean-2r": {"learner": "lean", "overrides": [*ONE_STREAM, "num_env_runners=2"]},
-    "lean-2rv": {"learner": "lean", "overrides": ["learner_config_dict.compile_update=false"]},
-    "lean-compiled-2rv": {"learner": "lean", "overrides": ["learner_config_dict.compile_update=true"]},
+    "lean": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH]},
+    "lean-1rv": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH, "num_envs_per_env_runner=5"]},
+    "lean-2r": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH, "num_env_runners=2"]},
+    "lean-2rv": {"learner": "lean", "overrides": [TORCH, "learner_config_dict.compile_update=false"]},
+    "lean-compiled-2rv": {"learner": "lean", "overrides": [TORCH, "learner_config_dict.compile_update=true"]},
+    "jax-2rv": {"learner": "lean", "overrides": ["learner_config_dict.jax_update=true"]},
     "rllib-2rv": {"learner": "rllib", "overrides": []},
 }
 OBS_SIZE, ACTION_SIZE, HIDDEN, MINIBATCH, UPDATES = 44, 8, 256, 20, 4000

@@ -18,13 +18,19 @@ The parameters and Adam's moments go in and come out as numpy arrays keyed by th
 parameter names, so the module, torch's optimizer and the checkpoints hold them as before.
 
 JAX is optional (`pip install -e '.[jax]'`, which `make` installs): without it, or for a
-network this file cannot read, the learner runs its torch path. XLA runs on one thread
-(XLA_FLAGS, set in tuning/cluster.py with the other thread variables).
+network this file cannot read, the learner runs its torch path.
+
+XLA computes on one thread, as torch does here (one thread per Ray process): XLA_FLAGS
+(tuning/cluster.py) keeps Eigen single-threaded, and `_one_thread_backend` sizes XLA's
+own thread pools to one (they are sized by the CPUs the process may run on when the CPU
+client starts). With a pool per core, the update took 1.7 s of wall time and 2.8 s of CPU
+on two cores, and more wall time than on one thread beside a Ray trial (BENCHMARKS.md).
 """
 
 import functools
 import importlib.util
 import math
+import os
 from typing import Any
 
 import numpy as np
@@ -37,6 +43,11 @@ Layer = tuple
 Arrays = dict[str, np.ndarray]
 # The settings of the loss that are numbers (traced: changing one does not recompile).
 HYPERPARAMETERS = ("lr", "clip_param", "vf_clip_param", "vf_loss_coeff", "entropy_coeff", "kl_coeff")
+# The batch's rows and the plan's steps are padded to multiples of these: both change
+# from iteration to iteration (episode ends add rows, and RLlib's iterator makes as many
+# minibatches as the rows need), and every new shape would compile the program again
+# (seconds each). The plan never indexes the padded rows; the padded steps change nothing.
+ROW_BUCKET, STEP_BUCKET = 1024, 64
 
 
 class UnsupportedNetwork(ValueError):
@@ -145,12 +156,36 @@ def ppo_loss(
     return total, stats
 
 
+def _one_thread_backend() -> None:
+    """Start JAX's CPU client while this thread may run on one CPU only, so that XLA sizes
+    its thread pools to one; then let this thread and the pools' threads run on every CPU
+    again. Linux only (elsewhere the pools are per core); no effect once JAX has started."""
+    import jax
+    from jax._src import xla_bridge
+
+    if not hasattr(os, "sched_setaffinity") or xla_bridge.backends_are_initialized():
+        return
+    cpus = os.sched_getaffinity(0)
+    threads_before = set(os.listdir("/proc/self/task"))
+    os.sched_setaffinity(0, {min(cpus)})
+    try:
+        jax.devices("cpu")
+    finally:
+        os.sched_setaffinity(0, cpus)
+        for thread in set(os.listdir("/proc/self/task")) - threads_before:
+            try:
+                os.sched_setaffinity(int(thread), cpus)
+            except OSError:  # ended meanwhile
+                pass
+
+
 @functools.cache
 def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple[float, float, float]) -> Any:
     """The jitted update for one network layout and the loss's static settings."""
     import jax
     import jax.numpy as jnp
 
+    _one_thread_backend()
     parts = dict(layers)
     beta1, beta2, eps = adam
 
@@ -174,7 +209,16 @@ def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple
         }
         return new, first, second
 
-    def update(params: dict, exp_avg: dict, exp_avg_sq: dict, step: Any, hyper: dict, batch: dict, plan: Any):
+    def update(
+        params: dict,
+        exp_avg: dict,
+        exp_avg_sq: dict,
+        step: Any,
+        hyper: dict,
+        batch: dict,
+        plan: Any,
+        steps: Any,
+    ) -> tuple:
         def one_step(carry: tuple, rows: Any) -> tuple:
             params, exp_avg, exp_avg_sq, step, _, _ = carry
             minibatch = {name: column[rows] for name, column in batch.items()}
@@ -214,24 +258,43 @@ def run_update(
     import jax.numpy as jnp
 
     update = _compiled_update(tuple(sorted(layers.items())), vf_clip_mode, use_kl, adam)
-    as_jax = {name: jnp.asarray(array) for name, array in batch.items() if array is not None}
+    as_jax = {
+        name: jnp.asarray(_padded(array, ROW_BUCKET)) for name, array in batch.items() if array is not None
+    }
     if vf_clip_mode == "ray":
         as_jax.pop("vf_preds", None)
     numbers = {name: jnp.float32(hyper.get(name, 0.0)) for name in HYPERPARAMETERS}
+    steps = len(plan)
     (params, exp_avg, exp_avg_sq, step, values, targets), (total, stats) = update(
-        params, exp_avg, exp_avg_sq, jnp.float32(step), numbers, as_jax, jnp.asarray(plan, dtype=jnp.int32)
+        params,
+        exp_avg,
+        exp_avg_sq,
+        jnp.float32(step),
+        numbers,
+        as_jax,
+        jnp.asarray(_padded(plan, STEP_BUCKET), dtype=jnp.int32),
+        jnp.int32(steps),
     )
 
     def host(tree: dict) -> Arrays:
         return {name: np.array(array) for name, array in tree.items()}
+
+    def per_step(array: Any) -> np.ndarray:
+        return np.array(array[:steps])
 
     return {
         "params": host(params),
         "exp_avg": host(exp_avg),
         "exp_avg_sq": host(exp_avg_sq),
         "step": float(step),
-        "total": np.array(total),
-        "stats": host(stats),
+        "total": per_step(total),
+        "stats": {name: per_step(array) for name, array in stats.items()},
         "values": np.array(values),
         "targets": np.array(targets),
     }
+
+
+def _padded(array: np.ndarray, multiple: int) -> np.ndarray:
+    """`array` with zero rows appended up to a multiple of `multiple` rows."""
+    padding = -len(array) % multiple
+    return np.pad(array, [(0, padding)] + [(0, 0)] * (array.ndim - 1)) if padding else array
