@@ -27,6 +27,7 @@ client starts). With a pool per core, the update took 1.7 s of wall time and 2.8
 on two cores, and more wall time than on one thread beside a Ray trial (BENCHMARKS.md).
 """
 
+import contextlib
 import functools
 import importlib.util
 import math
@@ -173,10 +174,8 @@ def _one_thread_backend() -> None:
     finally:
         os.sched_setaffinity(0, cpus)
         for thread in set(os.listdir("/proc/self/task")) - threads_before:
-            try:
+            with contextlib.suppress(OSError):  # ended meanwhile
                 os.sched_setaffinity(int(thread), cpus)
-            except OSError:  # ended meanwhile
-                pass
 
 
 @functools.cache
