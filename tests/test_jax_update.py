@@ -12,6 +12,8 @@ from tuning.learner import ActorCritic, cyclic_minibatch_indices, minibatch_step
 
 ROWS, STEPS, MINIBATCH, OBS, ACTIONS, HIDDEN = 200, 30, 20, 6, 2, 16
 ADAM = (0.9, 0.999, 1e-8)
+WINDOW = 10  # steps over which the clipped share and the KL are averaged
+VF_CLIP = 0.05  # small, so that values leave the clip range within STEPS steps
 
 
 class TorchMLPHead(torch.nn.Module):
@@ -70,7 +72,7 @@ def _both(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple[dict,
     zeros = {name: np.zeros_like(value) for name, value in params.items()}
     np.random.seed(1)
     plan = cyclic_minibatch_indices(ROWS, MINIBATCH, STEPS, True)
-    hyper = {"lr": 1e-3, "clip_param": 0.3, "vf_clip_param": 10.0, "vf_loss_coeff": 0.62}
+    hyper = {"lr": 1e-3, "clip_param": 0.3, "vf_clip_param": VF_CLIP, "vf_loss_coeff": 0.62}
     hyper.update(entropy_coeff=0.01, kl_coeff=kl_coeff or 0.0)
     whole = jax_update.run_update(
         jax_update.network_layers(network),
@@ -81,6 +83,7 @@ def _both(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple[dict,
         hyper,
         batch,
         plan,
+        window=WINDOW,
         vf_clip_mode=vf_clip_mode,
         use_kl=kl_coeff is not None,
         adam=ADAM,
@@ -89,7 +92,12 @@ def _both(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple[dict,
     first = {name: torch.zeros_like(value) for name, value in current.items()}
     second = {name: torch.zeros_like(value) for name, value in current.items()}
     columns = {name: torch.from_numpy(value) for name, value in batch.items()}
-    settings = {"clip_param": 0.3, "vf_clip_param": 10.0, "vf_clip_mode": vf_clip_mode, "vf_loss_coeff": 0.62}
+    settings = {
+        "clip_param": 0.3,
+        "vf_clip_param": VF_CLIP,
+        "vf_clip_mode": vf_clip_mode,
+        "vf_loss_coeff": 0.62,
+    }
     step, per_step = torch.tensor(0.0), []
     for rows in plan:
         minibatch = {name: value[torch.from_numpy(rows)] for name, value in columns.items()}
@@ -134,11 +142,15 @@ def test_every_step_matches_the_torch_minibatch_step(vf_clip_mode, kl_coeff):
                 whole[key][name], value.numpy(), rtol=1e-4, atol=1e-6 * max(moved, 1e-3)
             )
     np.testing.assert_allclose(whole["values"], stepped["values"].numpy(), rtol=1e-4, atol=1e-5)
-    for index in (0, STEPS // 2, STEPS - 1):
-        for name, value in per_step[index].items():
-            reported = whole["total"][index] if name == "total" else whole["stats"][name][index]
-            assert reported == pytest.approx(value, rel=1e-4, abs=1e-5), (index, name)
-    assert 0 < np.mean(whole["stats"]["vf_clipped_fraction"]) < 1  # both branches of the clip ran
+    last = per_step[-1]
+    assert whole["stats"]["total_loss"] == pytest.approx(last["total"], rel=1e-4, abs=1e-5)
+    for name in jax_update.STATISTICS:
+        assert whole["stats"][name] == pytest.approx(last[name], rel=1e-4, abs=1e-5), name
+    for name in ("vf_clipped_fraction", "mean_kl_loss"):
+        window_mean = np.mean([step[name] for step in per_step[-WINDOW:]])
+        assert whole[f"{name}_window"] == pytest.approx(window_mean, rel=1e-4, abs=1e-6), name
+    clipped = [step["vf_clipped_fraction"] for step in per_step]
+    assert 0 < np.mean(clipped) < 1  # both branches of the clip ran
 
 
 def test_a_nan_gradient_is_zeroed_as_the_torch_step_zeroes_it():

@@ -44,6 +44,8 @@ Layer = tuple
 Arrays = dict[str, np.ndarray]
 # The settings of the loss that are numbers (traced: changing one does not recompile).
 HYPERPARAMETERS = ("lr", "clip_param", "vf_clip_param", "vf_loss_coeff", "entropy_coeff", "kl_coeff")
+# What ppo_loss reports per step (RLlib's names).
+STATISTICS = ("policy_loss", "vf_loss", "vf_loss_unclipped", "entropy", "mean_kl_loss", "vf_clipped_fraction")
 # The batch's rows and the plan's steps are padded to multiples of these: both change
 # from iteration to iteration (episode ends add rows, and RLlib's iterator makes as many
 # minibatches as the rows need), and every new shape would compile the program again
@@ -141,8 +143,10 @@ def ppo_loss(
         vf_loss, vf_cut = jnp.clip(squared_error, 0, vf_clip), squared_error > vf_clip
     else:
         old = batch["vf_preds"]
-        clipped_error = (old + jnp.clip(values - old, -vf_clip, vf_clip) - targets) ** 2
-        vf_loss, vf_cut = jnp.maximum(squared_error, clipped_error), clipped_error > squared_error
+        moved = values - old
+        clipped_error = (old + jnp.clip(moved, -vf_clip, vf_clip) - targets) ** 2
+        vf_cut = (jnp.abs(moved) > vf_clip) & (clipped_error > squared_error)
+        vf_loss = jnp.maximum(squared_error, clipped_error)
     total = mean(-surrogate + hyper["vf_loss_coeff"] * vf_loss - hyper["entropy_coeff"] * entropy)
     if use_kl:
         total = total + hyper["kl_coeff"] * mean_kl
@@ -217,22 +221,52 @@ def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple
         batch: dict,
         plan: Any,
         steps: Any,
-    ) -> tuple:
-        def one_step(carry: tuple, rows: Any) -> tuple:
-            params, exp_avg, exp_avg_sq, step, _, _ = carry
-            minibatch = {name: column[rows] for name, column in batch.items()}
+        window: Any,
+    ) -> dict:
+        def one_step(index: Any, carry: dict) -> dict:
+            minibatch = {name: column[plan[index]] for name, column in batch.items()}
             (total, (stats, values)), grads = jax.value_and_grad(loss_of, has_aux=True)(
-                params, minibatch, hyper
+                carry["params"], minibatch, hyper
             )
             grads = {name: jnp.nan_to_num(grad) for name, grad in grads.items()}
-            step = step + 1
-            params, exp_avg, exp_avg_sq = adam_step(params, grads, exp_avg, exp_avg_sq, step, hyper["lr"])
-            # The last step's values and targets ride in the carry: stacked per step as
-            # scan outputs they cost as much as the update itself on XLA's CPU backend.
-            return (params, exp_avg, exp_avg_sq, step, values, minibatch["value_targets"]), (total, stats)
+            step = carry["step"] + 1
+            params, exp_avg, exp_avg_sq = adam_step(
+                carry["params"], grads, carry["exp_avg"], carry["exp_avg_sq"], step, hyper["lr"]
+            )
+            in_window = index >= steps - window
+            recent = jnp.stack([stats["vf_clipped_fraction"], stats["mean_kl_loss"]])
+            return {
+                "params": params,
+                "exp_avg": exp_avg,
+                "exp_avg_sq": exp_avg_sq,
+                "step": step,
+                "stats": {**stats, "total_loss": total},
+                "values": values,
+                "targets": minibatch["value_targets"],
+                "window_sums": carry["window_sums"] + jnp.where(in_window, recent, 0.0),
+            }
 
+        # What the last step leaves (the loss's statistics, values, targets) and the sums
+        # over the window ride in the loop's state: per-step outputs stacked by a scan
+        # cost about as much as the update itself on XLA's CPU backend.
         rows = jnp.zeros(plan.shape[1], jnp.float32)
-        return jax.lax.scan(one_step, (params, exp_avg, exp_avg_sq, step, rows, rows), plan)
+        start = {
+            "params": params,
+            "exp_avg": exp_avg,
+            "exp_avg_sq": exp_avg_sq,
+            "step": step,
+            "stats": dict.fromkeys((*STATISTICS, "total_loss"), jnp.float32(0)),
+            "values": rows,
+            "targets": rows,
+            "window_sums": jnp.zeros(2, jnp.float32),
+        }
+        final = jax.lax.fori_loop(0, steps, one_step, start)
+        window_means = final.pop("window_sums") / window
+        return {
+            **final,
+            "vf_clipped_fraction_window": window_means[0],
+            "mean_kl_loss_window": window_means[1],
+        }
 
     return jax.jit(update)
 
@@ -247,13 +281,15 @@ def run_update(
     batch: Arrays,
     plan: np.ndarray,
     *,
+    window: int,
     vf_clip_mode: str,
     use_kl: bool,
     adam: tuple[float, float, float],
 ) -> dict[str, Any]:
     """Every minibatch step of `plan` (row indices, one row per Adam step) on `batch`, as
-    one program. Returns the new parameters and Adam moments and step count (numpy), per
-    step the total loss and the statistics, and the last step's values and value targets."""
+    one program. Returns the new parameters, Adam moments and step count; the last step's
+    total loss and statistics (`stats`), values and value targets; and the means of the
+    share the value clip cut and of the KL over the last `window` steps (numpy)."""
     import jax.numpy as jnp
 
     update = _compiled_update(tuple(sorted(layers.items())), vf_clip_mode, use_kl, adam)
@@ -263,8 +299,8 @@ def run_update(
     if vf_clip_mode == "ray":
         as_jax.pop("vf_preds", None)
     numbers = {name: jnp.float32(hyper.get(name, 0.0)) for name in HYPERPARAMETERS}
-    steps = len(plan)
-    (params, exp_avg, exp_avg_sq, step, values, targets), (total, stats) = update(
+    window = max(1, min(window, len(plan)))
+    final = update(
         params,
         exp_avg,
         exp_avg_sq,
@@ -272,24 +308,14 @@ def run_update(
         numbers,
         as_jax,
         jnp.asarray(_padded(plan, STEP_BUCKET), dtype=jnp.int32),
-        jnp.int32(steps),
+        jnp.int32(len(plan)),
+        jnp.int32(window),
     )
-
-    def host(tree: dict) -> Arrays:
-        return {name: np.array(array) for name, array in tree.items()}
-
-    def per_step(array: Any) -> np.ndarray:
-        return np.array(array[:steps])
-
     return {
-        "params": host(params),
-        "exp_avg": host(exp_avg),
-        "exp_avg_sq": host(exp_avg_sq),
-        "step": float(step),
-        "total": per_step(total),
-        "stats": {name: per_step(array) for name, array in stats.items()},
-        "values": np.array(values),
-        "targets": np.array(targets),
+        name: {key: np.array(array) for key, array in value.items()}
+        if isinstance(value, dict)
+        else np.array(value)
+        for name, value in final.items()
     }
 
 

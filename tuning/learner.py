@@ -53,6 +53,7 @@ PPOTorchLearner unchanged, which only knows `vf_clip: ray`).
 import functools
 import logging
 import math
+from collections import deque
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -122,9 +123,12 @@ def value_loss(
     squared_error = (values - targets) ** 2
     if mode == "ray":
         return torch.clamp(squared_error, 0, clip), squared_error, squared_error > clip
-    clipped_values = old_values + torch.clamp(values - old_values, -clip, clip)
-    clipped_error = (clipped_values - targets) ** 2
-    return torch.maximum(squared_error, clipped_error), squared_error, clipped_error > squared_error
+    moved = values - old_values
+    clipped_error = (old_values + torch.clamp(moved, -clip, clip) - targets) ** 2
+    # Cut where the clipped branch is the larger one outside the clip range; inside it
+    # both branches are the same number up to rounding, which decides nothing.
+    cut = (moved.abs() > clip) & (clipped_error > squared_error)
+    return torch.maximum(squared_error, clipped_error), squared_error, cut
 
 
 def ppo_loss(
@@ -341,8 +345,9 @@ def _store_adam_state(
 
 class _Steps(NamedTuple):
     """What the Adam steps of one update leave: the parameters, Adam's moments and step
-    count, the last minibatch's total loss, statistics, values and value targets, and per
-    step (rows) the share of samples the value clip cut and the KL (columns)."""
+    count, the last minibatch's total loss, statistics, values and value targets, and the
+    means of the share of samples the value clip cut and of the KL over the last
+    `window` steps (`window_means`, in that order)."""
 
     params: Tensors
     exp_avg: Tensors
@@ -350,7 +355,7 @@ class _Steps(NamedTuple):
     step: torch.Tensor
     total_loss: torch.Tensor
     stats: dict[str, torch.Tensor]
-    per_step: torch.Tensor
+    window_means: torch.Tensor
     values: torch.Tensor
     targets: torch.Tensor
 
@@ -498,18 +503,17 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         kl_coeff, entropy_coeff = self._coefficients(module_id, config)
         state = _adam_state(network, optimizer)
         lr = float(optimizer.param_groups[0]["lr"])
-        layers = self._jax_layers(module_id)
-        steps = self._jax_steps if layers is not None else self._torch_steps
-        done = steps(module_id, config, optimizer, state, lr, columns, plan, kl_coeff, entropy_coeff)
-        _store_adam_state(network, optimizer, done.params, done.exp_avg, done.exp_avg_sq, done.step)
         window = max(1, min(count, -(-rows // minibatch_size)))  # about one epoch
+        steps = self._jax_steps if self._jax_layers(module_id) is not None else self._torch_steps
+        done = steps(module_id, config, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff)
+        _store_adam_state(network, optimizer, done.params, done.exp_avg, done.exp_avg_sq, done.step)
         stats = dict(done.stats)
-        stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = done.per_step[-window:].mean(dim=0)
+        stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = done.window_means
         self._log_loss_stats(module_id, stats, done.targets, done.values, window=1, epoch_kl=last_epoch_kl)
         return {}, {module_id: done.total_loss}, {}
 
     def _torch_steps(
-        self, module_id, config, optimizer, state, lr, columns, plan, kl_coeff, entropy_coeff
+        self, module_id, config, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff
     ) -> _Steps:
         """The update as one `minibatch_step` call per Adam step (compiled or eager)."""
         plan = torch.from_numpy(plan)
@@ -517,14 +521,14 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         step = self._minibatch_step_for(module_id, config, optimizer)
         params, exp_avg, exp_avg_sq, step_count = state
         lr = torch.tensor(lr)
-        per_step = []  # (clipped share, KL) per step
+        recent: deque[torch.Tensor] = deque(maxlen=window)  # (clipped share, KL) per step
         for index in range(len(plan)):
             minibatch = {name: None if value is None else value[index] for name, value in gathered.items()}
             step_count = step_count + 1
             params, exp_avg, exp_avg_sq, total_loss, stats, values = step(
                 params, exp_avg, exp_avg_sq, step_count, lr, minibatch, kl_coeff, entropy_coeff
             )
-            per_step.append(torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]))
+            recent.append(torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]))
         return _Steps(
             params,
             exp_avg,
@@ -532,13 +536,13 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             step_count,
             total_loss,
             stats,
-            torch.stack(per_step),
+            torch.stack(list(recent)).mean(dim=0),
             values,
             minibatch["value_targets"],
         )
 
     def _jax_steps(
-        self, module_id, config, optimizer, state, lr, columns, plan, kl_coeff, entropy_coeff
+        self, module_id, config, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff
     ) -> _Steps:
         """The update as one XLA program (tuning/jax_update.py), on the same numbers."""
         params, exp_avg, exp_avg_sq, step_count = state
@@ -565,6 +569,7 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             hyper,
             {name: None if value is None else value.numpy() for name, value in columns.items()},
             plan,
+            window=window,
             vf_clip_mode=settings["vf_clip_mode"],
             use_kl=kl_coeff is not None,
             adam=(beta1, beta2, optimizer.param_groups[0]["eps"]),
@@ -573,18 +578,16 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         def tensors(arrays: dict[str, np.ndarray]) -> Tensors:
             return {name: torch.from_numpy(array) for name, array in arrays.items()}
 
-        stats = {name: torch.tensor(values[-1]) for name, values in out["stats"].items()}
-        per_step = torch.from_numpy(
-            np.stack([out["stats"][VF_CLIPPED_FRACTION_KEY], out["stats"][LEARNER_RESULTS_KL_KEY]], axis=1)
-        )
+        stats = tensors(out["stats"])
+        window_means = [out[f"{key}_window"] for key in (VF_CLIPPED_FRACTION_KEY, LEARNER_RESULTS_KL_KEY)]
         return _Steps(
             tensors(out["params"]),
             tensors(out["exp_avg"]),
             tensors(out["exp_avg_sq"]),
             torch.tensor(out["step"]),
-            torch.tensor(out["total"][-1]),
+            stats.pop("total_loss"),
             stats,
-            per_step,
+            torch.from_numpy(np.stack(window_means)),
             torch.from_numpy(out["values"]),
             torch.from_numpy(out["targets"]),
         )
