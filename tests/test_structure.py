@@ -18,6 +18,8 @@ LAYERS = {
     "tuning.checkpoints": (1, "config"),
     "tuning.runner": (2, "training"),
     "tuning.learner": (2, "training"),
+    "tuning.jax_update": (2, "training"),
+    "tuning.sampler": (2, "training"),
     "tuning.model": (2, "training"),
     "tuning.callbacks": (2, "training"),
     "tuning.stoppers": (2, "training"),

@@ -24,6 +24,7 @@ from envs.config import EnvConfig
 LEARNERS = ("lean", "rllib")  # tuning/learner.py: LeanPPOTorchLearner, or RLlib's PPOTorchLearner
 # Meaning of vf_clip_param (tuning/learner.py): the thesis's RLlib (ppo2) or Ray 2.x's clamp.
 VF_CLIP_MODES = ("ppo2", "ray")
+SAMPLERS = ("lean", "rllib")  # tuning/sampler.py: LeanEnvRunner, or RLlib's SingleAgentEnvRunner
 MODEL_INITS = ("normc", "torch")  # tuning/model.py: the thesis's RLlib's weights, or torch's
 STOP_KEYS = ("training_iteration", "entropy_converged", "num_env_steps_sampled_lifetime", "time_total_s")
 CHECKPOINT_KEYS = (
@@ -277,16 +278,19 @@ class Experiment:
     """One experiment of a file, validated, with each default filled in here, once.
 
     run: "PPO"; env: a Gymnasium id; learner: "lean" (tuning/learner.py) or "rllib";
-    vf_clip: what vf_clip_param means, "ppo2" (the thesis's RLlib) or "ray" (Ray 2.x's
-    clamp); model_init: "normc" (the thesis's RLlib's weights) or "torch"; config:
-    RLlib's PPO config-dict names, env_config among them; stop, checkpoint_config,
-    entropy_convergence (algorithm 4's window and threshold), num_samples, max_failures,
-    max_concurrent_trials and scheduler (a PBT block, tuning/pbt.py) as Tune has them."""
+    sampler: "lean" (tuning/sampler.py) or "rllib" (the default, for the runs recorded
+    before the lean sampler existed); vf_clip: what vf_clip_param means, "ppo2" (the
+    thesis's RLlib) or "ray" (Ray 2.x's clamp); model_init: "normc" (the thesis's RLlib's
+    weights) or "torch"; config: RLlib's PPO config-dict names, env_config among them;
+    stop, checkpoint_config, entropy_convergence (algorithm 4's window and threshold),
+    num_samples, max_failures, max_concurrent_trials and scheduler (a PBT block,
+    tuning/pbt.py) as Tune has them."""
 
     name: str
     run: str = "PPO"
     env: str = ENV_ID
     learner: str = "lean"
+    sampler: str = "rllib"
     vf_clip: str = "ray"
     model_init: str = "torch"
     config: dict = dataclasses.field(default_factory=dict)
@@ -351,6 +355,8 @@ def validate(name: str, entry: dict) -> None:
         raise ConfigError(f"{where}: run must be 'PPO', got {entry['run']!r}")
     if entry["learner"] not in LEARNERS:
         raise ConfigError(f"{where}: learner must be one of {LEARNERS}, got {entry['learner']!r}")
+    if entry["sampler"] not in SAMPLERS:
+        raise ConfigError(f"{where}: sampler must be one of {SAMPLERS}, got {entry['sampler']!r}")
     _validate_vf_clip(entry, where)
     if entry["model_init"] not in MODEL_INITS:
         raise ConfigError(f"{where}: model_init must be one of {MODEL_INITS}, got {entry['model_init']!r}")

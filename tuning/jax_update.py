@@ -49,8 +49,9 @@ STATISTICS = ("policy_loss", "vf_loss", "vf_loss_unclipped", "entropy", "mean_kl
 # The batch's rows and the plan's steps are padded to multiples of these: both change
 # from iteration to iteration (episode ends add rows, and RLlib's iterator makes as many
 # minibatches as the rows need), and every new shape would compile the program again
-# (seconds each). The plan never indexes the padded rows; the padded steps change nothing.
-ROW_BUCKET, STEP_BUCKET = 1024, 64
+# (seconds each). The plan never indexes the padded rows, and the loop runs the real steps
+# only (padding the plan costs memory, not time).
+ROW_BUCKET, STEP_BUCKET = 1024, 2048
 
 
 class UnsupportedNetwork(ValueError):

@@ -105,6 +105,10 @@ def build_ppo_config(experiment: Experiment):
             learner_class=LeanPPOTorchLearner,
             learner_config_dict={VF_CLIP_KEY: experiment.vf_clip},
         )
+    if experiment.sampler == "lean":
+        from tuning.sampler import LeanEnvRunner
+
+        ppo = ppo.env_runners(env_runner_cls=LeanEnvRunner)
     if experiment.model_init == "normc":
         from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
