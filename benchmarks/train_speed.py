@@ -9,8 +9,16 @@ minibatch 20, 20 epochs), split into sampling and learner time, for:
   lean-2rv  ... and 2 env runners x 5 vectorised envs each (experiments/thesis.yaml's layout)
   lean-compiled-2rv ... with each minibatch step torch.compile'd (compile_update)
   jax-2rv   ... with the whole update one XLA program (jax_update, the default)
+  fast-2rv  ... and the lean sampler (tuning/sampler.py): experiments/thesis.yaml today
   rllib-2rv RLlib's learner with that sampling
-All lean variants but jax-2rv run the learner's torch path (jax_update=false).
+All variants but fast-2rv sample with RLlib's env runner (sampler=rllib), all lean ones
+but jax-2rv and fast-2rv run the learner's torch path (jax_update=false).
+
+Then, unless --no-floor: the JAX update alone (tuning/jax_update.py on appendix-A-sized
+random data, the number to compare with ../shared/probes/jax_learner_floor.py) and the
+plain-PyTorch floor. --side-by-side also runs fast-2rv in two processes at once and
+reports their env steps per second together against one alone; --drs-run N times
+`drs run` of exp6 itself.
 The first five sample one stream (1 env runner, 1 env) as appendix A's layout did;
 rollout_fragment_length stays appendix A's 200 (2 x 5 x 200 = 2000 steps per round).
 
@@ -31,16 +39,27 @@ from tuning.runner import build_ppo_config, register_env  # pins OMP/MKL threads
 # Sampling layouts: appendix A's single stream, and experiments/thesis.yaml's default.
 ONE_STREAM = ["num_env_runners=1", "num_envs_per_env_runner=1", "num_cpus_per_env_runner=1"]
 TORCH = "learner_config_dict.jax_update=false"  # the learner's torch path
+RLLIB_SAMPLER = "sampler=rllib"
 VARIANTS = {
-    "stock": {"env": "BipedalWalker-v3", "learner": "rllib", "overrides": ONE_STREAM},
-    "rllib": {"learner": "rllib", "overrides": ONE_STREAM},
-    "lean": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH]},
-    "lean-1rv": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH, "num_envs_per_env_runner=5"]},
-    "lean-2r": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH, "num_env_runners=2"]},
-    "lean-2rv": {"learner": "lean", "overrides": [TORCH, "learner_config_dict.compile_update=false"]},
-    "lean-compiled-2rv": {"learner": "lean", "overrides": [TORCH, "learner_config_dict.compile_update=true"]},
-    "jax-2rv": {"learner": "lean", "overrides": ["learner_config_dict.jax_update=true"]},
-    "rllib-2rv": {"learner": "rllib", "overrides": []},
+    "stock": {"env": "BipedalWalker-v3", "learner": "rllib", "overrides": [*ONE_STREAM, RLLIB_SAMPLER]},
+    "rllib": {"learner": "rllib", "overrides": [*ONE_STREAM, RLLIB_SAMPLER]},
+    "lean": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH, RLLIB_SAMPLER]},
+    "lean-1rv": {
+        "learner": "lean",
+        "overrides": [*ONE_STREAM, TORCH, RLLIB_SAMPLER, "num_envs_per_env_runner=5"],
+    },
+    "lean-2r": {"learner": "lean", "overrides": [*ONE_STREAM, TORCH, RLLIB_SAMPLER, "num_env_runners=2"]},
+    "lean-2rv": {
+        "learner": "lean",
+        "overrides": [TORCH, RLLIB_SAMPLER, "learner_config_dict.compile_update=false"],
+    },
+    "lean-compiled-2rv": {
+        "learner": "lean",
+        "overrides": [TORCH, RLLIB_SAMPLER, "learner_config_dict.compile_update=true"],
+    },
+    "jax-2rv": {"learner": "lean", "overrides": [RLLIB_SAMPLER, "learner_config_dict.jax_update=true"]},
+    "fast-2rv": {"learner": "lean", "overrides": ["sampler=lean", "learner_config_dict.jax_update=true"]},
+    "rllib-2rv": {"learner": "rllib", "overrides": [RLLIB_SAMPLER]},
 }
 OBS_SIZE, ACTION_SIZE, HIDDEN, MINIBATCH, UPDATES = 44, 8, 256, 20, 4000
 
@@ -143,12 +162,135 @@ def torch_floor(updates: int = UPDATES) -> float:
     return time.perf_counter() - start
 
 
+def jax_update_alone(updates: int = UPDATES, repeats: int = 3) -> float:
+    """Seconds for one appendix-A update (`updates` minibatch steps of MINIBATCH rows from a
+    4000-row batch) through tuning/jax_update.py alone, on random data: the least that
+    the learner's update can take here (fastest of `repeats`, after compiling)."""
+    import numpy as np
+
+    from tuning import jax_update
+
+    def linear(name: str, inputs: int, outputs: int) -> dict:
+        return {
+            f"{name}.weight": 0.05 * rng.standard_normal((outputs, inputs), np.float32),
+            f"{name}.bias": np.zeros(outputs, np.float32),
+        }
+
+    rng = np.random.default_rng(0)
+    params, layers = {}, {}
+    for part, inputs, outputs in (("actor", OBS_SIZE, 2 * ACTION_SIZE), ("critic", OBS_SIZE, 1)):
+        params |= linear(f"{part}.0", inputs, HIDDEN) | linear(f"{part}.2", HIDDEN, HIDDEN)
+        layers[part] = (
+            ("linear", f"{part}.0.weight", f"{part}.0.bias"),
+            ("tanh",),
+            ("linear", f"{part}.2.weight", f"{part}.2.bias"),
+            ("tanh",),
+        )
+        head = "pi" if part == "actor" else "vf"
+        params |= linear(head, HIDDEN, outputs)
+        layers[head] = (("linear", f"{head}.weight", f"{head}.bias"),)
+    zeros = {name: np.zeros_like(value) for name, value in params.items()}
+    rows = 4000
+    batch = {
+        "obs": rng.standard_normal((rows, OBS_SIZE), np.float32),
+        "dist_inputs": 0.1 * rng.standard_normal((rows, 2 * ACTION_SIZE), np.float32),
+        "actions": rng.standard_normal((rows, ACTION_SIZE), np.float32),
+        "logp": rng.standard_normal(rows).astype(np.float32) - 10,
+        "advantages": rng.standard_normal(rows).astype(np.float32),
+        "value_targets": 50 * rng.standard_normal(rows).astype(np.float32),
+        "vf_preds": rng.standard_normal(rows).astype(np.float32),
+        "mask": np.ones(rows, bool),
+    }
+    plan = rng.integers(0, rows, (updates, MINIBATCH))
+    hyper = {
+        "lr": 5e-5,
+        "clip_param": 0.3,
+        "vf_clip_param": 10.0,
+        "vf_loss_coeff": 0.62,
+        "entropy_coeff": 0.00045,
+        "kl_coeff": 1.0,
+    }
+    settings = {"window": 200, "vf_clip_mode": "ppo2", "use_kl": True, "adam": (0.9, 0.999, 1e-8)}
+    times = []
+    for _ in range(repeats + 1):  # the first compiles
+        start = time.perf_counter()
+        jax_update.run_update(layers, params, zeros, zeros, 0.0, hyper, batch, plan, **settings)
+        times.append(time.perf_counter() - start)
+    return min(times[1:])
+
+
+def side_by_side(iterations: int) -> tuple[float, float]:
+    """Env steps per second of fast-2rv alone, and of two fast-2rv processes at once
+    (summed), each from its own run of this script."""
+    import json
+    import subprocess
+    import sys
+
+    command = [
+        sys.executable,
+        __file__,
+        "--variants",
+        "fast-2rv",
+        "--iterations",
+        str(iterations),
+        "--no-floor",
+        "--json",
+    ]
+
+    def rate(output: str) -> float:
+        row = json.loads(output.strip().splitlines()[-1])["fast-2rv"]
+        return row["steps"] / row["total"]
+
+    alone = rate(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
+    pair = [subprocess.Popen(command, stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    together = sum(rate(process.communicate()[0]) for process in pair)
+    return alone, together
+
+
+def drs_run(iterations: int) -> float:
+    """Median seconds per iteration (time_this_iter_s, iterations 2 to `iterations`) of
+    `drs run experiments/thesis.yaml --only exp6` itself: Tune, callbacks, loggers and
+    checkpoints included."""
+    import json
+    import pathlib
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as storage:
+        drs = pathlib.Path(sys.executable).with_name("drs")
+        subprocess.run(
+            [
+                str(drs),
+                "run",
+                "experiments/thesis.yaml",
+                "--only",
+                "exp6",
+                "--stop-iters",
+                str(iterations),
+                "--storage",
+                storage,
+            ],
+            check=True,
+            capture_output=True,
+        )
+        (results,) = pathlib.Path(storage).glob("exp6/*/result.json")
+        rows = [json.loads(line) for line in results.read_text().splitlines() if line.strip()]
+    return statistics.median(row["time_this_iter_s"] for row in rows[1:])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument("--no-floor", action="store_true", help="skip the update-alone and PyTorch floors")
+    parser.add_argument("--side-by-side", action="store_true", help="also fast-2rv twice at once")
+    parser.add_argument("--json", action="store_true", help="end with the results as one JSON line")
+    parser.add_argument(
+        "--drs-run", type=int, metavar="N", help="also time `drs run` of exp6 itself over N iterations"
+    )
     args = parser.parse_args()
 
     import ray
@@ -164,9 +306,18 @@ def main() -> None:
             f"learner {row['learner']:.1f} s, {row['steps']:.0f} steps)",
             flush=True,
         )
-    floor = torch_floor()
-    per_update = floor / UPDATES * 1e3
-    print(f"floor: {floor:.1f} s for {UPDATES} plain-PyTorch minibatch updates ({per_update:.2f} ms each)")
+    ray.shutdown()
+    if args.json:
+        import json
+
+        print(json.dumps(results))
+        return
+    floors = {}
+    if not args.no_floor:
+        floors["JAX update alone (tuning/jax_update.py)"] = jax_update_alone()
+        floors["plain-PyTorch learner floor"] = torch_floor()
+    pair = side_by_side(args.iterations) if args.side_by_side else None
+    through_drs = drs_run(args.drs_run) if args.drs_run else None
     reference = results.get("stock") or next(iter(results.values()))
     machine = platform.processor() or platform.machine()
     print(f"\n{time.strftime('%Y-%m-%d')}, {machine}, median of {args.iterations} iterations")
@@ -177,7 +328,19 @@ def main() -> None:
             f"| {name} | {row['total']:.1f} | {row['sampling']:.1f} | {row['learner']:.1f} "
             f"| {reference['total'] / row['total']:.2f}x |"
         )
-    print(f"| plain-PyTorch learner floor | | | {floor:.1f} | |")
+    for name, seconds in floors.items():
+        print(f"| {name} | | | {seconds:.2f} | |")
+    if through_drs is not None:
+        print(
+            f"| drs run exp6 (median of iterations 2-{args.drs_run}) | {through_drs:.1f} | | "
+            f"| {reference['total'] / through_drs:.2f}x |"
+        )
+    if pair:
+        alone, together = pair
+        print(
+            f"\nfast-2rv alone {alone:.0f} env steps/s; two at once {together:.0f} together "
+            f"({together / alone:.2f}x)"
+        )
 
 
 if __name__ == "__main__":

@@ -98,7 +98,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     ):
         assert key in learner, key
     assert last["config"]["learner_config_dict"]["vf_clip"] == "ppo2"  # thesis.yaml's default
-    assert last["drs"]["learner_compiled"]  # the minibatch update ran torch.compile'd
+    assert last["drs"]["learner_compiled"] and last["drs"]["learner_update"] == "jax"  # one XLA program
     assert last["drs"]["entropy_converged_at"] == -1  # algorithm 4 evaluated, window (500) not full
     assert last["num_env_steps_sampled_lifetime"] >= 400
     assert 0.0 <= runners["falling_rate"] <= 1.0
@@ -110,6 +110,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry
     (outcome,) = info["outcome"]["trials"].values()
     assert outcome["iterations"] == 2 and outcome["entropy_converged_at"] == -1
+    assert outcome["learner_update"] == "jax"  # the record says which learner trained it
     assert f"drs resume {run_dir}" in output
     # One progress line per iteration; no Tune tables, no warnings from RLlib's imports.
     for iteration in (1, 2):
@@ -232,7 +233,7 @@ def test_side_by_side_runs_train_their_own_entries_at_once_and_sigterm_checkpoin
     process.send_signal(signal.SIGTERM)
     status, output = process.wait(180)
     assert status == 143, output
-    assert "2 experiments, 2 at a time" in output
+    assert "2 runs, 2 at a time" in output
     spans = {}
     for name, penalty in zip(names, ("static", "drs")):
         trial = _trial_dir(tmp_path / name)
@@ -271,15 +272,62 @@ def test_side_by_side_runs_start_as_others_end_and_drs_exits_with_the_worst(tmp_
     args = cli.build_parser().parse_args(
         ["run", "experiments/thesis.yaml", "--storage", str(tmp_path), "--stop-iters", "2", "--set", "seed=3"]
     )
-    assert cli._run_side_by_side(args, list(statuses), 2) == 2
+    jobs = {name: ["--only", name, "--storage", str(tmp_path)] for name in statuses}
+    assert cli._run_side_by_side(args, jobs, 2) == 2
     assert [(name, beside) for name, _, beside in started] == [("baseline", 0), ("exp5", 1), ("exp6", 1)]
     output = capsys.readouterr().out
     for name, command, _ in started:
-        assert command[-4:] == ["--only", name, "--max-concurrent", "1"]  # one experiment each
+        assert command[-6:] == ["--only", name, "--storage", str(tmp_path), "--max-concurrent", "1"]
         for option in (["--stop-iters", "2"], ["--set", "seed=3"], ["--storage", str(tmp_path)]):
             assert any(command[i : i + 2] == option for i in range(len(command))), (option, command)
         assert f"drs: {name}: started, output in {tmp_path / name}.log" in output
         assert f"drs: {name}: 2 iterations" in output  # its own last line, from its log
+
+
+def test_seeds_run_each_experiment_once_per_seed_each_in_its_own_storage(tmp_path, monkeypatch, capsys):
+    from ray.rllib.algorithms.ppo import PPOConfig  # noqa: F401  (Ray subclasses Popen as it loads)
+
+    from tuning import cli
+
+    real_popen = cli.subprocess.Popen
+    commands: list[list[str]] = []
+
+    def a_run(command, **kwargs):
+        commands.append(command)
+        return real_popen([sys.executable, "-c", "print('drs: done')"], **kwargs)
+
+    monkeypatch.setattr(cli.subprocess, "Popen", a_run)
+    argv = ["run", "experiments/thesis.yaml", "--only", "exp2", "--only", "exp4", "--seeds", "1", "2"]
+    assert cli.main([*argv, "--storage", str(tmp_path), "--stop-iters", "2"]) == 0
+    runs = {
+        (command[command.index("--only") + 1], command[command.index("--storage") + 1]): command
+        for command in commands
+    }
+    assert set(runs) == {
+        (name, str(tmp_path / f"seed{seed}")) for name in ("exp2", "exp4") for seed in (1, 2)
+    }
+    for (_, storage), command in runs.items():
+        assert ["--set", f"seed={storage[-1]}"] == command[command.index("seed=" + storage[-1]) - 1 :][:2]
+    output = capsys.readouterr().out
+    assert "drs: 4 runs, 2 at a time" in output
+    assert (tmp_path / "exp2_seed1.log").is_file()
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--seeds", "0", "1", "0"], "--seeds names a seed twice"),
+        (["--seeds", "-1"], "--seeds must be non-negative"),
+        (["--seeds", "1", "--set", "seed=2"], "--seeds and --set seed="),
+        (["--seeds", "1", "--restore", "results/exp6/checkpoint_000099"], "--seeds starts new runs"),
+    ],
+)
+def test_bad_seeds_are_one_line_and_exit_2(arguments, message, capsys):
+    from tuning import cli
+
+    assert cli.main(["run", "experiments/thesis.yaml", "--only", "exp2", *arguments]) == 2
+    error = capsys.readouterr().err
+    assert message in error and error.count("\n") == 1
 
 
 def test_max_concurrent_must_be_positive(capsys):

@@ -1,7 +1,7 @@
 """The `drs` command line.
 
 drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR|URI] [--address ADDR]
-        [--max-concurrent N] [--restore CHECKPOINT] [--verbose]
+        [--max-concurrent N] [--seeds S ...] [--restore CHECKPOINT] [--verbose]
 drs resume DIR|URI [--address ADDR] [--verbose]
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
@@ -72,6 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         metavar="N",
         help="experiments run side by side, each in its own process (default: one per CPU core)",
+    )
+    run.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="S",
+        help="train each experiment once per seed, side by side as --max-concurrent allows; "
+        "seed S's run goes to STORAGE/seedS/NAME",
     )
     run.add_argument(
         "--restore",
@@ -245,14 +253,33 @@ def _run(args: argparse.Namespace) -> int:
     from tuning import runner
     from tuning.experiment import ConfigError
 
+    if args.seeds is not None:
+        _check_seeds(args)
+        if len(args.seeds) == 1:  # one run: in this process, as --set seed=S would
+            args.set, args.storage = [*args.set, f"seed={args.seeds[0]}"], _seed_storage(args, args.seeds[0])
+            args.seeds = None
     experiments = _resolved_experiments(args)
     if args.max_concurrent is not None and args.max_concurrent < 1:
         raise ConfigError(f"--max-concurrent must be positive, got {args.max_concurrent}")
     if args.restore is not None:
         experiments = _with_restore(experiments, args.restore)
-    concurrent = min(len(experiments), args.max_concurrent or os.cpu_count() or 1)
-    if concurrent > 1:
-        return _run_side_by_side(args, list(experiments), concurrent)
+    jobs = {name: ["--only", name, "--storage", args.storage] for name in experiments}
+    if args.seeds is not None:
+        jobs = {
+            f"{name}_seed{seed}": [
+                "--only",
+                name,
+                "--set",
+                f"seed={seed}",
+                "--storage",
+                _seed_storage(args, seed),
+            ]
+            for name in experiments
+            for seed in args.seeds
+        }
+    concurrent = min(len(jobs), args.max_concurrent or os.cpu_count() or 1)
+    if len(jobs) > 1:
+        return _run_side_by_side(args, jobs, concurrent)
     status = 0
     for name, selected in experiments.items():
         results, run_dir = runner.run_experiment(selected, args.storage, args.address, args.verbose)
@@ -261,6 +288,25 @@ def _run(args: argparse.Namespace) -> int:
             return code
         status = status or code
     return status
+
+
+def _check_seeds(args: argparse.Namespace) -> None:
+    """--seeds: distinct non-negative seeds, not with --set seed= or --restore."""
+    from tuning.experiment import ConfigError
+
+    if any(seed < 0 for seed in args.seeds):
+        raise ConfigError(f"--seeds must be non-negative, got {args.seeds}")
+    if len(set(args.seeds)) != len(args.seeds):
+        raise ConfigError(f"--seeds names a seed twice: {args.seeds}")
+    if any(override.split("=", 1)[0].strip() in ("seed", "config.seed") for override in args.set):
+        raise ConfigError("--seeds and --set seed=... both choose the seed: give one of them")
+    if args.restore is not None:
+        raise ConfigError("--seeds starts new runs from scratch; --restore continues one run")
+
+
+def _seed_storage(args: argparse.Namespace, seed: int) -> str:
+    """Where seed `seed`'s run goes: a seedS folder of --storage (runs/seed1/exp2)."""
+    return f"{args.storage.rstrip('/')}/seed{seed}"
 
 
 def _with_restore(experiments: dict[str, "Experiment"], checkpoint: pathlib.Path) -> dict[str, "Experiment"]:
@@ -302,13 +348,14 @@ def _plain(value: Any) -> Any:
     return list(value) if isinstance(value, (list, tuple)) else value
 
 
-def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: int) -> int:
-    """Each experiment as its own `drs run --only NAME` (its own Ray, its own trial), at
-    most `concurrent` at a time: on 2 cores two appendix-A trials fill the core that one
-    trial's learner leaves idle (BENCHMARKS.md). Output per experiment in a log file."""
+def _run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], concurrent: int) -> int:
+    """Each job (an experiment, or an experiment with one of --seeds) as its own `drs run`
+    (its own Ray, its own trial; `jobs`: label -> its --only, --set seed and --storage),
+    at most `concurrent` at a time: on 2 cores two appendix-A trials fill the core that
+    one trial's learner leaves idle (BENCHMARKS.md). Output per job in a log file."""
     logs = pathlib.Path(args.storage if "://" not in args.storage else DEFAULT_STORAGE)
     logs.mkdir(parents=True, exist_ok=True)
-    shared = [str(args.file), "--storage", args.storage]
+    shared = [str(args.file)]
     for override in args.set:
         shared += ["--set", override]
     if args.stop_iters is not None:
@@ -317,8 +364,9 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
         shared += ["--address", args.address]
     if args.verbose:
         shared.append("--verbose")
+    names = list(jobs)
     waiting, running, status = list(names), {}, 0
-    print(f"drs: {len(names)} experiments, {concurrent} at a time", flush=True)
+    print(f"drs: {len(names)} runs, {concurrent} at a time", flush=True)
     # A job started with `&` by a script inherits SIGINT ignored; this process stops its
     # runs on Ctrl-C, `kill -INT` and SIGTERM (raised as SIGINT), so it must hear it.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -333,8 +381,7 @@ def _run_side_by_side(args: argparse.Namespace, names: list[str], concurrent: in
                     "tuning.cli",
                     "run",
                     *shared,
-                    "--only",
-                    name,
+                    *jobs[name],
                     "--max-concurrent",
                     "1",
                 ]

@@ -115,7 +115,8 @@ def start_session(run_dir: str, started: str, command: list[str]) -> None:
 
 def record_outcome(run_dir: str, results: Any, started: str, command: list[str]) -> None:
     """Add each trial's outcome (iterations reached, the first iteration algorithm 4 fired
-    at, -1 for never, the last checkpoint) and complete this session's line."""
+    at, -1 for never, what ran the learner's update, the last checkpoint) and complete
+    this session's line."""
     record = read(run_dir)
     if record is None:
         return
@@ -126,6 +127,8 @@ def record_outcome(run_dir: str, results: Any, started: str, command: list[str])
         trials[pathlib.PurePosixPath(result.path).name] = {
             "iterations": metrics.get("training_iteration", 0),
             "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
+            # what ran the learner's update (tuning/learner.py): jax, torch-compiled, ...
+            "learner_update": metrics.get("drs", {}).get("learner_update"),
             "checkpoint": result.checkpoint.path if result.checkpoint else None,
         }
     now = datetime.datetime.now().isoformat(timespec="seconds")
