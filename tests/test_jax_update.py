@@ -184,3 +184,25 @@ def test_a_layer_it_does_not_know_is_refused():
     module.encoder.actor_encoder.net.append(torch.nn.LayerNorm(OBS))
     with pytest.raises(jax_update.UnsupportedNetwork, match="LayerNorm"):
         jax_update.network_layers(ActorCritic(module))
+
+
+def test_tanh_saturates_where_torchs_does():
+    """A saturated unit keeps torch's tiny gradient (XLA's own tanh is exactly 1 from
+    |x| = 7.9 on, torch's from 9.1: a saturated critic never recovered with it)."""
+    import jax
+
+    from tuning.jax_update import _torch_tanh
+
+    x = np.linspace(-12, 12, 200_001).astype(np.float32)
+    tanh = _torch_tanh()
+    ours = np.array(jax.jit(tanh)(x))
+    gradient = np.array(jax.jit(jax.vmap(jax.grad(tanh)))(x))
+    inputs = torch.from_numpy(x).requires_grad_()
+    torch.tanh(inputs).sum().backward()
+    ulps = np.abs(
+        ours.view(np.int32).astype(np.int64) - torch.tanh(torch.from_numpy(x)).numpy().view(np.int32)
+    )
+    assert ulps.max() <= 4 and ulps[np.abs(x) >= 4].max() <= 1
+    saturating = (np.abs(x) > 8.0) & (np.abs(x) < 9.0)
+    assert (inputs.grad.numpy()[saturating] > 0).all() and (gradient[saturating] > 0).all()
+    np.testing.assert_allclose(gradient, inputs.grad.numpy(), rtol=0, atol=1e-6)

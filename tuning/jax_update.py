@@ -98,13 +98,38 @@ def _layers(module: Any, prefix: str) -> list[Layer]:
     raise UnsupportedNetwork(f"{prefix}: {name}")
 
 
+@functools.cache
+def _torch_tanh() -> Any:
+    """tanh as torch computes it where it saturates, with torch's derivative 1 - y^2 of the
+    output. XLA's tanh is exactly +-1 from |x| = 7.9 on, torch's only from 9.1 on: XLA gave
+    a saturated unit no gradient at all where torch gives it 1e-7 to 5e-7, and a critic
+    whose last hidden layer had saturated (tuning/learner.py's normc init phase) never
+    came back (docs/fidelity.md). Within 1 ulp of torch's value for |x| >= 4, XLA's own
+    (4 ulp) below."""
+    import jax
+    import jax.numpy as jnp
+
+    @jax.custom_jvp
+    def tanh(x: Any) -> Any:
+        tail = jnp.sign(x) * (1 - 2 / (jnp.exp(2 * jnp.abs(x)) + 1))
+        return jnp.where(jnp.abs(x) < 4.0, jnp.tanh(x), tail)
+
+    @tanh.defjvp
+    def _derivative(primals: tuple, tangents: tuple) -> tuple:
+        (x,), (tangent,) = primals, tangents
+        y = tanh(x)
+        return y, (1 - y * y) * tangent
+
+    return tanh
+
+
 def _forward(jnp: Any, layers: tuple[Layer, ...], params: dict, x: Any) -> Any:
     for layer in layers:
         kind = layer[0]
         if kind == "linear":
             x = x @ params[layer[1]].T + params[layer[2]]
         elif kind == "tanh":
-            x = jnp.tanh(x)
+            x = _torch_tanh()(x)
         elif kind == "relu":
             x = jnp.maximum(x, 0.0)
         else:  # clip_log_std
