@@ -3,6 +3,7 @@
 import datetime
 import json
 import math
+import os
 import pathlib
 import shutil
 import signal
@@ -16,6 +17,7 @@ import yaml
 from tuning import checkpoints
 from tuning.run_record import RUN_RECORD_FILE
 
+REPO = pathlib.Path(__file__).parent.parent
 TINY_BUDGET = [
     "--set",
     "train_batch_size=200",
@@ -121,7 +123,8 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert "Trial status" not in output and "Tuner.restore" not in output
     assert "Configuration for experiment" not in output and "/tmp/ray" not in output  # Tune's box, its path
 
-    status, curve_output = drs("curve", str(run_dir), "--out", str(tmp_path / "curve")).wait(120)
+    relative = os.path.relpath(run_dir, REPO)  # as a user types it (README): relative to the repository
+    status, curve_output = drs("curve", relative, "--out", str(tmp_path / "curve")).wait(120)
     assert status == 0, curve_output
     rows = (tmp_path / "curve" / "learning_curve.csv").read_text().splitlines()
     assert rows[0].startswith("training_iteration,") and len(rows) == 3  # header + 2 iterations

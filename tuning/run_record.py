@@ -35,14 +35,16 @@ RECORD_SEARCH_DEPTH = 2
 
 
 def filesystem(location: str):
-    """The pyarrow filesystem and path of a storage location (Tune's own abstraction)."""
+    """The pyarrow filesystem and path of a storage location (Tune's own abstraction): a
+    URI (s3://...), or a local path, relative ones to the working directory."""
     import pyarrow
     import pyarrow.fs
 
+    uri = location if "://" in str(location) else str(pathlib.Path(location).expanduser().resolve())
     try:
-        return pyarrow.fs.FileSystem.from_uri(location)
+        return pyarrow.fs.FileSystem.from_uri(uri)
     except (pyarrow.ArrowInvalid, pyarrow.ArrowNotImplementedError) as error:
-        raise ConfigError(f"--storage {location}: {error}") from None
+        raise ConfigError(f"{location}: not a directory or URI Tune can use ({error})") from None
 
 
 def write(run_dir: str, record: dict[str, Any]) -> None:
