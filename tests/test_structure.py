@@ -12,6 +12,7 @@ PACKAGES = ("envs", "tuning", "analysis")
 LAYERS = {
     "envs": (0, "env"),
     "tuning.entropy": (1, "config"),
+    "tuning.collapse": (1, "config"),
     "tuning.experiment": (1, "config"),
     "tuning.cluster": (1, "config"),
     "tuning.run_record": (1, "config"),

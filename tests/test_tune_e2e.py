@@ -102,6 +102,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert last["config"]["learner_config_dict"]["vf_clip"] == "ppo2"  # thesis.yaml's default
     assert last["drs"]["learner_compiled"] and last["drs"]["learner_update"] == "jax"  # one XLA program
     assert last["drs"]["entropy_converged_at"] == -1  # algorithm 4 evaluated, window (500) not full
+    assert last["drs"]["critic_collapsed"] == 0 and last["drs"]["critic_collapsed_at"] == -1  # watched
     assert last["num_env_steps_sampled_lifetime"] >= 400
     assert 0.0 <= runners["falling_rate"] <= 1.0
     assert last["drs"]["torch_threads"] == 1  # pinned

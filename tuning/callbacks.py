@@ -10,6 +10,7 @@ from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 
+from tuning.collapse import CriticCollapse, result_explained_variance
 from tuning.entropy import EntropyConvergence, result_entropy
 from tuning.experiment import RESTORE_KEY
 
@@ -21,51 +22,52 @@ def _new_convergence(algorithm: Any) -> EntropyConvergence:
     return EntropyConvergence(**algorithm.config.learner_config_dict.get(ENTROPY_CONVERGENCE_KEY, {}))
 
 
-def _entropy_history(algorithm: Any, up_to_iteration: int) -> list[tuple[int, float]]:
-    """(iteration, entropy) up to a restored iteration: from the run this one continues
-    (`drs run --restore`: its trial's result.json or the learning_curve.csv beside its
-    checkpoint), then from this trial's own result.json, which wins where both have an
-    iteration (a resumed trial may have written iterations past its checkpoint before it
-    was interrupted: the last line of each iteration counts)."""
-    entropies: dict[int, float] = {}
+def _history(algorithm: Any, up_to_iteration: int, read: Any, column: str) -> list[tuple[int, float]]:
+    """(iteration, value) up to a restored iteration, `read(result)` of each result (or
+    `column` of a learning_curve.csv): from the run this one continues (`drs run
+    --restore`: its trial's result.json or the learning_curve.csv beside its checkpoint),
+    then from this trial's own result.json, which wins where both have an iteration (a
+    resumed trial may have written iterations past its checkpoint before it was
+    interrupted: the last line of each iteration counts)."""
+    values: dict[int, float] = {}
     origin = algorithm.config.learner_config_dict.get(RESTORE_KEY)
     if origin:
-        entropies.update(_origin_entropies(pathlib.Path(origin).parent))
+        values.update(_origin_values(pathlib.Path(origin).parent, read, column))
     storage = getattr(algorithm, "_storage", None)
     if storage is not None:
         try:
             with storage.storage_filesystem.open_input_stream(
                 f"{storage.trial_fs_path}/result.json"
             ) as stream:
-                entropies.update(_result_entropies(stream.read().decode().splitlines()))
+                values.update(_result_values(stream.read().decode().splitlines(), read))
         except OSError:
             pass
-    return sorted((i, e) for i, e in entropies.items() if i <= up_to_iteration)
+    return sorted((i, v) for i, v in values.items() if i <= up_to_iteration)
 
 
-def _origin_entropies(directory: pathlib.Path) -> dict[int, float]:
+def _origin_values(directory: pathlib.Path, read: Any, column: str) -> dict[int, float]:
     if (directory / "result.json").is_file():
-        return _result_entropies((directory / "result.json").read_text().splitlines())
+        return _result_values((directory / "result.json").read_text().splitlines(), read)
     curve = directory / "learning_curve.csv"
     if not curve.is_file():
         return {}
     import pandas as pd
 
     frame = pd.read_csv(curve, index_col="training_iteration")
-    return {} if "entropy" not in frame else frame["entropy"].dropna().to_dict()
+    return {} if column not in frame else frame[column].dropna().to_dict()
 
 
-def _result_entropies(lines: list[str]) -> dict[int, float]:
-    entropies: dict[int, float] = {}
+def _result_values(lines: list[str], read: Any) -> dict[int, float]:
+    values: dict[int, float] = {}
     for line in lines:
         try:
             result = json.loads(line)
         except json.JSONDecodeError:  # a line cut by the interruption
             continue
-        iteration, entropy = result.get("training_iteration"), result_entropy(result)
-        if iteration is not None and entropy is not None:
-            entropies[iteration] = entropy
-    return entropies
+        iteration, value = result.get("training_iteration"), read(result)
+        if iteration is not None and value is not None:
+            values[iteration] = value
+    return values
 
 
 def _has_own_checkpoint(algorithm: Any) -> bool:
@@ -192,6 +194,7 @@ class ThesisMetrics(RLlibCallback):
         self._restored: dict[str, float] | None = None
         self._placement: dict[str, Any] = {}
         self._convergence: EntropyConvergence | None = None
+        self._collapse = CriticCollapse()
 
     def on_algorithm_init(self, *, algorithm: Any, **kwargs: Any) -> None:
         import ray
@@ -217,7 +220,11 @@ class ThesisMetrics(RLlibCallback):
     def on_checkpoint_loaded(self, *, algorithm: Any, **kwargs: Any) -> None:
         self._restored = _on_first_learner(algorithm, _apply_config_lr)
         self._convergence = _new_convergence(algorithm)
-        self._convergence.replay(_entropy_history(algorithm, algorithm.iteration))
+        self._convergence.replay(_history(algorithm, algorithm.iteration, result_entropy, "entropy"))
+        self._collapse = CriticCollapse()
+        self._collapse.replay(
+            _history(algorithm, algorithm.iteration, result_explained_variance, "vf_explained_var_batch")
+        )
 
     def on_train_result(self, *, algorithm: Any, result: dict, **kwargs: Any) -> None:
         import torch
@@ -242,6 +249,9 @@ class ThesisMetrics(RLlibCallback):
         entropy = result_entropy(result)
         if entropy is not None and self._convergence is not None:
             extra.update(self._convergence.update(result["training_iteration"], entropy))
+        explained_variance = result_explained_variance(result)
+        if explained_variance is not None:
+            extra.update(self._collapse.update(result["training_iteration"], explained_variance))
         result["drs"] = extra
 
     def on_episode_step(self, *, episode: Any, **kwargs: Any) -> None:

@@ -26,7 +26,13 @@ LEARNERS = ("lean", "rllib")  # tuning/learner.py: LeanPPOTorchLearner, or RLlib
 VF_CLIP_MODES = ("ppo2", "ray")
 SAMPLERS = ("lean", "rllib")  # tuning/sampler.py: LeanEnvRunner, or RLlib's SingleAgentEnvRunner
 MODEL_INITS = ("normc", "torch")  # tuning/model.py: the thesis's RLlib's weights, or torch's
-STOP_KEYS = ("training_iteration", "entropy_converged", "num_env_steps_sampled_lifetime", "time_total_s")
+STOP_KEYS = (
+    "training_iteration",
+    "entropy_converged",
+    "critic_collapsed",
+    "num_env_steps_sampled_lifetime",
+    "time_total_s",
+)
 CHECKPOINT_KEYS = (
     "checkpoint_frequency",
     "checkpoint_at_end",
@@ -441,8 +447,9 @@ def _validate_stop(stop: Any, where: str) -> None:
                 raise ConfigError(f"{where}.{key}: must be positive, got {stop[key]}")
     if "time_total_s" in stop:
         _require_type(stop["time_total_s"], (int, float), f"{where}.time_total_s")
-    if "entropy_converged" in stop:
-        _require_type(stop["entropy_converged"], bool, f"{where}.entropy_converged")
+    for flag in ("entropy_converged", "critic_collapsed"):
+        if flag in stop:
+            _require_type(stop[flag], bool, f"{where}.{flag}")
 
 
 def _validate_entropy_convergence(convergence: Any, where: str) -> None:

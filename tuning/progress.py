@@ -12,6 +12,8 @@ from typing import Any
 
 from ray.tune import Callback
 
+from tuning.collapse import NOT_COLLAPSED, THRESHOLD, WINDOW
+
 SPEED_WINDOW = 10  # iterations over which seconds per iteration are averaged
 
 
@@ -36,6 +38,10 @@ def progress_line(name: str, result: dict, stop_iterations: int | None, seconds_
     ]
     if stop_iterations and iteration < stop_iterations:
         parts.append(f"{_duration((stop_iterations - iteration) * seconds_per_iteration)} left")
+    collapsed_at = result.get("drs", {}).get("critic_collapsed_at", NOT_COLLAPSED)
+    if collapsed_at != NOT_COLLAPSED:
+        first = collapsed_at - WINDOW + 1
+        parts.append(f"CRITIC COLLAPSED (explained variance < {THRESHOLD} since iteration {first})")
     return "  ".join(parts)
 
 

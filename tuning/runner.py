@@ -20,7 +20,7 @@ from envs import ENV_ID, QuadrupedWalker
 from tuning import checkpoints, run_record
 from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics
 from tuning.experiment import ConfigError, Experiment
-from tuning.stoppers import EntropyConvergedStopper, ResultLimitStopper
+from tuning.stoppers import CriticCollapsedStopper, EntropyConvergedStopper, ResultLimitStopper
 
 RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
 
@@ -130,6 +130,8 @@ def build_stopper(stop: dict[str, Any]):
             stoppers.append(ResultLimitStopper(key, stop[key]))
     if stop.get("entropy_converged"):
         stoppers.append(EntropyConvergedStopper())
+    if stop.get("critic_collapsed"):
+        stoppers.append(CriticCollapsedStopper())
     if not stoppers:
         raise ConfigError("stop: give at least training_iteration, so that the run ends")
     return stoppers[0] if len(stoppers) == 1 else CombinedStopper(*stoppers)

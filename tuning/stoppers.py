@@ -24,6 +24,17 @@ class EntropyConvergedStopper(Stopper):
         return False
 
 
+class CriticCollapsedStopper(Stopper):
+    """Opt-in (`stop.critic_collapsed: true`): stops a trial whose critic has collapsed
+    (tuning/collapse.py), so that a campaign spends its hours on another seed."""
+
+    def __call__(self, trial_id: str, result: dict) -> bool:
+        return bool(result.get("drs", {}).get("critic_collapsed", 0))
+
+    def stop_all(self) -> bool:
+        return False
+
+
 class ResultLimitStopper(Stopper):
     """Stops a trial once a top-level result value reaches a limit (e.g. env steps)."""
 

@@ -1,0 +1,68 @@
+"""A collapsed critic is told while it happens (tuning/collapse.py): the rule flags exp5
+seed 2, whose critic never learned, and none of the other committed learning curves; the
+progress line says so; `stop.critic_collapsed: true` ends such a trial."""
+
+import pathlib
+
+import pandas as pd
+import pytest
+
+from tuning import experiment
+from tuning.collapse import NOT_COLLAPSED, CriticCollapse
+from tuning.progress import progress_line
+from tuning.runner import build_stopper
+
+RESULTS = pathlib.Path(__file__).parent.parent / "results"
+
+
+def _collapsed_at(curve: pathlib.Path) -> int:
+    frame = pd.read_csv(curve)
+    monitor = CriticCollapse()
+    for iteration, value in zip(frame["training_iteration"], frame["vf_explained_var_batch"]):
+        monitor.update(int(iteration), float(value))
+    return monitor.collapsed_at
+
+
+def test_the_rule_flags_exp5_seed2_and_no_other_committed_curve():
+    curves = {path.parent.name: path for path in RESULTS.glob("*/learning_curve.csv")}
+    with_critic = {
+        name: path for name, path in curves.items() if "vf_explained_var_batch" in pd.read_csv(path)
+    }
+    assert len(with_critic) >= 11
+    flagged = {name: _collapsed_at(path) for name, path in with_critic.items() if _collapsed_at(path) != -1}
+    assert flagged == {"exp5_seed2": 150}
+
+
+def test_a_late_collapse_and_a_replay_after_restore():
+    monitor = CriticCollapse()
+    for iteration in range(1, 120):
+        assert (
+            monitor.update(iteration, 0.0 if iteration < 60 else 0.8)["critic_collapsed"] == 0
+        )  # early phase
+    outcome = [monitor.update(iteration, 0.001) for iteration in range(120, 170)]
+    assert outcome[-2]["critic_collapsed"] == 0 and outcome[-1] == {
+        "critic_collapsed": 1,
+        "critic_collapsed_at": 169,
+    }
+    restored = CriticCollapse()
+    restored.replay([(i, 0.001) for i in range(120, 150)])
+    assert restored.update(150, 0.001)["critic_collapsed_at"] == NOT_COLLAPSED
+    assert [restored.update(i, 0.001) for i in range(151, 170)][-1]["critic_collapsed_at"] == 169
+
+
+def test_the_progress_line_and_the_opt_in_stopper():
+    result = {"training_iteration": 150, "drs": {"critic_collapsed": 1, "critic_collapsed_at": 150}}
+    assert "CRITIC COLLAPSED (explained variance < 0.005 since iteration 101)" in progress_line(
+        "exp5", result, 1000, 9
+    )
+    assert "COLLAPSED" not in progress_line("exp5", {"training_iteration": 3, "drs": {}}, 1000, 9)
+    stopper = build_stopper({"training_iteration": 1000, "critic_collapsed": True})
+    assert stopper("trial", result) and not stopper("trial", {"training_iteration": 150, "drs": {}})
+    entry = experiment.load_file("experiments/thesis.yaml")["exp5"]
+    experiment.Experiment.from_entry(
+        "exp5", experiment.apply_overrides(entry, ["stop.critic_collapsed=true"])
+    )
+    with pytest.raises(experiment.ConfigError, match="critic_collapsed"):
+        experiment.Experiment.from_entry(
+            "exp5", experiment.apply_overrides(entry, ["stop.critic_collapsed=3"])
+        )

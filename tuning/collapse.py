@@ -1,0 +1,52 @@
+"""A collapsed critic, told while it happens: pure numbers, below the stopper
+(tuning/stoppers.py) and the callback that reports it (tuning/callbacks.py).
+
+A critic that explains none of the return's variance gives PPO a constant baseline. In
+the thirteen committed learning curves (results/*/learning_curve.csv, measured in session
+15) the critic's explained variance over the batch stays below 0.005 at the start for 2-100
+iterations and, after iteration 100, for at most 2 iterations in a row, except in exp5
+seed 2, whose critic never learned: below 0.005 for all 1000 iterations (docs/fidelity.md).
+So a critic counts as collapsed once its explained variance has stayed below THRESHOLD for
+WINDOW iterations in a row after iteration AFTER: exp5 seed 2 at iteration 150, no other.
+"""
+
+from dataclasses import dataclass
+
+EXPLAINED_VARIANCE_PATH = ("learners", "default_policy", "vf_explained_var_batch")
+THRESHOLD, WINDOW, AFTER = 0.005, 50, 100
+NOT_COLLAPSED = -1  # drs/critic_collapsed_at until the critic counts as collapsed
+
+
+def result_explained_variance(result: dict) -> float | None:
+    """The critic's explained variance over the batch in a (nested) training result."""
+    value = result
+    for key in EXPLAINED_VARIANCE_PATH:
+        value = value.get(key) if isinstance(value, dict) else None
+    return None if value is None else float(value)
+
+
+@dataclass
+class CriticCollapse:
+    """The run of iterations after AFTER with explained variance below THRESHOLD, and the
+    iteration at which it first reached WINDOW (NOT_COLLAPSED until then)."""
+
+    threshold: float = THRESHOLD
+    window: int = WINDOW
+    after: int = AFTER
+    low_run: int = 0
+    collapsed_at: int = NOT_COLLAPSED
+
+    def update(self, iteration: int, explained_variance: float) -> dict[str, int]:
+        low = iteration > self.after and explained_variance < self.threshold
+        self.low_run = self.low_run + 1 if low else 0
+        if self.collapsed_at == NOT_COLLAPSED and self.low_run >= self.window:
+            self.collapsed_at = iteration
+        return {
+            "critic_collapsed": int(self.collapsed_at != NOT_COLLAPSED),
+            "critic_collapsed_at": self.collapsed_at,
+        }
+
+    def replay(self, history: list[tuple[int, float]]) -> None:
+        """Rebuild the state from (iteration, explained variance) pairs before a restore."""
+        for iteration, value in history:
+            self.update(iteration, value)
