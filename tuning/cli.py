@@ -56,8 +56,23 @@ def _add_selection(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-iters", type=int, metavar="N", help="stop after N training iterations")
 
 
+def _version() -> str:
+    """The package version, and the git commit where the code is a checkout."""
+    from importlib import metadata
+
+    from tuning.run_record import git_commit
+
+    try:
+        version = metadata.version("drs-quadruped")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    commit = git_commit()
+    return f"drs {version}" + (f" (git {commit[:12]})" if commit else "")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="drs", description="DRS quadruped experiments on Ray Tune / RLlib")
+    parser.add_argument("--version", action="version", version=_version())
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="run experiments of a YAML file through Ray Tune")
     _add_selection(run)

@@ -34,6 +34,22 @@ LOCK_FILE = ".drs.lock"
 RECORD_SEARCH_DEPTH = 2
 
 
+def git_commit() -> str | None:
+    """The commit of the code that runs (None outside a git checkout)."""
+    import subprocess
+
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=pathlib.Path(__file__).parent,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
 def filesystem(location: str):
     """The pyarrow filesystem and path of a storage location (Tune's own abstraction): a
     URI (s3://...), or a local path, relative ones to the working directory."""

@@ -6,7 +6,6 @@ import logging
 import os
 import pathlib
 import platform
-import subprocess
 import sys
 import warnings
 from importlib import metadata
@@ -179,16 +178,7 @@ def run_info(experiment: Experiment, run_name: str) -> dict[str, Any]:
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
             versions[package] = None
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=pathlib.Path(__file__).parent,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        commit = None
+    commit = run_record.git_commit()
     return {
         "name": run_name,
         "experiment_name": experiment.name,
