@@ -1,13 +1,13 @@
 # Two commands do all the set-up on a fresh machine with Python 3.11 and pip:
 #   make train  install, then train an experiment of tables 4.1-4.3 (EXPERIMENT=exp6)
-#   make test   install, then run the test suite
+#   make test   install, then run the test suite (make smoke: its fast tier)
 # and `make demo` renders an episode of the open-loop trot to demo/trot.gif.
 PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 EXPERIMENT ?= exp6
 
-.PHONY: train demo test lint benchmark clean
+.PHONY: train demo test smoke lint benchmark clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ demo: $(BIN)/.installed
 # pytest exits 5 when it collects no tests; that is not a failure here.
 test: $(BIN)/.installed
 	$(BIN)/python -m pytest -q; status=$$?; if [ $$status -eq 5 ]; then exit 0; else exit $$status; fi
+
+# The fast tier (under 90 s on 2 cores): the tests marked smoke.
+smoke: $(BIN)/.installed
+	$(BIN)/python -m pytest -q -m smoke; status=$$?; if [ $$status -eq 5 ]; then exit 0; else exit $$status; fi
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

@@ -31,6 +31,7 @@ def test_registered_under_both_names():
         env.close()
 
 
+@pytest.mark.smoke
 def test_gymnasium_env_checker_passes_without_warnings():
     env = gym.make(envs.ENV_ID, render_mode="rgb_array").unwrapped
     with warnings.catch_warnings(record=True) as caught:
@@ -171,6 +172,7 @@ def _rollout(seed: int, steps: int = 120) -> tuple[np.ndarray, np.ndarray]:
     return env.terrain.surface.copy(), np.array(observations)
 
 
+@pytest.mark.smoke
 def test_same_seed_same_terrain_and_trajectory():
     surface_a, trajectory_a = _rollout(seed=7)
     surface_b, trajectory_b = _rollout(seed=7)

@@ -55,6 +55,7 @@ def untrained_checkpoint(tmp_path_factory):
     return path
 
 
+@pytest.mark.smoke
 def test_evaluation_writes_episodes_and_rates_that_add_up(untrained_checkpoint, tmp_path):
     from analysis.evaluation import write
 

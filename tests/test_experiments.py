@@ -293,9 +293,12 @@ def test_negative_stop_iters(capsys):
     assert "--stop-iters must be positive" in _drs_error(capsys, str(THESIS), "--stop-iters", "0")
 
 
-def test_validate_command_accepts_the_thesis_file(capsys):
-    assert cli.main(["validate", str(THESIS)]) == 0
-    assert capsys.readouterr().out.count(": ok") == len(TABLE_4_3)
+@pytest.mark.smoke
+@pytest.mark.parametrize("path", sorted(THESIS.parent.glob("*.yaml")), ids=lambda path: path.name)
+def test_drs_validate_accepts_every_experiment_file(path, capsys):
+    assert cli.main(["validate", str(path)]) == 0
+    entries = [name for name in experiment.load_file(path) if not name.startswith("x-")]
+    assert capsys.readouterr().out.count(": ok") == len(entries) >= (len(TABLE_4_3) if path == THESIS else 1)
 
 
 @pytest.mark.parametrize(

@@ -179,6 +179,7 @@ def test_a_recorded_experiment_needs_no_experiments_directory(tmp_path, monkeypa
         build_table([unrecorded], "4.3")
 
 
+@pytest.mark.smoke
 def test_committed_evaluations_find_their_run_records():
     # Written before evaluation.yaml named the experiment: the record beside them does.
     frame = build_table(["results/exp6/evaluation"], "4.3", paper=True)

@@ -67,6 +67,7 @@ def tiny_exp6(drs, storage: pathlib.Path | str, iterations: int, *extra: str, en
     )
 
 
+@pytest.mark.smoke
 def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     status, output = tiny_exp6(drs, tmp_path, 2).wait(300)
     assert status == 0, output
