@@ -40,6 +40,7 @@ LAYERS = {
     "analysis.pbt_report": (3, "reports"),
     "analysis.results": (3, "reports"),
     "analysis.seeds": (3, "reports"),
+    "analysis.statistics": (3, "reports"),
     "analysis.publish": (3, "reports"),
     "tuning.cli": (4, "cli"),
 }
