@@ -1,6 +1,7 @@
 """The thesis's figures, regenerated with matplotlib (each as PNG and PDF).
 
 drs plot training RUN_DIR|learning_curve.csv   figures 4.1, 4.16a-b: return and entropy
+drs plot seeds RUN_DIR|ROW_DIR ...             one row's learning curves over training seeds
 drs plot test EVALUATION_DIR                   figures 4.2, 4.16: test outcomes
 drs plot episode CHECKPOINT|open-loop          figures 4.7-4.8 (and 4.11-4.12, 4.18-4.19),
                                                3.7-3.8: joints, torques, PD errors
@@ -162,6 +163,61 @@ def comparison_figure(curves: dict[str, pd.DataFrame], window: int = 10) -> plt.
         axis.set_xlabel("training iteration")
     axes[0, 0].legend(fontsize=8)
     figure.suptitle(f"learning curves to iteration {common} (mean over {window} iterations)")
+    return figure
+
+
+OVER_SEEDS = (
+    ("episode_return_mean", "mean episode return (training, stochastic policy)"),
+    ("success_rate", "success rate (training, stochastic policy)"),
+    ("falling_rate", "falling rate (training, stochastic policy)"),
+    ("vf_explained_var_batch", "critic: explained variance (batch)"),
+)
+SEED_BAND_RESAMPLES, SEED_BAND_SEED = 2000, 0
+
+
+def seed_statistic(values: np.ndarray) -> np.ndarray:
+    """Over the seeds (rows): the mean, or from 4 seeds on the interquartile mean (the
+    middle half, int(n / 4) cut from each end), per column."""
+    ordered = np.sort(values, axis=0)
+    cut = len(ordered) // 4 if len(ordered) >= 4 else 0
+    return ordered[cut : len(ordered) - cut].mean(axis=0)
+
+
+def seeds_figure(curves: dict[str, pd.DataFrame], title: str, window: int = 20) -> plt.Figure:
+    """One row's learning curves over training seeds, to the iteration every seed reached:
+    each seed thin, the mean (IQM from 4 seeds) thick with a 95 % bootstrap band over the
+    seeds, all smoothed over `window` iterations, against env steps."""
+    common = min(int(frame.index.max()) for frame in curves.values())
+    frames = [frame.loc[frame.index <= common] for frame in curves.values()]
+    steps = (
+        frames[0]["env_steps"] if "env_steps" in frames[0] else pd.Series(frames[0].index, frames[0].index)
+    )
+    figure, axes = plt.subplots(2, 2, figsize=(12, 7), sharex=True)
+    rng = np.random.default_rng(SEED_BAND_SEED)
+    for axis, (column, label) in zip(axes.flat, OVER_SEEDS):
+        present = [(name, frame) for name, frame in zip(curves, frames) if column in frame]
+        if not present:
+            axis.set_visible(False)
+            continue
+        values = np.stack([smooth(frame[column], window).to_numpy() for _, frame in present])
+        for name, row in zip((name for name, _ in present), values):
+            axis.plot(steps / 1e6, row, linewidth=0.8, alpha=0.6, label=name)
+        draws = rng.integers(0, len(values), size=(SEED_BAND_RESAMPLES, len(values)))
+        band = np.quantile(np.stack([seed_statistic(values[draw]) for draw in draws]), [0.025, 0.975], axis=0)
+        centre = "IQM" if len(values) >= 4 else "mean"
+        axis.fill_between(
+            steps / 1e6, band[0], band[1], color="black", alpha=0.15, linewidth=0, label="95 % band"
+        )
+        axis.plot(
+            steps / 1e6, seed_statistic(values), color="black", linewidth=2, label=f"{centre} of the seeds"
+        )
+        axis.set_title(label, fontsize=10)
+        axis.grid(alpha=0.3)
+    for axis in axes[-1]:
+        axis.set_xlabel("env steps (millions)")
+    axes[0, 0].legend(fontsize=8)
+    seeds = len(curves)
+    figure.suptitle(f"{title}: {seeds} training seeds to iteration {common} (mean over {window} iterations)")
     return figure
 
 

@@ -226,3 +226,48 @@ def test_the_velocity_figure_states_the_episode_return_by_term():
     assert title.startswith(f"return {sum(episode.reward_terms.values()):.0f} = velocity ")
     np.testing.assert_allclose(gained.lines[0].get_ydata(), np.cumsum(episode.rewards))
     assert f"std {np.std(episode.x_velocities):.2f} m/s" in speed.get_title()
+
+
+def _seed_curve(seed: int, iterations: int) -> pd.DataFrame:
+    rng = np.random.default_rng(seed)
+    index = pd.Index(np.arange(1, iterations + 1), name="training_iteration")
+    return pd.DataFrame(
+        {
+            "env_steps": index * 4000.0,
+            "episode_return_mean": np.linspace(-500, 100 + 50 * seed, iterations)
+            + rng.normal(0, 10, iterations),
+            "success_rate": np.clip(np.linspace(0, 0.2 + 0.05 * seed, iterations), 0, 1),
+            "falling_rate": np.linspace(1, 0.2, iterations),
+            "vf_explained_var_batch": np.full(iterations, 0.8),
+        },
+        index=index,
+    )
+
+
+def test_seeds_figure_shows_each_seed_and_the_mean_with_a_band_to_the_common_iteration():
+    curves = {f"exp6_seed{seed}": _seed_curve(seed, 40 + 10 * seed) for seed in range(3)}
+    figure = figures.seeds_figure(curves, "exp6", window=5)
+    axis = figure.axes[0]
+    lines = [line for line in axis.get_lines()]
+    assert len(lines) == 4  # three seeds, one mean
+    assert max(lines[0].get_xdata()) == pytest.approx(40 * 4000 / 1e6)  # to the iteration all reached
+    assert "/" not in figure._suptitle.get_text() and figure._suptitle.get_text().startswith(
+        "exp6: 3 training seeds"
+    )
+    assert axis.get_xlabel() == "" and figure.axes[2].get_xlabel() == "env steps (millions)"
+    assert len(axis.collections) == 1  # the band
+    four = figures.seeds_figure({f"s{seed}": _seed_curve(seed, 40) for seed in range(4)}, "exp6", window=5)
+    assert "IQM of the seeds" in [line.get_label() for line in four.axes[0].get_lines()]
+
+
+def test_drs_plot_seeds_writes_the_figure_and_refuses_mismatched_labels(tmp_path, capsys):
+    sources = []
+    for seed in range(2):
+        row = tmp_path / f"exp6_seed{seed}"
+        row.mkdir()
+        _seed_curve(seed, 30).to_csv(row / "learning_curve.csv")
+        sources.append(str(row))
+    assert main(["plot", "seeds", *sources, "--out", str(tmp_path / "out")]) == 0
+    _assert_images(tmp_path / "out", ["seeds"])
+    assert main(["plot", "seeds", *sources, "--labels", "a"]) == 2
+    assert "--labels: 1 names for 2 sources" in capsys.readouterr().err

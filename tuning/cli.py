@@ -207,6 +207,17 @@ def _add_plot(commands) -> None:
     compare.add_argument("--labels", nargs="+", help="one name per source (default: the directory names)")
     compare.add_argument("--window", type=int, default=10, help="smoothing window, iterations")
     compare.add_argument("--name", default="comparison", help="file name without extension (comparison)")
+    over_seeds = kinds.add_parser("seeds", help="one row's learning curves over training seeds, with a band")
+    over_seeds.add_argument(
+        "sources",
+        type=pathlib.Path,
+        nargs="+",
+        help="a run directory, results/ROW or learning_curve.csv per seed",
+    )
+    over_seeds.add_argument("--labels", nargs="+", help="one name per seed (default: the directory names)")
+    over_seeds.add_argument("--title", help="the row's name (default: the first source's experiment)")
+    over_seeds.add_argument("--window", type=int, default=20, help="smoothing window, iterations")
+    over_seeds.add_argument("--name", default="seeds", help="file name without extension (seeds)")
     test = kinds.add_parser("test", help="figures 4.2 / 4.16: test outcomes of a drs evaluate directory")
     test.add_argument("source", type=pathlib.Path, help="directory with episodes.csv")
     episode = kinds.add_parser("episode", help="figures 4.7-4.8, 3.7-3.8: joints, torques, PD errors")
@@ -220,7 +231,7 @@ def _add_plot(commands) -> None:
     )
     response = kinds.add_parser("pd-response", help="figure 3.6: PD response per control frequency")
     response.add_argument("--frequencies", type=float, nargs="+", default=[25, 50, 100, 200], metavar="HZ")
-    for parser in (training, compare, test, episode, reward, response):
+    for parser in (training, compare, over_seeds, test, episode, reward, response):
         default = "the source directory" if parser in (training, test) else DEFAULT_FIGURES
         parser.add_argument("--out", type=pathlib.Path, help=f"output directory (default: {default})")
 
@@ -666,6 +677,8 @@ def _plot(args: argparse.Namespace) -> int:
             paths = figures.save(figure, args.out or run_dir, "training")
         elif args.figure == "compare":
             paths = _plot_compare(args, out)
+        elif args.figure == "seeds":
+            paths = _plot_seeds(args, out)
         elif args.figure == "test":
             directory = args.source if args.source.is_dir() else args.source.parent
             episodes = figures.pd.read_csv(directory / "episodes.csv")
@@ -698,6 +711,26 @@ def _plot_compare(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.P
             raise ConfigError(f"{source}: no such file or directory")
     curves = {label: read_training_curves(source) for label, source in zip(labels, args.sources)}
     return figures.save(figures.comparison_figure(curves, args.window), out, args.name)
+
+
+def _plot_seeds(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.Path]:
+    from analysis import figures
+    from analysis.learning_curve import read_training_curves
+    from tuning.experiment import ConfigError
+
+    labels = args.labels or [_run_label(source) for source in args.sources]
+    if len(labels) != len(args.sources):
+        raise ConfigError(f"--labels: {len(labels)} names for {len(args.sources)} sources")
+    if len(set(labels)) != len(labels):
+        raise ConfigError(f"two seeds with one name ({labels}): give --labels")
+    curves = {}
+    for label, source in zip(labels, args.sources):
+        curve = source / "learning_curve.csv" if (source / "learning_curve.csv").is_file() else source
+        if not curve.exists():
+            raise ConfigError(f"{source}: no such file or directory")
+        curves[label] = read_training_curves(curve)
+    title = args.title or labels[0]
+    return figures.save(figures.seeds_figure(curves, title, args.window), out, args.name)
 
 
 def _run_label(source: pathlib.Path) -> str:
