@@ -40,12 +40,19 @@ REWARD_TERM_PREFIX = "env_runners/reward/"  # each term's sum per episode, as re
 
 
 def read_curves(run_dir: pathlib.Path) -> pd.DataFrame:
-    """One row per training iteration of the run's (single) trial."""
+    """One row per training iteration of the run's trial (a directory with several trials
+    is refused: their iterations would overwrite each other)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     event_files = sorted(pathlib.Path(run_dir).rglob("events.out.tfevents.*"))
     if not event_files:
         raise FileNotFoundError(f"{run_dir}: no TensorBoard event files")
+    trials = sorted({path.parent for path in event_files})
+    if len(trials) > 1:  # a PBT sweep, num_samples > 1: one curve per trial, never mixed
+        names = ", ".join(trial.name for trial in trials[:3]) + (", ..." if len(trials) > 3 else "")
+        raise ValueError(
+            f"{run_dir} holds {len(trials)} trials ({names}): give one trial's directory, e.g. {trials[0]}"
+        )
     columns: dict[str, dict[int, float]] = {}
     for event_file in event_files:  # a resumed trial writes a second file
         accumulator = EventAccumulator(str(event_file), size_guidance={"scalars": 0})

@@ -271,3 +271,20 @@ def test_drs_plot_seeds_writes_the_figure_and_refuses_mismatched_labels(tmp_path
     _assert_images(tmp_path / "out", ["seeds"])
     assert main(["plot", "seeds", *sources, "--labels", "a"]) == 2
     assert "--labels: 1 names for 2 sources" in capsys.readouterr().err
+
+
+def test_drs_curve_of_a_run_with_several_trials_names_them_instead_of_mixing_them(tmp_path, capsys):
+    from torch.utils.tensorboard import SummaryWriter
+
+    run = tmp_path / "pbt"
+    for trial, offset in (("PPO_a_00000", 0.0), ("PPO_a_00001", 100.0)):
+        writer = SummaryWriter(str(run / trial))
+        for iteration in (1, 2, 3):
+            writer.add_scalar("ray/tune/env_runners/episode_return_mean", offset + iteration, iteration)
+        writer.close()
+    assert main(["curve", str(run), "--out", str(tmp_path / "all")]) == 2
+    error = capsys.readouterr().err
+    assert "holds 2 trials (PPO_a_00000, PPO_a_00001)" in error and error.count("\n") == 1
+    assert main(["curve", str(run / "PPO_a_00001"), "--out", str(tmp_path / "one")]) == 0
+    curve = pd.read_csv(tmp_path / "one" / "learning_curve.csv", index_col="training_iteration")
+    assert curve["episode_return_mean"].tolist() == [101.0, 102.0, 103.0]  # that trial's own values
