@@ -25,7 +25,8 @@ rollout_fragment_length stays appendix A's 200 (2 x 5 x 200 = 2000 steps per rou
 Each variant: one warm-up iteration, then --iterations timed ones (median). Run on an
 otherwise idle machine; compare the ratios, which this one run measures together.
 
-    .venv/bin/python benchmarks/train_speed.py [--iterations 3] [--variants stock rllib lean ...]
+    .venv/bin/python benchmarks/train_speed.py [--iterations 3] [--rounds 2] [--variants stock fast-2rv ...]
+        [--side-by-side] [--drs-run 6]
 """
 
 import argparse
@@ -106,6 +107,8 @@ def measure(name: str, iterations: int) -> dict:
 
     algorithm = build(VARIANTS[name])
     algorithm.train()  # warm-up: first sampling, module build, optimizer state
+    lean = algorithm.env_runner_group.foreach_env_runner(lambda runner: getattr(runner, "lean", False))
+    print(f"{name}: lean sampler in {sum(lean)} of {len(lean)} env runners", flush=True)
     sampling = Stopwatch(ppo.synchronous_parallel_sample)
     learner = Stopwatch(algorithm.learner_group.update)
     ppo.synchronous_parallel_sample, algorithm.learner_group.update = sampling, learner
@@ -126,7 +129,7 @@ def measure(name: str, iterations: int) -> dict:
     finally:
         ppo.synchronous_parallel_sample = sampling.function
         algorithm.stop()
-    return {key: statistics.median(row[key] for row in rows) for key in rows[0]}
+    return {key: float(statistics.median(row[key] for row in rows)) for key in rows[0]}
 
 
 def torch_floor(updates: int = UPDATES) -> float:
@@ -283,8 +286,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--iterations", type=int, default=3, help="timed iterations per variant and round")
     parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument(
+        "--rounds", type=int, default=1, help="repeat the variants this many times (the machine drifts)"
+    )
     parser.add_argument("--no-floor", action="store_true", help="skip the update-alone and PyTorch floors")
     parser.add_argument("--side-by-side", action="store_true", help="also fast-2rv twice at once")
     parser.add_argument("--json", action="store_true", help="end with the results as one JSON line")
@@ -297,20 +303,21 @@ def main() -> None:
 
     ray.init(num_cpus=3, include_dashboard=False, log_to_driver=False)
     register_env()
-    results = {}
-    for name in args.variants:
-        results[name] = measure(name, args.iterations)
-        row = results[name]
-        print(
-            f"{name}: {row['total']:.1f} s/iteration (sampling {row['sampling']:.1f} s, "
-            f"learner {row['learner']:.1f} s, {row['steps']:.0f} steps)",
-            flush=True,
-        )
+    rounds: list[dict[str, dict]] = []
+    for _ in range(args.rounds):
+        rounds.append({})
+        for name in args.variants:
+            rounds[-1][name] = row = measure(name, args.iterations)
+            print(
+                f"{name}: {row['total']:.1f} s/iteration (sampling {row['sampling']:.1f} s, "
+                f"learner {row['learner']:.1f} s, {row['steps']:.0f} steps)",
+                flush=True,
+            )
     ray.shutdown()
     if args.json:
         import json
 
-        print(json.dumps(results))
+        print(json.dumps(rounds[-1]))
         return
     floors = {}
     if not args.no_floor:
@@ -318,22 +325,29 @@ def main() -> None:
         floors["plain-PyTorch learner floor"] = torch_floor()
     pair = side_by_side(args.iterations) if args.side_by_side else None
     through_drs = drs_run(args.drs_run) if args.drs_run else None
-    reference = results.get("stock") or next(iter(results.values()))
+    first = args.variants[0]
     machine = platform.processor() or platform.machine()
-    print(f"\n{time.strftime('%Y-%m-%d')}, {machine}, median of {args.iterations} iterations")
-    print("| variant | s / iteration | sampling | learner | vs first |")
+    when = time.strftime("%Y-%m-%d")
+    print(f"\n{when}, {machine}, median of {args.iterations} iterations, {args.rounds} rounds")
+    print(f"| variant | s / iteration | sampling | learner | {first} / variant, per round |")
     print("| --- | --- | --- | --- | --- |")
-    for name, row in results.items():
-        print(
-            f"| {name} | {row['total']:.1f} | {row['sampling']:.1f} | {row['learner']:.1f} "
-            f"| {reference['total'] / row['total']:.2f}x |"
+    for name in args.variants:
+        rows = [measured[name] for measured in rounds]
+        median = {
+            key: statistics.median(row[key] for row in rows) for key in ("total", "sampling", "learner")
+        }
+        ratios = ", ".join(
+            f"{measured[first]['total'] / measured[name]['total']:.2f}x" for measured in rounds
         )
+        seconds = " | ".join(f"{median[key]:.1f}" for key in ("total", "sampling", "learner"))
+        print(f"| {name} | {seconds} | {ratios} |")
     for name, seconds in floors.items():
         print(f"| {name} | | | {seconds:.2f} | |")
     if through_drs is not None:
+        reference = statistics.median(measured[first]["total"] for measured in rounds)
         print(
             f"| drs run exp6 (median of iterations 2-{args.drs_run}) | {through_drs:.1f} | | "
-            f"| {reference['total'] / through_drs:.2f}x |"
+            f"| {reference / through_drs:.2f}x (against the {first} median) |"
         )
     if pair:
         alone, together = pair
