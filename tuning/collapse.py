@@ -12,17 +12,16 @@ WINDOW iterations in a row after iteration AFTER: exp5 seed 2 at iteration 150, 
 
 from dataclasses import dataclass
 
+from tuning.entropy import result_value
+
 EXPLAINED_VARIANCE_PATH = ("learners", "default_policy", "vf_explained_var_batch")
 THRESHOLD, WINDOW, AFTER = 0.005, 50, 100
 NOT_COLLAPSED = -1  # drs/critic_collapsed_at until the critic counts as collapsed
 
 
 def result_explained_variance(result: dict) -> float | None:
-    """The critic's explained variance over the batch in a (nested) training result."""
-    value = result
-    for key in EXPLAINED_VARIANCE_PATH:
-        value = value.get(key) if isinstance(value, dict) else None
-    return None if value is None else float(value)
+    """The critic's explained variance over the batch in a training result."""
+    return result_value(result, EXPLAINED_VARIANCE_PATH)
 
 
 @dataclass

@@ -27,12 +27,17 @@ def entropy_has_converged(entropies: list[float] | np.ndarray, window: int, thre
     return bool(abs(entropy_slope(entropies, window)) < threshold)  # NaN (too few) -> False
 
 
-def result_entropy(result: dict) -> float | None:
-    """The policy entropy of a (nested) training result, None without a learner update."""
+def result_value(result: dict, path: tuple[str, ...]) -> float | None:
+    """The number at `path` of a (nested) training result, None where it has none."""
     value = result
-    for key in ENTROPY_PATH:
+    for key in path:
         value = value.get(key) if isinstance(value, dict) else None
     return None if value is None else float(value)
+
+
+def result_entropy(result: dict) -> float | None:
+    """The policy entropy of a training result, None without a learner update."""
+    return result_value(result, ENTROPY_PATH)
 
 
 @dataclass
