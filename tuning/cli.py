@@ -42,9 +42,7 @@ DEFAULT_FIGURES = pathlib.Path("figures")  # drs plot's output for figures witho
 
 def _add_selection(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=pathlib.Path, help="experiment YAML file")
-    parser.add_argument(
-        "--only", action="append", metavar="NAME", help="run only this experiment (repeatable)"
-    )
+    parser.add_argument("--only", action="append", metavar="NAME", help="only this experiment (repeatable)")
     parser.add_argument(
         "--set",
         action="append",
@@ -70,16 +68,43 @@ def _version() -> str:
     return f"drs {version}" + (f" (git {commit[:12]})" if commit else "")
 
 
+class HelpFormat(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default the same way: "(default: X)" after its help, added here where
+    the default is a value, written in the help in the same form where it is worked out at
+    run time; nothing for flags and unset options."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "(default:" in text or action.default in (None, False, [], argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action)
+
+
+HELP_FORMAT = HelpFormat
+
+
+class _Commands:
+    """argparse's subparsers, each made with HELP_FORMAT."""
+
+    def __init__(self, subparsers: Any) -> None:
+        self.subparsers = subparsers
+
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        return self.subparsers.add_parser(name, formatter_class=HELP_FORMAT, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="drs", description="DRS quadruped experiments on Ray Tune / RLlib")
+    parser = argparse.ArgumentParser(
+        prog="drs", description="DRS quadruped experiments on Ray Tune / RLlib", formatter_class=HELP_FORMAT
+    )
     parser.add_argument("--version", action="version", version=_version())
-    commands = parser.add_subparsers(dest="command", required=True)
+    commands = _Commands(parser.add_subparsers(dest="command", required=True))
     run = commands.add_parser("run", help="run experiments of a YAML file through Ray Tune")
     _add_selection(run)
     run.add_argument(
         "--storage",
         default=DEFAULT_STORAGE,
-        help="results directory (runs/); on a cluster a shared directory or a URI Tune accepts (s3://...)",
+        help="results directory; on a cluster a shared directory or a URI Tune accepts (s3://...)",
     )
     _add_address(run)
     run.add_argument(
@@ -112,55 +137,79 @@ def build_parser() -> argparse.ArgumentParser:
     validate = commands.add_parser("validate", help="check an experiment file without running it")
     _add_selection(validate)
     curve = commands.add_parser("curve", help="learning curves of a run (TensorBoard data) to CSV and PNG")
-    curve.add_argument("run_dir", type=pathlib.Path)
+    curve.add_argument(
+        "run_dir", type=pathlib.Path, help="a run directory (runs/NAME) or one trial's directory in it"
+    )
     curve.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
     pbt = commands.add_parser("pbt-report", help="PBT sweep: returns figure, perturbations, best config")
-    pbt.add_argument("run_dir", type=pathlib.Path)
+    pbt.add_argument("run_dir", type=pathlib.Path, help="the PBT run directory (runs/pbt)")
     pbt.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
     evaluate = commands.add_parser("evaluate", help="deterministic policy over fixed terrain seeds: CSVs")
-    evaluate.add_argument("checkpoint", type=pathlib.Path)
-    evaluate.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind (100)")
-    evaluate.add_argument("--terrain", nargs="+", choices=TERRAIN_KINDS, default=list(TERRAIN_KINDS))
-    evaluate.add_argument("--seed", type=int, help="first terrain seed, seeds S .. S+N-1 (default 1000)")
+    evaluate.add_argument(
+        "checkpoint",
+        type=pathlib.Path,
+        help="a checkpoint directory (runs/NAME/TRIAL/checkpoint_* or results/ROW/checkpoint_*)",
+    )
+    evaluate.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind")
+    evaluate.add_argument(
+        "--terrain",
+        nargs="+",
+        choices=TERRAIN_KINDS,
+        default=list(TERRAIN_KINDS),
+        help="terrain kinds to evaluate on",
+    )
+    evaluate.add_argument(
+        "--seed", type=int, help="first terrain seed: seeds S .. S+N-1 (default: 1000, the test protocol's)"
+    )
     evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
     _add_address(evaluate)
-    evaluate.add_argument("--out", type=pathlib.Path, help="default: evaluation_<checkpoint> beside it")
+    evaluate.add_argument(
+        "--out", type=pathlib.Path, help="output directory (default: evaluation_<checkpoint> beside it)"
+    )
     publish = commands.add_parser(
         "publish", help="a run's checkpoint, record, curve, evaluation, figures and video for results/"
     )
-    publish.add_argument("run_dir", type=pathlib.Path)
-    publish.add_argument("--out", type=pathlib.Path, required=True, help="e.g. results/exp6")
+    publish.add_argument("run_dir", type=pathlib.Path, help="the run directory drs run wrote (runs/NAME)")
+    publish.add_argument(
+        "--out", type=pathlib.Path, required=True, help="the row's directory, e.g. results/exp6"
+    )
     publish.add_argument(
         "--checkpoint-only",
         action="store_true",
         help="only the newest checkpoint, the record and the curve (a run still training)",
     )
-    publish.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind (100)")
+    publish.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind")
     publish.add_argument("--workers", type=int, default=1, help="Ray worker processes for the evaluation")
     table = commands.add_parser("table", help="table 4.1, 4.2 or 4.3 from evaluation directories")
     table.add_argument("results", type=pathlib.Path, nargs="+", help="directories written by drs evaluate")
-    table.add_argument("--table", choices=["4.1", "4.2", "4.3"], default="4.3")
-    table.add_argument("--format", choices=["markdown", "latex", "csv"], default="markdown")
+    table.add_argument(
+        "--table", choices=["4.1", "4.2", "4.3"], default="4.3", help="which of the thesis's tables"
+    )
+    table.add_argument(
+        "--format", choices=["markdown", "latex", "csv"], default="markdown", help="output format"
+    )
     table.add_argument("--paper", action="store_true", help="add the thesis's numbers and the differences")
     table.add_argument(
         "--duplicates",
         choices=["error", "latest", "all"],
         default="error",
-        help="two evaluations of one experiment: refuse (default), keep the latest, or show all",
+        help="two evaluations of one experiment: refuse (error), keep the latest, or show all",
     )
     seeds = commands.add_parser(
         "seeds", help="several training seeds: each seed's rates, mean and IQM with bootstrap intervals"
     )
     seeds.add_argument("results", type=pathlib.Path, nargs="+", help="directories written by drs evaluate")
-    seeds.add_argument("--format", choices=["markdown", "csv"], default="markdown")
-    seeds.add_argument("--resamples", type=int, default=10_000, help="bootstrap resamples (10000)")
+    seeds.add_argument("--format", choices=["markdown", "csv"], default="markdown", help="output format")
+    seeds.add_argument("--resamples", type=int, default=10_000, help="bootstrap resamples")
     results = commands.add_parser(
         "results", help="RESULTS.md: tables 4.1-4.3 and the conclusions, from results/"
     )
     results.add_argument(
         "--results", type=pathlib.Path, default=pathlib.Path("results"), help="the rows' directory"
     )
-    results.add_argument("--out", type=pathlib.Path, default=pathlib.Path("RESULTS.md"))
+    results.add_argument(
+        "--out", type=pathlib.Path, default=pathlib.Path("RESULTS.md"), help="the report to write"
+    )
     _add_plot(commands)
     render = commands.add_parser("render", help="record one episode to MP4 or GIF with an overlay")
     _add_episode_source(render)
@@ -174,31 +223,33 @@ def build_parser() -> argparse.ArgumentParser:
         "sources", nargs="*", default=["open-loop"], help='gaits to measure: checkpoints or "open-loop"'
     )
     feasibility.add_argument("--episodes", type=int, default=5, help="episodes per gait (seeds 0..N-1)")
-    feasibility.add_argument("--terrain", choices=TERRAIN_KINDS, default="flat")
+    feasibility.add_argument(
+        "--terrain", choices=TERRAIN_KINDS, default="flat", help="terrain of the episodes"
+    )
     critic = commands.add_parser("critic", help="a checkpoint's value predictions on its own episodes")
-    critic.add_argument("checkpoints", type=pathlib.Path, nargs="+")
+    critic.add_argument("checkpoints", type=pathlib.Path, nargs="+", help="checkpoint directories")
     critic.add_argument("--episodes", type=int, default=5, help="episodes per checkpoint (seeds 0..N-1)")
-    critic.add_argument("--terrain", choices=TERRAIN_KINDS, default="rough")
+    critic.add_argument("--terrain", choices=TERRAIN_KINDS, default="rough", help="terrain of the episodes")
     return parser
 
 
 def _add_address(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--address",
-        help="an existing Ray cluster (host:port, auto, ray://...); default: $RAY_ADDRESS, else a local Ray",
+        help="an existing Ray cluster (host:port, auto, ray://...) (default: $RAY_ADDRESS, else a local Ray)",
     )
 
 
 def _add_episode_source(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", help='a checkpoint directory, or "open-loop" for the untrained trot')
-    parser.add_argument("--terrain", choices=TERRAIN_KINDS, default="rough")
+    parser.add_argument("--terrain", choices=TERRAIN_KINDS, default="rough", help="terrain of the episode")
     parser.add_argument("--seed", type=int, default=0, help="terrain seed")
     parser.add_argument("--max-steps", type=int, help="cut the episode after N policy steps")
 
 
 def _add_plot(commands) -> None:
     plot = commands.add_parser("plot", help="the thesis's figures, PNG and PDF")
-    kinds = plot.add_subparsers(dest="figure", required=True)
+    kinds = _Commands(plot.add_subparsers(dest="figure", required=True))
     training = kinds.add_parser("training", help="figures 4.1 / 4.16a-b: return and entropy")
     training.add_argument("source", type=pathlib.Path, help="run directory or learning_curve.csv")
     training.add_argument("--window", type=int, default=20, help="smoothing window, iterations")
@@ -206,7 +257,7 @@ def _add_plot(commands) -> None:
     compare.add_argument("sources", type=pathlib.Path, nargs="+", help="run directories, learning_curve.csv")
     compare.add_argument("--labels", nargs="+", help="one name per source (default: the directory names)")
     compare.add_argument("--window", type=int, default=10, help="smoothing window, iterations")
-    compare.add_argument("--name", default="comparison", help="file name without extension (comparison)")
+    compare.add_argument("--name", default="comparison", help="file name without extension")
     over_seeds = kinds.add_parser("seeds", help="one row's learning curves over training seeds, with a band")
     over_seeds.add_argument(
         "sources",
@@ -217,7 +268,7 @@ def _add_plot(commands) -> None:
     over_seeds.add_argument("--labels", nargs="+", help="one name per seed (default: the directory names)")
     over_seeds.add_argument("--title", help="the row's name (default: the first source's experiment)")
     over_seeds.add_argument("--window", type=int, default=20, help="smoothing window, iterations")
-    over_seeds.add_argument("--name", default="seeds", help="file name without extension (seeds)")
+    over_seeds.add_argument("--name", default="seeds", help="file name without extension")
     test = kinds.add_parser("test", help="figures 4.2 / 4.16: test outcomes of a drs evaluate directory")
     test.add_argument("source", type=pathlib.Path, help="directory with episodes.csv")
     episode = kinds.add_parser("episode", help="figures 4.7-4.8, 3.7-3.8: joints, torques, PD errors")
@@ -227,10 +278,17 @@ def _add_plot(commands) -> None:
         "--target",
         type=float,
         default=TARGET_VELOCITY,
-        help=f"target x-velocity, m/s (default {TARGET_VELOCITY:g})",
+        help="target x-velocity, m/s",
     )
     response = kinds.add_parser("pd-response", help="figure 3.6: PD response per control frequency")
-    response.add_argument("--frequencies", type=float, nargs="+", default=[25, 50, 100, 200], metavar="HZ")
+    response.add_argument(
+        "--frequencies",
+        type=float,
+        nargs="+",
+        default=[25, 50, 100, 200],
+        metavar="HZ",
+        help="PD control frequencies",
+    )
     for parser in (training, compare, over_seeds, test, episode, reward, response):
         default = "the source directory" if parser in (training, test) else DEFAULT_FIGURES
         parser.add_argument("--out", type=pathlib.Path, help=f"output directory (default: {default})")
