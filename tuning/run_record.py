@@ -50,9 +50,10 @@ def git_commit() -> str | None:
         return None
 
 
-def filesystem(location: str):
+def filesystem(location: str, argument: str = ""):
     """The pyarrow filesystem and path of a storage location (Tune's own abstraction): a
-    URI (s3://...), or a local path, relative ones to the working directory."""
+    URI (s3://...), or a local path, relative ones to the working directory. `argument`
+    (e.g. "--storage") names where the user gave it, in the error."""
     import pyarrow
     import pyarrow.fs
 
@@ -60,7 +61,8 @@ def filesystem(location: str):
     try:
         return pyarrow.fs.FileSystem.from_uri(uri)
     except (pyarrow.ArrowInvalid, pyarrow.ArrowNotImplementedError) as error:
-        raise ConfigError(f"{location}: not a directory or URI Tune can use ({error})") from None
+        where = f"{argument} {location}" if argument else str(location)
+        raise ConfigError(f"{where}: not a directory or URI Tune can use ({error})") from None
 
 
 def write(run_dir: str, record: dict[str, Any]) -> None:

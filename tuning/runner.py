@@ -147,7 +147,7 @@ def unique_run_name(storage: str, name: str) -> str:
     """`name`, or `name_<timestamp>` if a run of that name is already in storage."""
     import pyarrow.fs
 
-    filesystem, path = run_record.filesystem(storage)
+    filesystem, path = run_record.filesystem(storage, "--storage")
     if filesystem.get_file_info(f"{path}/{name}").type == pyarrow.fs.FileType.NotFound:
         return name
     return f"{name}_{datetime.datetime.now():%Y-%m-%d_%H-%M-%S}"
