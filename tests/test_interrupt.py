@@ -134,7 +134,7 @@ def test_a_ctrl_c_while_a_side_by_side_run_starts_is_passed_on_to_it(tmp_path, m
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as `drs run ... &` in a script starts it
     try:
         with pytest.raises(KeyboardInterrupt):
-            cli._run_side_by_side(args, ["exp5", "exp6"], 2)
+            cli._run_side_by_side(args, {name: ["--only", name] for name in ("exp5", "exp6")}, 2)
         assert len(started) == 1  # the second run was never started
         assert started[0].wait(10) == -signal.SIGINT
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # put back

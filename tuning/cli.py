@@ -68,6 +68,17 @@ def _version() -> str:
     return f"drs {version}" + (f" (git {commit[:12]})" if commit else "")
 
 
+class _PrintVersion(argparse.Action):
+    """--version, worked out only when asked for (it runs git)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: Any) -> None:
+        print(_version())
+        parser.exit()
+
+
 class HelpFormat(argparse.ArgumentDefaultsHelpFormatter):
     """Every option's default the same way: "(default: X)" after its help, added here where
     the default is a value, written in the help in the same form where it is worked out at
@@ -97,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="drs", description="DRS quadruped experiments on Ray Tune / RLlib", formatter_class=HELP_FORMAT
     )
-    parser.add_argument("--version", action="version", version=_version())
+    parser.add_argument("--version", action=_PrintVersion, help="print the version and git commit")
     commands = _Commands(parser.add_subparsers(dest="command", required=True))
     run = commands.add_parser("run", help="run experiments of a YAML file through Ray Tune")
     _add_selection(run)
