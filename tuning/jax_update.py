@@ -2,8 +2,9 @@
 
 tuning/learner.py's own minibatch loop makes each of appendix A's 4000 Adam steps one call
 from Python into a compiled torch graph; the calls, not the arithmetic, are most of its
-time (BENCHMARKS.md). Here `jax.lax.scan` runs all the steps inside one program, which is
-compiled once per trial and called once per iteration.
+time (BENCHMARKS.md). Here one `jax.lax.fori_loop` runs all the steps inside one program,
+which is compiled once per trial (and per padded batch shape) and called once per
+iteration.
 
 What it computes is what tuning/learner.py's `minibatch_step` computes, step for step:
 - the networks are read off the torch module (`network_layers`: linear layers, tanh or

@@ -26,9 +26,11 @@ benchmarks/train_speed.py, BENCHMARKS.md), without changing what is computed:
   builds distribution objects and logs metrics for every minibatch. Here the minibatches
   are gathered once per iteration as tensors, in exactly the order RLlib's
   MiniBatchCyclicIterator would draw them (same cycling, same `np.random` shuffles), and
-  each Adam step is one function of the parameters and Adam's moments
-  (`minibatch_step`: the same loss on the policy and value networks' layers, its
-  gradients by torch.func, torch's Adam formula), `torch.compile`d into one graph
+  all the Adam steps run as one XLA program (tuning/jax_update.py,
+  `learner_config_dict.jax_update`, default true where JAX is installed). Otherwise each
+  Adam step is one function of the parameters and Adam's moments (`minibatch_step`: the
+  same loss on the policy and value networks' layers, its gradients by torch.func,
+  torch's Adam formula), `torch.compile`d into one graph
   (`learner_config_dict.compile_update`, default true; eager where compiling is
   impossible). Parameters and Adam's state go back into the module and torch's optimizer
   after the update, so checkpoints hold them as RLlib's would. It applies where the
