@@ -80,7 +80,7 @@ experiment:
   description: ''
 sessions:
 - started: '2026-12-18T11:10:58'
-  ended: null
+  ended: '2026-12-18T11:47:15'
   command:
   - /work/main/tuning/cli.py
   - run
@@ -93,5 +93,12 @@ sessions:
   - runs/seed2
   - --max-concurrent
   - '1'
-  iterations_reached: 140
-  in_progress_when_published: true
+  iterations_reached: 156
+outcome:
+  recorded: '2026-12-18T11:47:15'
+  trials:
+    PPO_QuadrupedWalker-v0_b3b68_00000_0_2026-12-18_11-10-58:
+      iterations: 156
+      entropy_converged_at: -1
+      learner_update: jax
+      checkpoint: /work/main/runs/seed2/exp2/PPO_QuadrupedWalker-v0_b3b68_00000_0_2026-12-18_11-10-58/checkpoint_000015
