@@ -1,6 +1,7 @@
-"""A collapsed critic is told while it happens (tuning/collapse.py): the rule flags exp5
-seed 2, whose critic never learned, and none of the other committed learning curves; the
-progress line says so; `stop.critic_collapsed: true` ends such a trial."""
+"""A collapsed critic is told while it happens (tuning/collapse.py): the rule flags the
+committed learning curves whose critic never learned (exp5 seed 2 of the first campaign, exp2
+seeds 1 and 2 of session 15, explained variance 0 through iteration 154) and none of the
+others; the progress line says so; `stop.critic_collapsed: true` ends such a trial."""
 
 import pathlib
 
@@ -23,14 +24,20 @@ def _collapsed_at(curve: pathlib.Path) -> int:
     return monitor.collapsed_at
 
 
-def test_the_rule_flags_exp5_seed2_and_no_other_committed_curve():
+NEVER_LEARNED = {"exp5_seed2", "exp2_seed1", "exp2_seed2"}
+
+
+def test_the_rule_flags_the_critics_that_never_learned_and_no_other_committed_curve():
     curves = {path.parent.name: path for path in RESULTS.glob("*/learning_curve.csv")}
     with_critic = {
         name: path for name, path in curves.items() if "vf_explained_var_batch" in pd.read_csv(path)
     }
     assert len(with_critic) >= 11
     flagged = {name: _collapsed_at(path) for name, path in with_critic.items() if _collapsed_at(path) != -1}
-    assert flagged == {"exp5_seed2": 150}
+    assert flagged == dict.fromkeys(NEVER_LEARNED, 150)
+    for name in NEVER_LEARNED:  # the data behind the expectation: no explained variance at all
+        explained = pd.read_csv(with_critic[name]).set_index("training_iteration")["vf_explained_var_batch"]
+        assert explained.loc[101:150].max() < 0.005
 
 
 def test_a_late_collapse_and_a_replay_after_restore():
