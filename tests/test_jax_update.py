@@ -206,3 +206,53 @@ def test_tanh_saturates_where_torchs_does():
     saturating = (np.abs(x) > 8.0) & (np.abs(x) < 9.0)
     assert (inputs.grad.numpy()[saturating] > 0).all() and (gradient[saturating] > 0).all()
     np.testing.assert_allclose(gradient, inputs.grad.numpy(), rtol=0, atol=1e-6)
+
+
+_COMPILE_ONCE = """
+import jax.monitoring
+import numpy as np
+from tuning import jax_update
+
+hits = []
+jax.monitoring.register_event_listener(lambda event, **_: hits.append(event))
+rng = np.random.default_rng(0)
+params, layers = {}, {}
+for name, inputs, outputs in (("actor", 3, 2), ("critic", 3, 1)):
+    params[f"{name}.weight"] = rng.standard_normal((outputs, inputs), np.float32)
+    params[f"{name}.bias"] = np.zeros(outputs, np.float32)
+    layers[name] = (("linear", f"{name}.weight", f"{name}.bias"),)
+layers |= {"pi": (), "vf": ()}
+zeros = {name: np.zeros_like(value) for name, value in params.items()}
+batch = {"obs": rng.standard_normal((8, 3), np.float32), "dist_inputs": np.zeros((8, 2), np.float32),
+         "actions": np.zeros((8, 1), np.float32), "logp": np.zeros(8, np.float32),
+         "advantages": np.ones(8, np.float32), "value_targets": np.ones(8, np.float32),
+         "vf_preds": np.zeros(8, np.float32), "mask": np.ones(8, bool)}
+plan, hyper, adam = np.arange(8).reshape(2, 4), {"lr": 1e-3, "clip_param": 0.3}, (0.9, 0.999, 1e-8)
+jax_update.run_update(
+    layers, params, zeros, zeros, 0.0, hyper, batch, plan,
+    window=1, vf_clip_mode="ppo2", use_kl=False, adam=adam,
+)
+print(hits.count("/jax/compilation_cache/cache_hits"))
+"""
+
+
+def test_compiled_programs_are_kept_in_the_users_cache_and_found_by_the_next_process(tmp_path):
+    import os
+    import pathlib
+    import subprocess
+    import sys
+
+    environment = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    environment["XDG_CACHE_HOME"] = str(tmp_path)
+    root = pathlib.Path(__file__).parent.parent
+
+    def hits() -> int:
+        run = subprocess.run(
+            [sys.executable, "-c", _COMPILE_ONCE], cwd=root, env=environment, capture_output=True, text=True
+        )
+        assert run.returncode == 0, run.stderr[-2000:]
+        return int(run.stdout.strip().splitlines()[-1])
+
+    assert hits() == 0
+    assert any((tmp_path / "drs" / "xla").iterdir())
+    assert hits() >= 1  # the update's program, and the small ones around it

@@ -21,6 +21,10 @@ parameter names, so the module, torch's optimizer and the checkpoints hold them 
 JAX is optional (`pip install -e '.[jax]'`, which `make` installs): without it, or for a
 network this file cannot read, the learner runs its torch path.
 
+Compiled programs are kept on disk (`_compilation_cache`, ~/.cache/drs/xla, or
+$JAX_COMPILATION_CACHE_DIR), so a trial that starts again, a PBT member restored from a
+donor or the next test compiles in about 1 s instead of 3-6 s.
+
 XLA computes on one thread, as torch does here (one thread per Ray process): XLA_FLAGS
 (tuning/cluster.py) keeps Eigen single-threaded, and `_one_thread_backend` sizes XLA's
 own thread pools to one (they are sized by the CPUs the process may run on when the CPU
@@ -209,6 +213,18 @@ def _one_thread_backend() -> None:
                 os.sched_setaffinity(int(thread), cpus)
 
 
+def _compilation_cache() -> None:
+    """Keep compiled programs in $JAX_COMPILATION_CACHE_DIR, by default in the user's cache
+    directory (a cache keyed by program, JAX version and CPU, so never stale)."""
+    import jax
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return  # JAX reads it itself
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    jax.config.update("jax_compilation_cache_dir", os.path.join(base, "drs", "xla"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+
+
 @functools.cache
 def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple[float, float, float]) -> Any:
     """The jitted update for one network layout and the loss's static settings."""
@@ -216,6 +232,7 @@ def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple
     import jax.numpy as jnp
 
     _one_thread_backend()
+    _compilation_cache()
     parts = dict(layers)
     beta1, beta2, eps = adam
 
