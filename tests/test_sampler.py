@@ -9,7 +9,7 @@ from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
 from tuning import experiment
 from tuning.runner import build_ppo_config, register_env
-from tuning.sampler import LeanEnvRunner
+from tuning.sampler import LeanEnvRunner, _ListInfoSyncVectorEnv
 
 # Short episodes (many ends and resets in a few hundred steps), 3 envs, one runner.
 OVERRIDES = ["num_env_runners=0", "num_envs_per_env_runner=3", "env_config.max_episode_steps=60"]
@@ -52,7 +52,7 @@ def _same_episodes(lean: list, rllib: list) -> None:
         assert set(mine.extra_model_outputs) == set(theirs.extra_model_outputs)
         for info_mine, info_theirs in zip(mine.get_infos(), theirs.get_infos()):
             assert info_mine.keys() == info_theirs.keys()
-            assert info_mine.get("distance") == info_theirs.get("distance")
+            np.testing.assert_equal(info_mine, info_theirs)  # every value, nested ones too
 
 
 def _flat(metrics: dict, prefix: str = "") -> dict:
@@ -71,7 +71,8 @@ TIMERS = ("timer", "time_between_sampling", "sample", "episode_duration_sec_mean
 @pytest.mark.parametrize("explore", [True, False])
 def test_same_seed_same_trajectories_and_metrics_as_rllibs_env_runner(explore):
     lean, lean_metrics, runner = _sample(LeanEnvRunner, explore)
-    assert runner.lean  # the lean pipelines ran
+    assert runner.lean  # the lean pipelines ran, with per-env infos and no mode switches
+    assert type(runner.env) is _ListInfoSyncVectorEnv and not runner.module.training
     rllib, rllib_metrics, _ = _sample(SingleAgentEnvRunner, explore)
     assert sum(e.is_done for e in rllib) >= 6  # several episode ends, in every env
     _same_episodes(lean, rllib)

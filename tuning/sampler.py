@@ -11,6 +11,17 @@ the two pipelines' calls (`_lean_env_to_module`, `_LeanModuleToEnv`) for that. W
 seed it samples the same trajectories, bit for bit, as RLlib's env runner
 (tests/test_sampler.py).
 
+Two more per-step costs go the same way:
+- the module's forward pass: RLlib's `forward_exploration` switches the whole module to
+  eval mode and back on every call (a walk over every submodule, twice). The env runner's
+  module never trains, so LeanEnvRunner puts it in eval mode once and calls the no-grad
+  forward directly (`_forward_without_mode_switch`);
+- the infos: gymnasium's SyncVectorEnv merges the envs' info dicts into one dict of
+  arrays and RLlib's DictInfoToList splits it back into one dict per env.
+  `_ListInfoSyncVectorEnv` steps the same envs with the same autoreset and keeps each
+  env's info dict as the env returned it (the values are equal; they are the env's own
+  Python floats and bools rather than numpy scalars).
+
 Where the default pipelines are not what runs (user connectors, a stateful module,
 non-Box spaces) it is RLlib's env runner unchanged. Selected per experiment with
 `sampler: lean` (experiments/thesis.yaml) or `sampler: rllib`.
@@ -26,6 +37,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.wrappers.vector import DictInfoToList
 from ray.rllib.core.columns import Columns
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.utils.metrics import (
@@ -100,9 +113,58 @@ class _LeanModuleToEnv:
         return batch
 
 
+class _ListInfoSyncVectorEnv(DictInfoToList):
+    """DictInfoToList over a SyncVectorEnv in NEXT_STEP autoreset mode, whose step keeps
+    each env's info dict instead of merging them and splitting them again. Everything but
+    `step` (reset, spaces, close, render) is DictInfoToList's."""
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+        vector: SyncVectorEnv = self.env
+        infos = []
+        for index, (action, env) in enumerate(zip(actions, vector.envs, strict=True)):
+            if vector._autoreset_envs[index]:
+                vector._env_obs[index], info = env.reset()
+                vector._rewards[index] = 0.0
+                vector._terminations[index] = vector._truncations[index] = False
+            else:
+                (
+                    vector._env_obs[index],
+                    vector._rewards[index],
+                    vector._terminations[index],
+                    vector._truncations[index],
+                    info,
+                ) = env.step(action)
+            infos.append(info)
+        vector._observations = np.stack(vector._env_obs, out=vector._observations)
+        vector._autoreset_envs = np.logical_or(vector._terminations, vector._truncations)
+        observations = vector._observations.copy() if vector.copy else vector._observations
+        rewards, terminations = vector._rewards.copy(), vector._terminations.copy()
+        return observations, rewards, terminations, vector._truncations.copy(), infos
+
+    @staticmethod
+    def applies(env: Any) -> bool:
+        """Whether `env` is what RLlib builds for a Box-observation env on one process."""
+        return (
+            type(env) is DictInfoToList
+            and type(env.env) is SyncVectorEnv
+            and env.env.autoreset_mode == AutoresetMode.NEXT_STEP
+            and isinstance(env.env.single_observation_space, gym.spaces.Box)
+        )
+
+
+def _forward_without_mode_switch(module: Any) -> None:
+    """Put `module` in eval mode for good and make its exploration and inference forward
+    passes the no-grad forward RLlib's calls wrap (with the same eval mode, minus the
+    switch to it and back on every call)."""
+    module.eval()
+    module.forward_exploration = lambda batch, **kwargs: module._forward_exploration(batch, **kwargs)
+    module.forward_inference = lambda batch, **kwargs: module._forward_inference(batch, **kwargs)
+
+
 class LeanEnvRunner(SingleAgentEnvRunner):
     """SingleAgentEnvRunner with `_lean_env_to_module` and `_LeanModuleToEnv` in place of its
-    connector pipelines, where those pipelines are RLlib's defaults (`lean_applies`)."""
+    connector pipelines, the module's forward pass without its mode switches, and the env's
+    infos kept per env, where the pipelines are RLlib's defaults (`lean_applies`)."""
 
     def __init__(self, *, config: Any, **kwargs: Any) -> None:
         super().__init__(config=config, **kwargs)
@@ -115,6 +177,17 @@ class LeanEnvRunner(SingleAgentEnvRunner):
                     self.env.single_action_space, self.config.normalize_actions, self.config.clip_actions
                 ),
             )
+            _forward_without_mode_switch(self.module)
+            self._lean_vector_env()
+
+    def make_env(self) -> None:
+        super().make_env()
+        if getattr(self, "lean", False):
+            self._lean_vector_env()
+
+    def _lean_vector_env(self) -> None:
+        if _ListInfoSyncVectorEnv.applies(self.env):
+            self.env = _ListInfoSyncVectorEnv(self.env.env)
 
     def lean_applies(self) -> bool:
         """Whether the pipelines are RLlib's defaults for a feed-forward module on Box
