@@ -24,7 +24,11 @@ class EnvConfig:
     policy step ("per_step", docs/fidelity.md) or in rad/s^2 ("per_second"); lidar: "old"
     or "new" (section 4.3.4); terrain: "rough" or "flat"; fall_penalty: P_falling;
     reward_scale multiplies the reward; success_threshold: the return a finished episode
-    must beat; max_episode_steps: the time limit in policy steps."""
+    must beat; max_episode_steps: the time limit in policy steps; episode_seeds and
+    episode_terrains: a fixed schedule of episodes (evaluation during training): when
+    episode_seeds is not empty, the n-th reset builds the world of seed
+    episode_seeds[n % S] on terrain episode_terrains[(n // S) % T] (`terrain` if empty),
+    whatever seed the caller passes: every terrain with every seed, in turn."""
 
     reward: str = RewardConfig.kind
     target_velocity: float = RewardConfig.target_velocity
@@ -38,12 +42,26 @@ class EnvConfig:
     reward_scale: float = RewardConfig.scale
     success_threshold: float = C.SUCCESS_THRESHOLD
     max_episode_steps: int = C.MAX_EPISODE_STEPS
+    episode_seeds: tuple[int, ...] = ()
+    episode_terrains: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.terrain not in TERRAIN_KINDS:
             raise ValueError(f"terrain must be one of {TERRAIN_KINDS}, got {self.terrain!r}")
         if self.lidar not in LIDAR_KINDS:
             raise ValueError(f"lidar must be one of {LIDAR_KINDS}, got {self.lidar!r}")
+        object.__setattr__(self, "episode_seeds", tuple(self.episode_seeds))
+        object.__setattr__(self, "episode_terrains", tuple(self.episode_terrains))
+        for seed in self.episode_seeds:
+            if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+                raise ValueError(f"episode_seeds must be non-negative integers, got {seed!r}")
+        for kind in self.episode_terrains:
+            if kind not in TERRAIN_KINDS:
+                raise ValueError(f"episode_terrains must be of {TERRAIN_KINDS}, got {kind!r}")
+        if self.episode_terrains and not self.episode_seeds:
+            raise ValueError("episode_terrains needs episode_seeds")
+        if isinstance(self.max_episode_steps, bool) or not isinstance(self.max_episode_steps, int):
+            raise ValueError(f"max_episode_steps must be an integer, got {self.max_episode_steps!r}")
         if self.max_episode_steps < 1:
             raise ValueError(f"max_episode_steps must be positive, got {self.max_episode_steps}")
         for name in ("target_velocity", "fall_penalty", "reward_scale", "success_threshold"):

@@ -83,6 +83,7 @@ class QuadrupedWalker(gym.Env):
             [np.sin(self.lidar_angles), -np.cos(self.lidar_angles)], axis=1
         )
         self.terrain_kind = config.terrain
+        self._resets = 0  # counts the resets of an episode schedule (config.episode_seeds)
         self.success_threshold = float(config.success_threshold)
         self.max_episode_steps = int(config.max_episode_steps)
         self.reward_term_names = term_names(self.reward_config)
@@ -97,9 +98,14 @@ class QuadrupedWalker(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Rebuild the world. options: terrain ("rough"/"flat"), obstacles (list of up to
-        4 of "pit", "stump", "none", "random"), hold_body (pin the body in the air)."""
-        super().reset(seed=seed)
+        4 of "pit", "stump", "none", "random"), hold_body (pin the body in the air).
+        With an episode schedule (env_config episode_seeds) its seed and terrain are the
+        schedule's next, and `seed` is ignored."""
         options = dict(options or {})
+        if self.config.episode_seeds:
+            seed, terrain = self._scheduled_episode()
+            options.setdefault("terrain", terrain)
+        super().reset(seed=seed)
         unknown = set(options) - {"terrain", "obstacles", "hold_body"}
         if unknown:
             raise ValueError(f"unknown reset options {sorted(unknown)}")
@@ -210,6 +216,7 @@ class QuadrupedWalker(gym.Env):
             "fallen": bool(fallen),
             "finished": bool(finished),
             "distance": float(measurements.x),
+            "terrain": self.terrain.kind,
             "x_velocity": float(velocity[0]),
             "y_velocity": float(velocity[1]),  # vertical: eq. 4.5's v_y in experiments 1-4
             "foot_contacts": foot_contact,
@@ -221,6 +228,12 @@ class QuadrupedWalker(gym.Env):
         }
         observation = self._observe(foot_contact, velocity)
         return observation, unscaled * self.reward_config.scale, terminated, truncated, info
+
+    def _scheduled_episode(self) -> tuple[int, str]:
+        """The schedule's next (seed, terrain): every terrain with every seed, in turn."""
+        seeds, terrains = self.config.episode_seeds, self.config.episode_terrains or (self.terrain_kind,)
+        index, self._resets = self._resets, self._resets + 1
+        return seeds[index % len(seeds)], terrains[(index // len(seeds)) % len(terrains)]
 
     def _joint_targets(self, action: np.ndarray) -> np.ndarray:
         if self.terrain is None:

@@ -354,3 +354,19 @@ def test_the_env_config_is_the_one_place_of_the_env_defaults():
     assert made.config == EnvConfig(penalty="static", lidar="old") and made.reward_config.penalty == "static"
     with pytest.raises(TypeError, match="hold_body"):
         QuadrupedWalker(hold_body=True)  # a reset option, not a parameter
+
+
+def test_an_episode_schedule_cycles_every_terrain_with_every_seed_whatever_seed_is_passed():
+    scheduled = QuadrupedWalker(episode_seeds=[5000, 5001], episode_terrains=["rough", "flat"])
+    plain = QuadrupedWalker()
+    worlds = []
+    for _ in range(5):
+        scheduled.reset(seed=123)  # RLlib seeds the first reset: the schedule wins
+        worlds.append((scheduled.terrain.kind, scheduled.terrain.surface.copy()))
+    expected = [(5000, "rough"), (5001, "rough"), (5000, "flat"), (5001, "flat"), (5000, "rough")]
+    for (kind, surface), (seed, terrain) in zip(worlds, expected):
+        plain.reset(seed=seed, options={"terrain": terrain})  # the protocol's way to the same world
+        assert kind == terrain
+        np.testing.assert_array_equal(surface, plain.terrain.surface)
+    _, _, _, _, info = scheduled.step(np.zeros(8, np.float32))
+    assert info["terrain"] == "rough"
