@@ -228,7 +228,53 @@ def _displayed(frame: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
     return header, cells
 
 
-def render(frame: pd.DataFrame, fmt: str) -> str:
+# LaTeX headers: the thesis's words for the columns, grouped under Rough / Flat terrain.
+LATEX_NAMES = {
+    "Exp.": "Exp.",
+    "lidar": "LIDAR",
+    "target_velocity": r"$\mathbf{v}^*$ (m/s)",
+    "penalty": "Penalty",
+    "gait": "Gait",
+    "success": "Success",
+    "falling": "Falling",
+    "finished": "Finished",
+    "source": "Source",
+}
+
+
+def _latex_header(column: str) -> tuple[str, str]:
+    """(group, name): "rough_success (thesis)" -> ("Rough terrain", "Success (thesis)")."""
+    for terrain in TERRAIN_KINDS:
+        if column.startswith(f"{terrain}_"):
+            name, _, suffix = column.removeprefix(f"{terrain}_").partition(" ")
+            return f"{terrain.capitalize()} terrain", " ".join(filter(None, (LATEX_NAMES[name], suffix)))
+    return "", LATEX_NAMES.get(column, _latex_escape(column))
+
+
+def _latex_escape(text: str) -> str:
+    return text.translate(str.maketrans({"%": r"\%", "_": r"\_", "&": r"\&", "#": r"\#"}))
+
+
+def render_latex(frame: pd.DataFrame, caption: str, label: str) -> str:
+    """A booktabs table through pandas' Styler: the rates as in markdown (with their
+    intervals), grouped rough / flat headers, a caption and a label."""
+    header, cells = _displayed(frame)
+    groups = ["", *(f"{terrain.capitalize()} terrain" for terrain in TERRAIN_KINDS)]
+    order = sorted(range(len(header)), key=lambda i: groups.index(_latex_header(header[i])[0]))
+    columns = pd.MultiIndex.from_tuples([_latex_header(header[i]) for i in order])
+    body = pd.DataFrame([[_latex_escape(row[i]) for i in order] for row in cells], columns=columns)
+    styler = body.style.hide(axis="index")
+    return styler.to_latex(
+        hrules=True,  # booktabs: \toprule, \midrule, \bottomrule
+        column_format="l" * len(header),
+        multicol_align="c",
+        caption=caption,
+        label=label,
+        position_float="centering",
+    )
+
+
+def render(frame: pd.DataFrame, fmt: str, table: str = "4.3") -> str:
     if fmt == "csv":
         return frame.to_csv(index=False)
     header, cells = _displayed(frame)
@@ -237,10 +283,9 @@ def render(frame: pd.DataFrame, fmt: str) -> str:
         lines += ["| " + " | ".join(row) + " |" for row in cells]
         return "\n".join(lines) + "\n"
     if fmt == "latex":
-        escape = str.maketrans({"%": r"\%", "_": r"\_", "*": r"$^*$"})
-        lines = [r"\begin{tabular}{" + "l" * len(header) + "}", r"\hline"]
-        lines.append(" & ".join(h.translate(escape) for h in header) + r" \\ \hline")
-        lines += [" & ".join(c.translate(escape) for c in row) + r" \\" for row in cells]
-        lines += [r"\hline", r"\end{tabular}"]
-        return "\n".join(lines) + "\n"
+        caption = (
+            f"Success and falling rates (the thesis's table {table}) of the deterministic policy, "
+            "100 episodes per terrain (terrain seeds 1000-1099), with 95 \\% Wilson intervals."
+        )
+        return render_latex(frame, caption, f"tab:table-{table.replace('.', '-')}")
     raise ValueError(f"format must be markdown, latex or csv, got {fmt!r}")

@@ -1,6 +1,10 @@
 """`drs table`: the thesis's layout from evaluation results, and --paper numbers taken
 from the one data file."""
 
+import pathlib
+import shutil
+import subprocess
+
 import pandas as pd
 import pytest
 import yaml
@@ -81,8 +85,28 @@ def test_table_4_2_layout_and_paper_numbers(tmp_path):
     assert exp4["lidar"] == "new" and exp4["target_velocity"] == "[4, 0]"
     markdown = render(frame, "markdown")
     assert "| exp4 | new | [4, 0] | static | trotting | 80% | 85% | -5% |" in markdown
-    assert render(frame, "latex").startswith("\\begin{tabular}")
+    _check_latex(render(frame, "latex", "4.2"), tmp_path)
     assert render(frame, "csv").splitlines()[0].startswith("Exp.,lidar")
+
+
+def _check_latex(latex: str, tmp_path: pathlib.Path) -> None:
+    """Booktabs rules, grouped terrain headers, the thesis's words, a caption and a label;
+    compiled where pdflatex is installed."""
+    for part in (r"\toprule", r"\midrule", r"\bottomrule", r"\caption{", r"\label{tab:table-4-2}"):
+        assert part in latex, part
+    assert r"\multicolumn{7}{c}{Rough terrain} & \multicolumn{7}{c}{Flat terrain}" in latex
+    assert r"$\mathbf{v}^*$ (m/s)" in latex and "Success (thesis)" in latex and r"\hline" not in latex
+    assert "rough" not in latex.replace("Rough", "")  # no raw identifiers
+    assert r"exp4 & new & [4, 0] & static & trotting & 80\%" in latex
+    if shutil.which("pdflatex"):
+        document = (
+            "\\documentclass{article}\\usepackage{booktabs}\\begin{document}" + latex + "\\end{document}"
+        )
+        (tmp_path / "table.tex").write_text(document)
+        run = subprocess.run(
+            ["pdflatex", "-interaction=nonstopmode", "table.tex"], cwd=tmp_path, capture_output=True
+        )
+        assert run.returncode == 0, run.stdout[-2000:]
 
 
 def test_table_rejects_results_outside_it_and_non_evaluation_dirs(tmp_path, capsys):
