@@ -6,6 +6,7 @@ import json
 import pathlib
 import types
 
+import pandas as pd
 import pyarrow.fs
 import pytest
 from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
@@ -78,3 +79,63 @@ def test_a_new_driver_gets_the_rows_from_the_run_directory(tmp_path):
     logger.log_trial_result(3, trial, {"training_iteration": 3})
     logger.on_experiment_end([trial])
     assert _rows(staging / "result.json") == [1, 2, 3]
+
+
+def _events(run: pathlib.Path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    (event_file,) = run.glob("events.out.tfevents.*")
+    accumulator = EventAccumulator(str(event_file), size_guidance={"scalars": 0})
+    accumulator.Reload()
+    return accumulator
+
+
+def test_the_dashboard_logger_writes_the_layout_and_the_curves_over_env_steps(tmp_path):
+    from tuning.loggers import DashboardLogger
+
+    trial = _Trial(tmp_path / "staging", tmp_path / "storage")
+    logger = DashboardLogger()
+    logger.log_trial_start(trial)
+    for iteration, evaluated_at in ((1, -1), (2, 2), (3, 2)):
+        result = {
+            "training_iteration": iteration,
+            "num_env_steps_sampled_lifetime": 4000 * iteration,
+            "env_runners": {"success_rate": 0.1 * iteration, "episode_return_mean": -100.0},
+            "evaluation": {"env_runners": {"rough": {"success_rate": 0.5}, "flat": {"success_rate": 0.7}}},
+            "drs": {"evaluated_at": evaluated_at, "hyperparameters": {"lr": 5e-5}},
+        }
+        logger.log_trial_result(iteration, trial, result)
+    logger._trial_writer[trial].close()
+    events = _events(pathlib.Path(trial.local_path))
+    assert [(e.step, round(e.value, 3)) for e in events.Scalars("env_steps/success_rate")] == [
+        (4000, 0.1),
+        (8000, 0.2),
+        (12000, 0.3),
+    ]
+    # The evaluation over env steps only where it ran; Tune's own tag has every iteration.
+    assert [e.step for e in events.Scalars("env_steps/evaluation_success_rate_flat")] == [8000]
+    assert len(events.Scalars("ray/tune/drs/hyperparameters/lr")) == 3
+    assert "custom_scalars__config__" in events.PluginTagToContent("custom_scalars")
+
+
+def test_drs_tensorboard_turns_committed_curves_into_runs_with_the_same_tags(tmp_path, capsys):
+    from tuning import cli
+
+    results = tmp_path / "results"
+    for row in ("exp6", "exp6_seed1"):
+        (results / row).mkdir(parents=True)
+        curve = pathlib.Path("results", row, "learning_curve.csv").read_text().splitlines()
+        (results / row / "learning_curve.csv").write_text("\n".join(curve[:6]) + "\n")  # 5 iterations
+    out = tmp_path / "board"
+    assert cli.main(["tensorboard", str(results), "--out", str(out)]) == 0
+    assert cli.main(["tensorboard", str(results), "--out", str(out)]) == 0  # again: replaced, not doubled
+    assert sorted(p.name for p in out.iterdir()) == ["exp6", "exp6_seed1"]
+    events = _events(out / "exp6")
+    success = events.Scalars("ray/tune/env_runners/success_rate")  # the tag a live run has
+    assert [e.step for e in success] == [1, 2, 3, 4, 5]
+    env_steps = pd.read_csv(results / "exp6" / "learning_curve.csv")["env_steps"].tolist()
+    assert [e.step for e in events.Scalars("env_steps/episode_return_mean")] == env_steps
+    assert "ray/tune/env_runners/reward/velocity" in events.Tags()["scalars"]
+    assert "tensorboard --logdir" in capsys.readouterr().out
+    assert cli.main(["tensorboard", str(tmp_path / "board"), "--out", str(tmp_path / "x")]) == 2
+    assert "no learning_curve.csv" in capsys.readouterr().err

@@ -42,6 +42,7 @@ LAYERS = {
     "analysis.seeds": (3, "reports"),
     "analysis.statistics": (3, "reports"),
     "analysis.publish": (3, "reports"),
+    "analysis.dashboard": (3, "reports"),
     "tuning.cli": (4, "cli"),
 }
 

@@ -152,6 +152,13 @@ def build_parser() -> argparse.ArgumentParser:
         "run_dir", type=pathlib.Path, help="a run directory (runs/NAME) or one trial's directory in it"
     )
     curve.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
+    board = commands.add_parser(
+        "tensorboard", help="committed learning curves as TensorBoard runs (rows and seeds overlaid)"
+    )
+    board.add_argument(
+        "results", type=pathlib.Path, nargs="+", help="results/ or row directories with a learning_curve.csv"
+    )
+    board.add_argument("--out", type=pathlib.Path, required=True, help="directory for tensorboard --logdir")
     pbt = commands.add_parser("pbt-report", help="PBT sweep: returns figure, perturbations, best config")
     pbt.add_argument("run_dir", type=pathlib.Path, help="the PBT run directory (runs/pbt)")
     pbt.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
@@ -699,7 +706,7 @@ def _table(args: argparse.Namespace) -> int:
         frame = tables.build_table(args.results, args.table, paper=args.paper, duplicates=args.duplicates)
     except ValueError as error:
         raise ConfigError(str(error)) from None
-    print(tables.render(frame, args.format), end="")
+    print(tables.render(frame, args.format, args.table), end="")
     return 0
 
 
@@ -867,6 +874,18 @@ def _critic(args: argparse.Namespace) -> int:
             f"{stats['saturated_share']:.0%} of the last tanh layer saturated; value head |w| "
             f"{stats['head_weight_mean_abs']:.3f}, bias {stats['head_bias']:.2f}"
         )
+    return 0
+
+
+def _tensorboard(args: argparse.Namespace) -> int:
+    from analysis.dashboard import write_runs
+    from tuning.experiment import ConfigError
+
+    try:
+        write_runs(args.results, args.out)
+    except (FileNotFoundError, ValueError) as error:
+        raise ConfigError(str(error)) from None
+    print(f"drs: open it with: tensorboard --logdir {args.out}")
     return 0
 
 

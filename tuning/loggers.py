@@ -1,4 +1,11 @@
-"""Tune's result.json and progress.csv writers, without losing a restarted trial's rows.
+"""Tune's result writers: result.json and progress.csv without losing a restarted trial's
+rows, and TensorBoard with a dashboard.
+
+The dashboard (TensorBoard's Custom Scalars tab, LAYOUT): the scalars Tune writes under
+ray/tune/<result key>, grouped as Outcome, Return and reward terms, Policy, Critic and PBT
+schedule, and the main curves once more over env steps (env_steps/<name>, ENV_STEP_CURVES)
+where the Scalars tab's x-axis is the iteration. `drs tensorboard` writes the same tags
+and layout from committed learning curves.
 
 Tune's driver writes each trial's result.json and progress.csv into a staging directory
 (/tmp/ray/session_*/.../driver_artifacts/<trial>) and syncs it to the run directory every
@@ -13,10 +20,85 @@ The copy is needed only where the driver has no file of its own: a run resumed i
 process (`drs resume`). These callbacks copy then, and otherwise keep the driver's file.
 """
 
+import math
 import pathlib
 from typing import Any
 
-from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback
+from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback, TBXLoggerCallback
+
+from tuning.entropy import result_value
+
+TAG_PREFIX = "ray/tune/"  # where Tune's TensorBoard logger puts every result key
+RUNNERS, EVALUATION = TAG_PREFIX + "env_runners/", TAG_PREFIX + "evaluation/env_runners/"
+LEARNER, HYPER = TAG_PREFIX + "learners/default_policy/", TAG_PREFIX + "drs/hyperparameters/"
+
+
+def _chart(*tags: str) -> list:
+    return ["Multiline", [f"^{tag}$" for tag in tags]]
+
+
+LAYOUT = {
+    "Outcome": {
+        "success, training episodes (stochastic policy, last 100)": _chart(RUNNERS + "success_rate"),
+        "success, evaluation (deterministic policy, rough / flat)": _chart(
+            EVALUATION + "rough/success_rate", EVALUATION + "flat/success_rate"
+        ),
+        "falling": _chart(RUNNERS + "falling_rate", EVALUATION + "falling_rate"),
+        "distance (m)": _chart(RUNNERS + "distance", EVALUATION + "distance"),
+        "x velocity (m/s)": _chart(RUNNERS + "mean_x_velocity"),
+    },
+    "Return and reward terms": {
+        "episode return (mean, min, max)": _chart(
+            *(RUNNERS + f"episode_return_{s}" for s in ("mean", "min", "max"))
+        ),
+        "evaluation return": _chart(EVALUATION + "episode_return_mean"),
+        "reward terms (sum per episode)": ["Multiline", [f"^{RUNNERS}reward/"]],
+        "episode length": _chart(RUNNERS + "episode_len_mean"),
+    },
+    "Policy": {
+        "entropy": _chart(LEARNER + "entropy"),
+        "KL and its coefficient": _chart(LEARNER + "mean_kl_loss", LEARNER + "curr_kl_coeff"),
+        "policy loss": _chart(LEARNER + "policy_loss"),
+        "entropy slope (algorithm 4)": _chart(TAG_PREFIX + "drs/entropy_slope"),
+    },
+    "Critic": {
+        "explained variance (whole batch)": _chart(LEARNER + "vf_explained_var_batch"),
+        "value loss (clipped, unclipped)": _chart(LEARNER + "vf_loss", LEARNER + "vf_loss_unclipped"),
+        "share of samples the value clip cut": _chart(LEARNER + "vf_clipped_fraction"),
+    },
+    "PBT schedule": {
+        "learning rate": _chart(HYPER + "lr"),
+        "clip, lambda, value-loss coefficient": _chart(
+            HYPER + "clip_param", HYPER + "lambda", HYPER + "vf_loss_coeff"
+        ),
+        "entropy coefficient, KL target": _chart(HYPER + "entropy_coeff", HYPER + "kl_target"),
+        "epochs, minibatch size": _chart(HYPER + "num_epochs", HYPER + "minibatch_size"),
+    },
+}
+# The main curves over env steps: name -> path in a result.
+ENV_STEP_CURVES = {
+    "episode_return_mean": ("env_runners", "episode_return_mean"),
+    "success_rate": ("env_runners", "success_rate"),
+    "falling_rate": ("env_runners", "falling_rate"),
+    "distance": ("env_runners", "distance"),
+    "vf_explained_var_batch": ("learners", "default_policy", "vf_explained_var_batch"),
+    "evaluation_success_rate_rough": ("evaluation", "env_runners", "rough", "success_rate"),
+    "evaluation_success_rate_flat": ("evaluation", "env_runners", "flat", "success_rate"),
+}
+ENV_STEPS_PATH = ("num_env_steps_sampled_lifetime",)
+LAYOUT["By env steps"] = {name.replace("_", " "): _chart(f"env_steps/{name}") for name in ENV_STEP_CURVES}
+
+
+def env_step_scalars(result: dict) -> dict[str, float]:
+    """env_steps/<name> -> value for a result's main curves (finite values only; the
+    evaluation's only in the iteration that evaluated)."""
+    evaluated = result.get("drs", {}).get("evaluated_at") == result.get("training_iteration")
+    scalars = {}
+    for name, path in ENV_STEP_CURVES.items():
+        value = result_value(result, path)
+        if value is not None and math.isfinite(value) and (evaluated or path[0] != "evaluation"):
+            scalars[f"env_steps/{name}"] = value
+    return scalars
 
 
 class _KeepsTheDriversRows:
@@ -34,7 +116,22 @@ class CsvLogger(_KeepsTheDriversRows, CSVLoggerCallback):
     """Tune's CSVLoggerCallback (progress.csv), keeping a restarted trial's rows."""
 
 
+class DashboardLogger(TBXLoggerCallback):
+    """Tune's TensorBoard logger, with LAYOUT written at every trial start and the main
+    curves over env steps."""
+
+    def log_trial_start(self, trial: Any) -> None:
+        super().log_trial_start(trial)
+        self._trial_writer[trial].add_custom_scalars(LAYOUT)
+
+    def log_trial_result(self, iteration: int, trial: Any, result: dict) -> None:
+        super().log_trial_result(iteration, trial, result)
+        steps = result_value(result, ENV_STEPS_PATH)
+        if steps is not None:
+            for tag, value in env_step_scalars(result).items():
+                self._trial_writer[trial].add_scalar(tag, value, global_step=int(steps))
+
+
 def result_loggers() -> list:
-    """The logger callbacks to give Tune; it then adds no JSON or CSV logger of its own
-    (and still its TensorBoard one)."""
-    return [JsonLogger(), CsvLogger()]
+    """The logger callbacks to give Tune; it then adds none of its own."""
+    return [JsonLogger(), CsvLogger(), DashboardLogger()]
