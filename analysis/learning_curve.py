@@ -24,6 +24,15 @@ CURVE_TAGS = {
     "falling_rate": "env_runners/falling_rate",
     "mean_x_velocity": "env_runners/mean_x_velocity",
     "distance": "env_runners/distance",
+    # Evaluation during training (config.evaluation_interval): the deterministic policy on
+    # fixed terrain seeds; only the iterations that evaluated have a value.
+    "evaluation_success_rate": "evaluation/env_runners/success_rate",
+    "evaluation_success_rate_rough": "evaluation/env_runners/rough/success_rate",
+    "evaluation_success_rate_flat": "evaluation/env_runners/flat/success_rate",
+    "evaluation_falling_rate": "evaluation/env_runners/falling_rate",
+    "evaluation_episode_return_mean": "evaluation/env_runners/episode_return_mean",
+    "evaluation_distance": "evaluation/env_runners/distance",
+    "evaluated_at": "drs/evaluated_at",
     "entropy": "learners/default_policy/entropy",
     "mean_kl_loss": "learners/default_policy/mean_kl_loss",
     "mean_kl_loss_last_epoch": "learners/default_policy/mean_kl_loss_last_epoch",
@@ -69,6 +78,9 @@ def read_curves(run_dir: pathlib.Path) -> pd.DataFrame:
                     columns.setdefault(column, {})[event.step] = event.value
     frame = pd.DataFrame(columns).sort_index()
     frame.index.name = "training_iteration"
+    if "evaluated_at" in frame:  # every result carries the latest evaluation: keep its own row
+        evaluations = [column for column in frame if column.startswith("evaluation_")]
+        frame.loc[frame["evaluated_at"] != frame.index, evaluations] = float("nan")
     return frame
 
 

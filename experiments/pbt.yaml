@@ -11,20 +11,26 @@ pbt:
   base: thesis.yaml:exp6  # appendix-A PPO, DRS environment; the keys below change it
   num_samples: 4  # population size; no max_concurrent_trials: Tune would create only that many
   stop:
-    training_iteration: 300
+    training_iteration: 1000  # the thesis's budget: exp6's success appeared after iteration 840
   checkpoint_config:
     checkpoint_frequency: 10  # a checkpoint at every perturbation: exploits need one
   config:
     num_env_runners: 0  # sample in the trial's own process: one CPU a trial, 2 at a time on 2 cores
+    # The deterministic policy on 10 + 10 fixed worlds (terrain seeds 5000-5009, rough and
+    # flat) every 20 iterations: what PBT selects on. Each perturbation point evaluates.
+    evaluation_interval: 20
     env_config:
       reward_scale: 5.0  # "the reward is scaled up by a factor of 5 in this experiment"
   scheduler:
     type: PopulationBasedTraining
     time_attr: training_iteration
-    metric: env_runners/episode_return_mean
+    # The evaluation's return, not the training episodes': those are the stochastic policy's,
+    # noisy, and favoured members whose critic explained nothing (results/pbt/, session 14).
+    # A member whose critic has collapsed is never a donor (tuning/synchronous_pbt.py).
+    metric: evaluation/env_runners/episode_return_mean
     mode: max
-    perturbation_interval: 10  # iterations
-    burn_in_period: 10
+    perturbation_interval: 20  # iterations; a multiple of evaluation_interval
+    burn_in_period: 20
     quantile_fraction: 0.25
     resample_probability: 0.25
     perturbation_factors: [1.2, 0.8]

@@ -5,6 +5,7 @@ import json
 import pathlib
 import signal
 import time
+import types
 
 import pytest
 import yaml
@@ -49,6 +50,12 @@ TINY_SWEEP = [
     "scheduler.hyperparam_mutations.minibatch_size={choice: [50, 100]}",
     "--set",
     "learner_config_dict.compile_update=false",  # ~20 s per trial (tests/test_learner.py)
+    "--set",  # the file's metric, the evaluation during training, on short episodes
+    "evaluation_interval=2",
+    "--set",
+    "env_config.max_episode_steps=30",
+    "--set",  # tiny critics may explain nothing yet: every member may be a donor
+    "scheduler.donor_min_explained_variance=-1.0e9",
 ]
 
 
@@ -68,7 +75,11 @@ def test_pbt_file_is_the_drs_task_with_reward_scale_5_and_fits_two_cores():
     # that many members until one finished, and PBT would compare within those alone.
     assert "max_concurrent_trials" not in entry
     scheduler = build_scheduler(entry["scheduler"])
-    assert scheduler._perturbation_interval == 10 and scheduler._quantile_fraction == 0.25
+    assert scheduler._perturbation_interval == 20 and scheduler._quantile_fraction == 0.25
+    # It selects on the evaluation during training, which runs at every perturbation point.
+    assert entry["scheduler"]["metric"] == "evaluation/env_runners/episode_return_mean"
+    assert entry["scheduler"]["perturbation_interval"] % config["evaluation_interval"] == 0
+    assert entry["stop"]["training_iteration"] == 1000
     assert (
         entry["scheduler"]["perturbation_interval"] % entry["checkpoint_config"]["checkpoint_frequency"] == 0
     )
@@ -104,11 +115,57 @@ def test_perturbed_values_are_kept_inside_their_spaces():
         ("scheduler.quantile_fraction=0.9", "quantile_fraction: out of range"),
         ("scheduler.mode=maximum", "mode: must be 'min' or 'max'"),
         ("max_concurrent_trials=2", "max_concurrent_trials (2) below the population (num_samples = 4)"),
+        (
+            "scheduler.metric=env_runners/episode_reward_mean",
+            "no result reports 'env_runners/episode_reward_mean' "
+            "(did you mean 'env_runners/episode_return_mean'?)",
+        ),
+        ("evaluation_interval=0", "reported every config.evaluation_interval iterations (never)"),
+        ("evaluation_interval=15", "must be positive and divide scheduler.perturbation_interval (20)"),
+        ("evaluation_interval=-1", "config.evaluation_interval must be non-negative, got -1"),
     ],
 )
 def test_bad_scheduler_blocks_are_rejected(capsys, override, expected):
     assert cli.main(["validate", str(PBT), "--set", override]) == 2
     assert expected in capsys.readouterr().err
+
+
+class _Trial:
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def is_finished(self) -> bool:
+        return False
+
+
+def _population(scores_and_fits: dict[str, tuple[float, float]]) -> SynchronousPBT:
+    """A scheduler whose members have these (score, explained variance) latest results."""
+    scheduler = SynchronousPBT(
+        metric="score", mode="max", quantile_fraction=0.25, hyperparam_mutations={"lr": [1]}
+    )
+    for name, (score, fit) in scores_and_fits.items():
+        state = types.SimpleNamespace(
+            last_score=score, last_result={"learners/default_policy/vf_explained_var_batch": fit}
+        )
+        scheduler._trial_state[_Trial(name)] = state
+    return scheduler
+
+
+def test_a_member_whose_critic_collapsed_is_never_a_donor():
+    def names(trials: list) -> list[str]:
+        return [trial.name for trial in trials]
+
+    scheduler = _population({"a": (1.0, 0.8), "b": (2.0, 0.5), "c": (3.0, 0.7), "d": (4.0, 0.8)})
+    lower, upper = scheduler._quantiles()
+    assert (names(lower), names(upper)) == (["a"], ["d"])  # PBT's own quantiles
+    # The best score with no critic: not a donor; with no other donor, nobody is replaced.
+    scheduler = _population({"a": (1.0, 0.8), "b": (2.0, 0.5), "c": (3.0, 0.7), "d": (4.0, 0.0)})
+    assert scheduler._quantiles() == ([], [])
+    eight = {name: (float(i), 0.0 if name == "h" else 0.6) for i, name in enumerate("abcdefgh")}
+    lower, upper = _population(eight)._quantiles()
+    assert (names(lower), names(upper)) == (["a", "b"], ["g"])  # h, the best, is not a donor
+    eight["a"] = (0.0, 0.0)  # a collapsed member can still be replaced
+    assert names(_population(eight)._quantiles()[0]) == ["a", "b"]
 
 
 def _result_rows(run_dir: pathlib.Path) -> dict[str, list[dict]]:
@@ -160,7 +217,8 @@ def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values
     run_dir = tmp_path / "pbt"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.running():
-        if len(list(run_dir.glob("*/checkpoint_000000"))) == 2:  # both trials past iteration 2
+        printed = process.log.read_text()
+        if all(f"drs: pbt[{member}] iter 2/" in printed for member in (0, 1)):  # both past the first sync
             break
         time.sleep(0.2)
     assert process.running(), "the sweep ended before it could be interrupted"
@@ -287,6 +345,7 @@ def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
             quantile_fraction=0.5,
             hyperparam_mutations={"lr": [0.1, 0.2]},
             synch=True,
+            donor_min_explained_variance=float("-inf"),  # these trainables have no critic
         )
         results = tune.Tuner(
             _slow_save_trainable(timeline),

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import pandas as pd
 import pytest
 import yaml
 
@@ -160,6 +161,36 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert evaluated["checkpoint"] == "../checkpoint_000001" and evaluated["experiment"] == "exp6"
     assert len((row / "evaluation" / "episodes.csv").read_text().splitlines()) == 3  # header, rough, flat
     assert (row / "rough_seed1000.mp4").stat().st_size > 1000
+
+
+def test_evaluation_during_training_runs_the_deterministic_policy_on_fixed_worlds_every_n_iterations(
+    tmp_path, drs
+):
+    short = ["--set", "evaluation_interval=2", "--set", "env_config.max_episode_steps=40"]
+    status, output = tiny_exp6(drs, tmp_path, 4, *short, *NO_COMPILE).wait(300)
+    assert status == 0, output
+    results = [
+        json.loads(line) for line in (_trial_dir(tmp_path / "exp6") / "result.json").read_text().splitlines()
+    ]
+    assert [r["drs"]["evaluated_at"] for r in results] == [-1, 2, 2, 4]  # the latest, carried
+    first, second = results[0]["evaluation"]["env_runners"], results[1]["evaluation"]["env_runners"]
+    assert math.isnan(first["success_rate"])  # before the first evaluation
+    assert second["num_episodes"] == 20 and second["episode_len_mean"] <= 40  # 10 seeds x 2 terrains
+    for terrain in ("rough", "flat"):
+        assert 0.0 <= second[terrain]["falling_rate"] <= 1.0 and second[terrain]["distance"] > 0
+    # At 4 the next evaluation: the same 20 worlds (tests/test_env.py), another policy.
+    assert results[3]["evaluation"]["env_runners"]["num_episodes"] == 20
+    assert results[1]["drs"]["hyperparameters"]["lr"] == 0.00005  # every result logs them
+    assert results[1]["drs"]["hyperparameters"]["num_epochs"] == 1
+    line = next(line for line in output.splitlines() if line.startswith("drs: exp6 iter 2/4 "))
+    assert "evaluation success " in line and "(rough/flat)" in line
+    assert "evaluation" not in next(
+        line for line in output.splitlines() if line.startswith("drs: exp6 iter 3/4 ")
+    )
+    status, curve_output = drs("curve", str(tmp_path / "exp6"), "--out", str(tmp_path / "curve")).wait(120)
+    assert status == 0, curve_output
+    curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv", index_col="training_iteration")
+    assert curve["evaluation_success_rate_rough"].notna().tolist() == [False, True, False, True]
 
 
 def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs, capsys, monkeypatch):

@@ -1,7 +1,9 @@
 """RLlib callbacks: per-episode metrics of the thesis, visible in TensorBoard.
 
 Logged by the env runners as `env_runners/<name>`, averaged over the last
-METRICS_WINDOW episodes (RLlib's own window for episode_return_mean)."""
+`metrics_num_episodes_for_smoothing` episodes (RLlib's own window for episode_return_mean,
+100 by default); by the evaluation env runner as `evaluation/env_runners/<name>`, over one
+evaluation, and per terrain as `evaluation/env_runners/<terrain>/<name>`."""
 
 import json
 import math
@@ -12,9 +14,25 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from tuning.collapse import CriticCollapse, result_explained_variance
 from tuning.entropy import EntropyConvergence, result_entropy
-from tuning.experiment import RESTORE_KEY
+from tuning.experiment import EPISODE_METRICS, PER_TERRAIN_METRICS, RESTORE_KEY
 
-METRICS_WINDOW = 100
+NOT_EVALUATED = -1  # drs/evaluated_at before the first evaluation during training
+# The hyperparameters in every result as drs/hyperparameters/<key> (what PBT mutates among
+# them): (result key, AlgorithmConfig attribute).
+LOGGED = (
+    ("lr", "lr"),
+    ("gamma", "gamma"),
+    ("lambda", "lambda_"),
+    ("clip_param", "clip_param"),
+    ("vf_clip_param", "vf_clip_param"),
+    ("vf_loss_coeff", "vf_loss_coeff"),
+    ("entropy_coeff", "entropy_coeff"),
+    ("kl_coeff", "kl_coeff"),
+    ("kl_target", "kl_target"),
+    ("num_epochs", "num_epochs"),
+    ("minibatch_size", "minibatch_size"),
+    ("train_batch_size", "train_batch_size"),
+)
 ENTROPY_CONVERGENCE_KEY = "entropy_convergence"  # algorithm 4's parameters, in learner_config_dict
 
 
@@ -191,6 +209,7 @@ class ThesisMetrics(RLlibCallback):
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self._evaluated, self._evaluated_at = False, NOT_EVALUATED
         self._restored: dict[str, float] | None = None
         self._placement: dict[str, Any] = {}
         self._convergence: EntropyConvergence | None = None
@@ -252,7 +271,30 @@ class ThesisMetrics(RLlibCallback):
         explained_variance = result_explained_variance(result)
         if explained_variance is not None:
             extra.update(self._collapse.update(result["training_iteration"], explained_variance))
+        if algorithm.config.evaluation_interval:
+            extra["evaluated_at"] = self._mark_evaluation(result)
+        config = algorithm.config
+        extra["hyperparameters"] = {key: float(getattr(config, attribute)) for key, attribute in LOGGED}
         result["drs"] = extra
+
+    def on_evaluate_end(self, **kwargs: Any) -> None:
+        self._evaluated = True
+
+    def _mark_evaluation(self, result: dict) -> int:
+        """RLlib keeps the latest evaluation in every result (NaN before the first), as PBT's
+        metric and Tune's check of it need; the per-episode metrics of this callback are
+        not there before the first evaluation and are filled in with NaN. Returns the
+        iteration of the latest evaluation (drs/evaluated_at; NOT_EVALUATED before the
+        first), by which `drs curve` keeps only the evaluations themselves."""
+        if self._evaluated:
+            self._evaluated, self._evaluated_at = False, result["training_iteration"]
+        runners = result.setdefault("evaluation", {}).setdefault("env_runners", {})
+        for name in EPISODE_METRICS:
+            runners.setdefault(name, float("nan"))
+        for terrain in ("rough", "flat"):
+            for name in PER_TERRAIN_METRICS:
+                runners.setdefault(terrain, {}).setdefault(name, float("nan"))
+        return self._evaluated_at
 
     def on_episode_step(self, *, episode: Any, **kwargs: Any) -> None:
         info = episode.get_infos(-1)
@@ -263,7 +305,9 @@ class ThesisMetrics(RLlibCallback):
         for name, value in info["reward_terms"].items():
             sums[name] = sums.get(name, 0.0) + value
 
-    def on_episode_end(self, *, episode: Any, metrics_logger: Any = None, **kwargs: Any) -> None:
+    def on_episode_end(
+        self, *, episode: Any, env_runner: Any = None, metrics_logger: Any = None, **kwargs: Any
+    ) -> None:
         if metrics_logger is None:
             return
         info = episode.get_infos(-1)
@@ -276,5 +320,12 @@ class ThesisMetrics(RLlibCallback):
             "mean_x_velocity": data.get("x_velocity_sum", 0.0) / steps,
         }
         values.update({f"reward/{name}": total for name, total in data.get("reward_terms", {}).items()})
+        config = env_runner.config
+        window = config.metrics_num_episodes_for_smoothing
         for key, value in values.items():
-            metrics_logger.log_value(key, value, reduce="mean", window=METRICS_WINDOW)
+            metrics_logger.log_value(key, value, reduce="mean", window=window)
+        seeds = config.env_config.get("episode_seeds")
+        if config.in_evaluation and seeds:  # one evaluation holds each terrain len(seeds) times
+            for key in PER_TERRAIN_METRICS:
+                name = (info["terrain"], key)  # nested: evaluation/env_runners/<terrain>/<key>
+                metrics_logger.log_value(name, values[key], reduce="mean", window=len(seeds))

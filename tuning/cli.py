@@ -921,6 +921,8 @@ def main(argv: list[str] | None = None) -> int:
             return _feasibility(args)
         if args.command == "critic":
             return _critic(args)
+        if args.command == "tensorboard":
+            return _tensorboard(args)
         from tuning import runner
 
         with _terminate_as_interrupt():

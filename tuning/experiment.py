@@ -74,6 +74,7 @@ VALUE_RANGES = {
     "train_batch_size": (1, None, True),
     "num_env_runners": (0, None, True),
     "num_envs_per_env_runner": (1, None, True),
+    "evaluation_interval": (0, None, True),
 }
 # Set by the runner itself; a file must not override them.
 RESERVED_CONFIG_KEYS = ("callbacks", "env")
@@ -399,11 +400,26 @@ def validate(name: str, entry: dict) -> None:
                 f"{where}: checkpoint_config.checkpoint_frequency ({frequency}) must divide "
                 f"scheduler.perturbation_interval ({interval}): every exploit needs a checkpoint"
             )
+        _validate_evaluation_metric(entry, interval, where)
     config = entry.get("config", {})
     _require_type(config, dict, f"{where}: config")
     _validate_config(config, f"{where}: config")
     if entry["env"] == ENV_ID:
         validate_env_config(config.get("env_config", {}), f"{where}: config.env_config")
+
+
+def _validate_evaluation_metric(entry: dict, interval: Any, where: str) -> None:
+    """A PBT metric of the evaluation during training exists only in the iterations that
+    evaluate: every perturbation point must be one of them."""
+    if not entry["scheduler"]["metric"].startswith(EVALUATION_PREFIX):
+        return
+    every = entry.get("config", {}).get("evaluation_interval") or 0
+    if not every or not interval or interval % every:
+        raise ConfigError(
+            f"{where}: scheduler.metric {entry['scheduler']['metric']!r} is reported every "
+            f"config.evaluation_interval iterations ({every or 'never'}): that must be positive and "
+            f"divide scheduler.perturbation_interval ({interval})"
+        )
 
 
 def _validate_vf_clip(entry: dict, where: str) -> None:
@@ -497,8 +513,9 @@ def _validate_config(config: dict, where: str) -> None:
     for key, (low, high, low_allowed) in VALUE_RANGES.items():
         if isinstance(config.get(key), (int, float)):
             _check_range(config[key], low, high, low_allowed, f"{where}.{key}")
-    if "seed" in config and config["seed"] is not None:
-        _require_type(config["seed"], int, f"{where}.seed")
+    for key in ("seed", "evaluation_interval"):  # RLlib's default is None: no type to go by
+        if config.get(key) is not None:
+            _require_type(config[key], int, f"{where}.{key}")
     if "_model_config" in config:
         from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
         from ray.rllib.models.utils import get_activation_fn
@@ -548,9 +565,31 @@ SCHEDULER_KEYS = (
     "resample_probability",
     "perturbation_factors",
     "synch",
+    "donor_min_explained_variance",
     "hyperparam_mutations",
 )
 SPACE_KINDS = ("uniform", "loguniform", "randint", "choice")
+# What PBT may select on: the per-episode metrics RLlib and tuning/callbacks.py report, of
+# the training episodes (env_runners/) or of the evaluation during training (evaluation/
+# env_runners/, also per terrain), and the critic's fit.
+EPISODE_METRICS = (
+    "episode_return_mean",
+    "episode_return_min",
+    "episode_return_max",
+    "episode_len_mean",
+    "success_rate",
+    "falling_rate",
+    "distance",
+    "mean_x_velocity",
+)
+PER_TERRAIN_METRICS = ("success_rate", "falling_rate", "distance")
+EVALUATION_PREFIX = "evaluation/env_runners/"
+PBT_METRICS = (
+    *(f"env_runners/{name}" for name in EPISODE_METRICS),
+    *(f"{EVALUATION_PREFIX}{name}" for name in EPISODE_METRICS),
+    *(f"{EVALUATION_PREFIX}{kind}/{name}" for kind in ("rough", "flat") for name in PER_TERRAIN_METRICS),
+    "learners/default_policy/vf_explained_var_batch",
+)
 
 
 def validate_scheduler(block: Any, where: str, validate_config: Callable[[dict, str], None]) -> None:
@@ -562,6 +601,11 @@ def validate_scheduler(block: Any, where: str, validate_config: Callable[[dict, 
     for key in ("metric", "hyperparam_mutations"):
         if key not in block:
             raise ConfigError(f"{where}: {key!r} is required")
+    if block["metric"] not in PBT_METRICS:
+        raise ConfigError(
+            f"{where}.metric: no result reports {block['metric']!r}{_closest(block['metric'], PBT_METRICS)}; "
+            f"one of: {', '.join(PBT_METRICS)}"
+        )
     if block.get("mode", "max") not in ("min", "max"):
         raise ConfigError(f"{where}.mode: must be 'min' or 'max', got {block['mode']!r}")
     for key in ("quantile_fraction", "resample_probability"):
@@ -571,6 +615,10 @@ def validate_scheduler(block: Any, where: str, validate_config: Callable[[dict, 
                 raise ConfigError(f"{where}.{key}: out of range, got {block[key]}")
     if "perturbation_interval" in block:
         _require_type(block["perturbation_interval"], (int, float), f"{where}.perturbation_interval")
+    if "donor_min_explained_variance" in block:
+        _require_type(
+            block["donor_min_explained_variance"], (int, float), f"{where}.donor_min_explained_variance"
+        )
     mutations = block["hyperparam_mutations"]
     _require_type(mutations, dict, f"{where}.hyperparam_mutations")
     if not mutations:

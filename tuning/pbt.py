@@ -5,6 +5,7 @@
       metric: env_runners/episode_return_mean
       mode: max
       perturbation_interval: 10        # in units of time_attr (training_iteration)
+      donor_min_explained_variance: 0.005  # members whose critic explains less are no donors
       hyperparam_mutations:
         lr: {loguniform: [1.0e-5, 1.0e-3]}
         num_epochs: {choice: [5, 10, 20]}
@@ -50,13 +51,18 @@ class KeepInsideSpaces:
 
 
 def build_scheduler(block: dict):
+    """SynchronousPBT from the block. A metric of the evaluation during training is only in
+    the iterations that evaluate (validation makes every perturbation point one of them):
+    Tune is told not to require it in the others."""
     options = {k: v for k, v in block.items() if k not in ("type", "hyperparam_mutations")}
     if "perturbation_factors" in options:
         options["perturbation_factors"] = tuple(options["perturbation_factors"])
     mutations = block["hyperparam_mutations"]
+    from tuning.experiment import EVALUATION_PREFIX
     from tuning.synchronous_pbt import SynchronousPBT
 
     return SynchronousPBT(
+        require_attrs=not block["metric"].startswith(EVALUATION_PREFIX),
         hyperparam_mutations={k: search_space(v) for k, v in mutations.items()},
         custom_explore_fn=KeepInsideSpaces(mutations),
         **options,

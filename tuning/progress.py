@@ -38,6 +38,10 @@ def progress_line(name: str, result: dict, stop_iterations: int | None, seconds_
     ]
     if stop_iterations and iteration < stop_iterations:
         parts.append(f"{_duration((stop_iterations - iteration) * seconds_per_iteration)} left")
+    if result.get("drs", {}).get("evaluated_at") == iteration:  # an evaluation ran in this iteration
+        evaluation = result["evaluation"]["env_runners"]
+        rates = "/".join(f"{evaluation[kind]['success_rate']:.2f}" for kind in ("rough", "flat"))
+        parts.append(f"evaluation success {rates} (rough/flat)")
     collapsed_at = result.get("drs", {}).get("critic_collapsed_at", NOT_COLLAPSED)
     if collapsed_at != NOT_COLLAPSED:
         first = collapsed_at - WINDOW + 1

@@ -21,6 +21,12 @@ from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics
 from tuning.experiment import ConfigError, Experiment
 from tuning.stoppers import CriticCollapsedStopper, EntropyConvergedStopper, ResultLimitStopper
 
+# Evaluation during training (config.evaluation_interval > 0): the deterministic policy on
+# every one of these terrain seeds, rough and flat. Disjoint from the test protocol's seeds
+# (1000-1099, analysis/evaluation.py) and from the held-out check's (7300-7399).
+TRAINING_EVALUATION_SEEDS = tuple(range(5000, 5010))
+TRAINING_EVALUATION_TERRAINS = ("rough", "flat")
+
 RECORDED_PACKAGES = ("ray", "torch", "gymnasium", "pymunk", "numpy", "drs-quadruped")
 
 
@@ -108,6 +114,8 @@ def build_ppo_config(experiment: Experiment):
         from tuning.sampler import LeanEnvRunner
 
         ppo = ppo.env_runners(env_runner_cls=LeanEnvRunner)
+    if experiment.config.get("evaluation_interval"):
+        ppo = _evaluation_during_training(ppo, experiment)
     if experiment.model_init == "normc":
         from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
@@ -115,6 +123,29 @@ def build_ppo_config(experiment: Experiment):
 
         ppo = ppo.rl_module(rl_module_spec=RLModuleSpec(catalog_class=NormcPPOCatalog))
     return ppo
+
+
+def _evaluation_during_training(ppo: Any, experiment: Experiment) -> Any:
+    """Every evaluation_interval iterations, one deterministic episode per terrain seed and
+    terrain (the env's episode schedule) on a local evaluation env runner, one env: the
+    same 20 worlds each time. Logged as evaluation/env_runners/..., with success_rate,
+    falling_rate and distance also per terrain (evaluation/env_runners/rough/...)."""
+    episodes = len(TRAINING_EVALUATION_SEEDS) * len(TRAINING_EVALUATION_TERRAINS)
+    schedule = {
+        "episode_seeds": TRAINING_EVALUATION_SEEDS,
+        "episode_terrains": TRAINING_EVALUATION_TERRAINS,
+    }
+    return ppo.evaluation(
+        evaluation_duration=episodes,
+        evaluation_duration_unit="episodes",
+        evaluation_num_env_runners=0,
+        evaluation_config={
+            "explore": False,
+            "num_envs_per_env_runner": 1,
+            "metrics_num_episodes_for_smoothing": episodes,
+            "env_config": {**experiment.env_config, **schedule},
+        },
+    )
 
 
 def build_stopper(stop: dict[str, Any]):
