@@ -68,6 +68,8 @@ class EnvConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not math.isfinite(float(value)):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
+        if not float(self.reward_scale) > 0:  # 0 trains on a zero reward, < 0 on its opposite
+            raise ValueError(f"reward_scale must be positive, got {self.reward_scale!r}")
         self.reward_config  # noqa: B018 - the reward's own checks (kinds, units)
 
     @property

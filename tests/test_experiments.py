@@ -252,6 +252,17 @@ def _drs_error(capsys, *argv: str) -> str:
         (["env_config.target_velocity=nan"], "target_velocity must be a finite number"),
         (["model_init=xavier"], "model_init must be one of ('normc', 'torch')"),
         (["evaluation_interval=-5"], "config.evaluation_interval must be non-negative, got -5"),
+        (["rollout_fragment_length=0"], "config.rollout_fragment_length must be at least 1, got 0"),
+        (["num_cpus_per_env_runner=-1"], "config.num_cpus_per_env_runner must be non-negative, got -1"),
+        (["num_cpus_per_env_runner=.nan"], "config.num_cpus_per_env_runner must be non-negative, got nan"),
+        (["max_failures=-1"], "max_failures must be non-negative, got -1"),
+        (["grad_clip=-1"], "config.grad_clip must be positive, got -1"),
+        (["env_config.reward_scale=0"], "reward_scale must be positive, got 0"),
+        (["num_samples=0"], "num_samples must be at least 1, got 0"),
+        (["stop.time_total_s=-5"], "stop.time_total_s must be positive, got -5"),
+        (["_model_config.fcnet_hiddens=[100000, 100000]"], "20,010,900,000 network parameters (about 480 GB"),
+        (["_model_config.fcnet_hiddens=[64, 0]"], "widths must be positive integers, got 0"),
+        (["lr=" + "[" * 40 + "]" * 40], "cannot parse the value (nested deeper than 32 levels)"),
         (["evaluation_interval=2.5"], "config.evaluation_interval: expected int, got 2.5"),
         (["env_config.episode_terrains=[icy]"], "episode_terrains must be of ('rough', 'flat')"),
         (["env_config.max_episode_steps=10.5"], "max_episode_steps must be an integer, got 10.5"),
@@ -423,3 +434,10 @@ def test_a_description_is_text(value):
     entry = {**experiment.load_file(THESIS)["exp6"], "description": value}
     with pytest.raises(experiment.ConfigError, match="description: expected str"):
         experiment.Experiment.from_entry("exp6", entry)
+
+
+def test_a_name_longer_than_a_directory_may_be_is_one_line(tmp_path, capsys):
+    path = tmp_path / "long.yaml"
+    path.write_text(f"{'x' * 150}:\n  config: {{lr: 0.001}}\n")
+    assert cli.main(["validate", str(path)]) == 2
+    assert "up to 100 letters" in capsys.readouterr().err

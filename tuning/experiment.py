@@ -75,7 +75,24 @@ VALUE_RANGES = {
     "num_env_runners": (0, None, True),
     "num_envs_per_env_runner": (1, None, True),
     "evaluation_interval": (0, None, True),
+    # Values RLlib or Tune loop on, divide by or take as "for ever": refused before Ray starts.
+    "rollout_fragment_length": (1, None, True),  # 0 or less: RLlib's batch-size check never ends
+    "grad_clip": (0, None, False),  # negative: the clip coefficient flips every gradient
+    "num_learners": (0, None, True),
+    "num_cpus_per_env_runner": (0, None, True),  # negative or NaN: the trial never starts
+    "num_gpus_per_env_runner": (0, None, True),
+    "num_cpus_per_learner": (0, None, True),
+    "num_gpus_per_learner": (0, None, True),
+    "num_cpus_for_main_process": (0, None, True),
+    "metrics_num_episodes_for_smoothing": (1, None, True),
+    "evaluation_duration": (1, None, True),
+    "sample_timeout_s": (0, None, False),
+    "max_requests_in_flight_per_env_runner": (1, None, True),
 }
+# The most network parameters (actor and critic together) a trial may ask for: with Adam's
+# two moments, the gradients and the env runners' copies, 50 million float32 parameters
+# take several GB; a hidden-layer list past that fails after minutes, or swaps for hours.
+MAX_NETWORK_PARAMETERS = 50_000_000
 # Set by the runner itself; a file must not override them.
 RESERVED_CONFIG_KEYS = ("callbacks", "env")
 
@@ -132,22 +149,29 @@ _Loader.add_implicit_resolver(
 
 
 MAX_EXPANDED_NODES = 100_000  # values in a document once its aliases are expanded
+MAX_DEPTH = 32  # levels of nesting; an experiment file needs five
 
 
 def parse_yaml(text: str) -> Any:
-    """The document, refused when its aliases expand it past MAX_EXPANDED_NODES values:
-    nested aliases share objects in memory but grow exponentially when copied."""
-    document = yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: safe
-    pending, count = [document], 0
+    """The document, refused when its aliases expand it past MAX_EXPANDED_NODES values
+    (nested aliases share objects in memory but grow exponentially when copied) or when it
+    nests deeper than MAX_DEPTH (every reader of it recurses)."""
+    try:
+        document = yaml.load(text, Loader=_Loader)  # a SafeLoader subclass: safe
+    except RecursionError:
+        raise yaml.YAMLError(f"nested deeper than {MAX_DEPTH} levels") from None
+    pending, count = [(document, 0)], 0
     while pending:
-        node = pending.pop()
+        node, depth = pending.pop()
         count += 1
         if count > MAX_EXPANDED_NODES:
             raise yaml.YAMLError(f"more than {MAX_EXPANDED_NODES} values once its aliases are expanded")
+        if depth > MAX_DEPTH:
+            raise yaml.YAMLError(f"nested deeper than {MAX_DEPTH} levels")
         if isinstance(node, dict):
-            pending.extend(node.values())
+            pending.extend((child, depth + 1) for child in node.values())
         elif isinstance(node, list):
-            pending.extend(node)
+            pending.extend((child, depth + 1) for child in node)
     return document
 
 
@@ -234,17 +258,24 @@ def select(experiments: dict[str, dict], only: list[str] | None) -> dict[str, di
 
 
 # --- Overrides -------------------------------------------------------------------------
+def _shown(text: str, limit: int = 80) -> str:
+    """`text` for an error line, cut to `limit` characters."""
+    return repr(text if len(text) <= limit else text[:limit] + "...")
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """`--set KEY=VALUE`: KEY is a dotted path; VALUE is parsed as a YAML scalar or list."""
     key, sep, raw = text.partition("=")
     if not sep or not key.strip() or any(not part for part in key.strip().split(".")):
-        raise ConfigError(f"--set {text!r}: expected KEY=VALUE, e.g. --set lr=0.0001")
+        raise ConfigError(f"--set {_shown(text)}: expected KEY=VALUE, e.g. --set lr=0.0001")
     try:
         value = parse_yaml(raw) if raw.strip() else None
-    except yaml.YAMLError:
-        raise ConfigError(f"--set {text!r}: cannot parse the value {raw!r}") from None
+    except yaml.YAMLError as error:
+        raise ConfigError(
+            f"--set {_shown(text)}: cannot parse the value ({str(error).splitlines()[0]})"
+        ) from None
     if raw.strip() and value is None and raw.strip() not in ("null", "~"):
-        raise ConfigError(f"--set {text!r}: cannot parse the value {raw!r}")
+        raise ConfigError(f"--set {_shown(text)}: cannot parse the value {_shown(raw)}")
     return key.strip().split("."), value
 
 
@@ -344,7 +375,7 @@ ENTRY_KEYS = tuple(field.name for field in dataclasses.fields(Experiment) if fie
 
 # --- Validation ------------------------------------------------------------------------
 # A run directory's name under --storage: one path component, never "..".
-EXPERIMENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
+EXPERIMENT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")  # Tune adds its own ~80 characters
 
 
 def validate(name: str, entry: dict) -> None:
@@ -353,7 +384,7 @@ def validate(name: str, entry: dict) -> None:
     where = f"experiment {name!r}"
     if not EXPERIMENT_NAME.fullmatch(name):
         raise ConfigError(
-            f"{where}: a name is a directory of --storage: letters, digits, '_', '-' and '.', "
+            f"{where}: a name is a directory of --storage: up to 100 letters, digits, '_', '-' and '.', "
             "starting with a letter or digit"
         )
     _check_keys(entry, ENTRY_KEYS, where)
@@ -377,9 +408,10 @@ def validate(name: str, entry: dict) -> None:
         if checkpoints.get(key) is not None:
             _require_type(checkpoints[key], int, f"{where}: checkpoint_config.{key}")
             _check_range(checkpoints[key], low, None, True, f"{where}: checkpoint_config.{key}")
-    for key in ("num_samples", "max_failures", "max_concurrent_trials"):
-        if key in entry:
+    for key, low in (("num_samples", 1), ("max_failures", 0), ("max_concurrent_trials", 1)):
+        if entry.get(key) is not None:  # num_samples 0: no trial; max_failures -1: retried for ever
             _require_type(entry[key], int, f"{where}: {key}")
+            _check_range(entry[key], low, None, True, f"{where}: {key}")
     _require_type(entry["description"], str, f"{where}: description")
     if "scheduler" in entry:
         validate_scheduler(entry["scheduler"], f"{where}: scheduler", _validate_config)
@@ -463,6 +495,7 @@ def _validate_stop(stop: Any, where: str) -> None:
                 raise ConfigError(f"{where}.{key}: must be positive, got {stop[key]}")
     if "time_total_s" in stop:
         _require_type(stop["time_total_s"], (int, float), f"{where}.time_total_s")
+        _check_range(stop["time_total_s"], 0, None, False, f"{where}.time_total_s")  # else stops at once
     for flag in ("entropy_converged", "critic_collapsed"):
         if flag in stop:
             _require_type(stop[flag], bool, f"{where}.{flag}")
@@ -517,6 +550,7 @@ def _validate_config(config: dict, where: str) -> None:
         if config.get(key) is not None:
             _require_type(config[key], int, f"{where}.{key}")
     if "_model_config" in config:
+        _check_network_size(config["_model_config"], where)
         from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
         from ray.rllib.models.utils import get_activation_fn
 
@@ -529,6 +563,34 @@ def _validate_config(config: dict, where: str) -> None:
                 except ValueError:
                     name = config["_model_config"][key]
                     raise ConfigError(f"{where}._model_config.{key}: unknown activation {name!r}") from None
+
+
+def _check_network_size(model: Any, where: str) -> None:
+    """Refuse a hidden-layer list whose actor and critic need more than MAX_NETWORK_PARAMETERS
+    (an estimate for the env's 44 inputs and 8 actions)."""
+    from envs.quadruped_walker import OBS_SIZE
+
+    if not isinstance(model, dict):
+        return
+    for key in ("fcnet_hiddens", "head_fcnet_hiddens"):
+        layers = model.get(key)
+        if layers is not None:
+            _require_type(layers, list, f"{where}._model_config.{key}")
+            for width in layers:
+                if isinstance(width, bool) or not isinstance(width, int) or width < 1:
+                    raise ConfigError(
+                        f"{where}._model_config.{key}: widths must be positive integers, got {width!r}"
+                    )
+    hidden = [*model.get("fcnet_hiddens", [256, 256]), *model.get("head_fcnet_hiddens", [])]
+    actions = 8
+    per_network = sum(a * b + b for a, b in zip([OBS_SIZE, *hidden], hidden))
+    parameters = 2 * per_network + (hidden[-1] if hidden else OBS_SIZE) * (2 * actions + 1)
+    if parameters > MAX_NETWORK_PARAMETERS:
+        gigabytes = parameters * 4 * 6 / 1e9  # weights, gradients, Adam's moments, copies
+        raise ConfigError(
+            f"{where}._model_config: {parameters:,} network parameters (about {gigabytes:.0f} GB with "
+            f"Adam and the env runners' copies); at most {MAX_NETWORK_PARAMETERS:,}"
+        )
 
 
 def _check_range(value: float, low: float, high: float | None, low_allowed: bool, where: str) -> None:
