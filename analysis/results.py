@@ -412,6 +412,24 @@ def report(results: pathlib.Path) -> str:
     return "\n".join(lines).rstrip() + "\n"
 
 
-def write(results: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
-    out.write_text(report(results))
+ROWS_MARKER = re.compile(r"<!-- drs results: (\d+) evaluated rows -->")
+
+
+class FewerRows(ValueError):
+    """The new report would hold fewer evaluated rows than the one it replaces."""
+
+
+def write(results: pathlib.Path, out: pathlib.Path, force: bool = False) -> pathlib.Path:
+    """RESULTS.md from `results`; refused where it would hold no row, or fewer rows than the
+    report it replaces (a wrong --results), unless `force`."""
+    rows = len(row_directories(results))
+    if rows == 0:
+        raise FewerRows(f"{results}: no evaluated row (<row>/evaluation/summary.csv) to report")
+    previous = ROWS_MARKER.search(out.read_text()) if out.is_file() else None
+    if previous and int(previous.group(1)) > rows and not force:
+        raise FewerRows(
+            f"{out} reports {previous.group(1)} evaluated rows, {results} has {rows}: "
+            "not replaced (--force replaces it)"
+        )
+    out.write_text(report(results) + f"\n<!-- drs results: {rows} evaluated rows -->\n")
     return out

@@ -92,6 +92,17 @@ def test_results_command_writes_the_file(tmp_path, capsys):
     )
     assert cli.main(["results", "--results", str(tmp_path / "nowhere")]) == 2
     assert "no such directory" in capsys.readouterr().err
+    # A wrong or emptier --results does not replace a report of more rows.
+    _row(tmp_path, "exp1", rough=(50, 1), flat=(60, 1))
+    assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0  # 2 rows
+    fewer = tmp_path / "fewer"
+    _row(fewer, "exp3", rough=(0, 19), flat=(0, 17))
+    assert cli.main(["results", "--results", str(fewer), "--out", str(out)]) == 2
+    assert "reports 2 evaluated rows" in capsys.readouterr().err and "exp1" in out.read_text()
+    assert cli.main(["results", "--results", str(fewer), "--out", str(out), "--force"]) == 0
+    (tmp_path / "empty").mkdir()
+    assert cli.main(["results", "--results", str(tmp_path / "empty"), "--out", str(out)]) == 2
+    assert "no evaluated row" in capsys.readouterr().err
 
 
 def test_a_row_with_several_seeds_gets_a_section_and_keeps_seed_0_in_the_tables(tmp_path):

@@ -228,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
     results.add_argument(
         "--out", type=pathlib.Path, default=pathlib.Path("RESULTS.md"), help="the report to write"
     )
+    results.add_argument(
+        "--force", action="store_true", help="replace a report that has more evaluated rows than this one"
+    )
     _add_plot(commands)
     render = commands.add_parser("render", help="record one episode to MP4 or GIF with an overlay")
     _add_episode_source(render)
@@ -730,7 +733,10 @@ def _results(args: argparse.Namespace) -> int:
 
     if not args.results.is_dir():
         raise ConfigError(f"--results {args.results}: no such directory")
-    print(f"drs: wrote {results.write(args.results, args.out)}")
+    try:
+        print(f"drs: wrote {results.write(args.results, args.out, args.force)}")
+    except results.FewerRows as error:
+        raise ConfigError(str(error)) from None
     return 0
 
 
