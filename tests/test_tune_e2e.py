@@ -506,9 +506,13 @@ def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_
     process = tiny_exp6(drs, tmp_path, 12, *NO_COMPILE)
     _wait_for("PPO_*/checkpoint_000005", tmp_path / "exp6", process)
     process.process.kill()  # SIGKILL, just after a checkpoint: Tune's state may lag behind
-    process.wait(30)
+    _, printed = process.wait(30)
     trial = _trial_dir(tmp_path / "exp6")
     before = len(_iterations(trial))
+    # Written through: the run directory's result.json has every iteration the run printed
+    # (but perhaps the last, if the kill fell between the progress line and the copy).
+    reported = sum(line.startswith("drs: exp6 iter ") for line in printed.splitlines())
+    assert before >= reported - 1 and before >= 6, (before, reported)
     saved = sorted(trial.glob("checkpoint_*"))
     newest = saved[-1] if checkpoints.is_complete(saved[-1]) else saved[-2]  # the kill may cut one short
     state = newest / "learner_group" / "learner" / "state.pkl"

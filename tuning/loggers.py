@@ -21,9 +21,12 @@ process (`drs resume`). These callbacks copy then, and otherwise keep the driver
 """
 
 import math
+import os
 import pathlib
+import shutil
 from typing import Any
 
+from ray.tune import Callback
 from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback, TBXLoggerCallback
 
 from tuning.entropy import result_value
@@ -132,6 +135,37 @@ class DashboardLogger(TBXLoggerCallback):
                 self._trial_writer[trial].add_scalar(tag, value, global_step=int(steps))
 
 
+MIRRORED = ("result.json", "progress.csv", "events.out.tfevents.*")
+
+
+class WriteThrough(Callback):
+    """The trial's result.json, progress.csv and TensorBoard files in the run directory hold
+    every reported iteration at all times. Tune writes them into a staging directory on the
+    driver and syncs that to the run directory only every 300 s (SyncConfig.sync_period):
+    after a SIGKILL the run directory's result.json could be empty beside four complete
+    checkpoints. After every result (the loggers above have written and flushed it) each
+    file is copied over its run-directory copy, through a temporary file and a rename, so a
+    kill leaves the previous complete copy. On a local run directory only; on an object
+    store Tune's sync stays what there is (RunConfig's sync_period, see tuning/runner.py)."""
+
+    def on_trial_result(self, iteration: int, trials: list, trial: Any, result: dict, **info: Any) -> None:
+        import pyarrow.fs
+
+        storage = trial.storage
+        if not isinstance(storage.storage_filesystem, pyarrow.fs.LocalFileSystem):
+            return
+        staging, target = pathlib.Path(trial.local_path), pathlib.Path(storage.trial_fs_path)
+        if staging.resolve() == target.resolve():
+            return
+        target.mkdir(parents=True, exist_ok=True)
+        for pattern in MIRRORED:
+            for source in staging.glob(pattern):
+                temporary = target / f".{source.name}.drs-partial"
+                shutil.copyfile(source, temporary)
+                os.replace(temporary, target / source.name)
+
+
 def result_loggers() -> list:
-    """The logger callbacks to give Tune; it then adds none of its own."""
-    return [JsonLogger(), CsvLogger(), DashboardLogger()]
+    """The logger callbacks to give Tune, in order (it then adds none of its own), and the
+    write-through copy of what they wrote."""
+    return [JsonLogger(), CsvLogger(), DashboardLogger(), WriteThrough()]
