@@ -224,6 +224,26 @@ def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
     }
 
 
+def evaluation_title(evaluation_dir: pathlib.Path) -> str:
+    """A figure's title for an evaluation: the row, its training seed and iteration (as
+    recorded), never a path: "exp6, seed 1, iteration 1000"; a results row named for a
+    variant keeps its name in front: "exp6_lean: exp6, seed 0, iteration 250"."""
+    run = recorded_run(evaluation_dir)
+    row = evaluation_dir.resolve().parent.name
+    parts = [run["experiment"] or row]
+    if run["training_seed"] is not None:
+        parts.append(f"seed {run['training_seed']}")
+    if run["iteration"] is not None:
+        parts.append(f"iteration {run['iteration']}")
+    title = ", ".join(parts)
+    plain = (run["experiment"], f"{run['experiment']}_seed{run['training_seed']}")
+    return (
+        f"{row}: {title}"
+        if run["experiment"] and row.startswith(run["experiment"]) and row not in plain
+        else title
+    )
+
+
 def evaluated_checkpoint(evaluation_dir: pathlib.Path) -> pathlib.Path | None:
     """The checkpoint evaluation.yaml names: relative to the evaluation directory or, where
     the two were moved, beside it (results/<row>/checkpoint_N); None where it is neither."""

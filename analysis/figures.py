@@ -69,6 +69,16 @@ def _return_band(axis: plt.Axes, curves: pd.DataFrame) -> bool:
     return True
 
 
+def informative_return_range(curves: pd.DataFrame, threshold: float) -> tuple[float, float]:
+    """The return axis's limits: the mean curve and the success threshold with a margin.
+    The min-max band reaches far below (single episodes of -10 000) and would flatten the
+    mean into a line at the top; it is clipped at the axis."""
+    mean = curves["episode_return_mean"].dropna()
+    low, high = min(mean.quantile(0.005), threshold), max(mean.max(), threshold)
+    margin = 0.15 * (high - low or 1.0)
+    return low - margin, high + margin
+
+
 def training_figure(curves: pd.DataFrame, title: str, threshold: float, window: int = 20) -> plt.Figure:
     """(a) raw and smoothed mean return, the min-max band, the success `threshold` (in the
     returns' units: `recorded_threshold`); (b) the policy entropy. `curves` is `drs
@@ -85,7 +95,12 @@ def training_figure(curves: pd.DataFrame, title: str, threshold: float, window: 
         label=f"mean (smoothed, {window} iterations)",
     )
     returns.axhline(threshold, **THRESHOLD_LINE)
-    returns.set(title="(a) episode return", xlabel="training iteration", ylabel="return")
+    returns.set(
+        title="(a) episode return (min-max band clipped)",
+        xlabel="training iteration",
+        ylabel="return",
+        ylim=informative_return_range(curves, threshold),
+    )
     returns.legend(fontsize=8, loc="lower right")
     if "entropy" in curves:
         entropy.plot(iterations, curves["entropy"], color=RAW, linewidth=1, label="raw")
@@ -124,11 +139,7 @@ def curves_figure(curves: pd.DataFrame, title: str, threshold: float, window: in
         if column == "episode_return_mean" and _return_band(axis, curves):
             axis.axhline(threshold, **THRESHOLD_LINE)
             axis.legend(loc="lower right", fontsize=8)
-            # The worst episodes (a fall after minutes at the wrong speed) reach -10,000: show
-            # the band's typical range, not its outliers.
-            low = min(curves["episode_return_min"].quantile(0.05), curves[column].min())
-            high = max(curves["episode_return_max"].max(), threshold)
-            axis.set_ylim(bottom=low - 50, top=high + 50)
+            axis.set_ylim(informative_return_range(curves, threshold))
         axis.set_title(label, fontsize=10)
         axis.grid(alpha=0.3)
     for axis in axes[-1]:
@@ -230,25 +241,24 @@ def evaluation_figure(episodes: pd.DataFrame, title: str, threshold: float) -> p
 
     summary = summarize(episodes)
     terrains = list(summary["terrain"])
-    figure, (bars, histogram, batches) = plt.subplots(1, 3, figsize=(15, 4.2))
+    figure, (bars, histogram, batches) = plt.subplots(1, 3, figsize=(15, 4.4))
     x = np.arange(len(terrains))
     success, falling = summary["success_rate"].to_numpy(), summary["falling_rate"].to_numpy()
-    other = 1.0 - success - falling
-    bars.bar(x, success, color=SUCCESS, label="success")
-    bars.bar(x, falling, bottom=success, color=FALLING, label="fell")
-    bars.bar(x, other, bottom=success + falling, color=OTHER_FAILURE, label="failed, did not fall")
-    for rate, low, high, offset, colour in (
-        (success, summary["success_low"], summary["success_high"], -0.12, "black"),
-        (falling, summary["falling_low"], summary["falling_high"], 0.12, "darkred"),
-    ):
-        base = np.zeros_like(rate) if rate is success else success
-        spread = np.maximum(0.0, [rate - low, high - rate])  # rounding at p = 0 or 1
-        bars.errorbar(x + offset, base + rate, yerr=spread, fmt="none", ecolor=colour, capsize=4)
-    for position, row in zip(x, summary.itertuples()):
-        bars.text(position, 1.02, f"{row.success_rate:.0%} / {row.falling_rate:.0%}", ha="center", fontsize=9)
+    outcomes = (  # one bar each, side by side, each interval on its bar's centre
+        ("success", success, summary["success_low"], summary["success_high"], SUCCESS),
+        ("fell", falling, summary["falling_low"], summary["falling_high"], FALLING),
+        ("failed, did not fall", 1.0 - success - falling, None, None, OTHER_FAILURE),
+    )
+    width = 0.26
+    for index, (label, rate, low, high, colour) in enumerate(outcomes):
+        centres = x + (index - 1) * width
+        bars.bar(centres, rate, width=width, color=colour, label=label)
+        if low is not None:
+            spread = np.maximum(0.0, [rate - low, high - rate])  # rounding at p = 0 or 1
+            bars.errorbar(centres, rate, yerr=spread, fmt="none", ecolor="black", capsize=3)
     bars.set_xticks(x, [f"{t}\n({n} episodes)" for t, n in zip(terrains, summary["episodes"])])
-    bars.set(title="(a) success / falling (95 % Wilson)", ylabel="rate", ylim=(0, 1.12))
-    bars.legend(fontsize=8, loc="center right")
+    bars.set(title="(a) outcomes (95 % Wilson intervals)", ylabel="share of episodes", ylim=(0, 1.3))
+    bars.legend(fontsize=8, loc="upper center", ncol=3, frameon=False)
 
     edges = np.histogram_bin_edges(np.append(episodes["return"], threshold), bins=25)
     for terrain in terrains:
@@ -262,7 +272,8 @@ def evaluation_figure(episodes: pd.DataFrame, title: str, threshold: float) -> p
         )
     histogram.axvline(threshold, **THRESHOLD_LINE)
     histogram.set(title="(b) test returns", xlabel="episode return", ylabel="episodes")
-    histogram.legend(fontsize=7)
+    histogram.xaxis.set_major_locator(plt.MaxNLocator(6))  # labels of 5-digit returns do not collide
+    histogram.legend(fontsize=7, loc="upper left")
 
     width = 0.8 / len(terrains)
     for index, terrain in enumerate(terrains):
@@ -281,9 +292,9 @@ def evaluation_figure(episodes: pd.DataFrame, title: str, threshold: float) -> p
         title=f"(c) success rate per batch of {BATCH_EPISODES}",
         xlabel=f"batch ({BATCH_EPISODES} consecutive terrain seeds each)",
         ylabel="success rate",
-        ylim=(0, 1.05),
+        ylim=(0, 1.3),
     )
-    batches.legend(fontsize=8)
+    batches.legend(fontsize=8, loc="upper center", ncol=2, frameon=False)
     for axis in (bars, histogram, batches):
         axis.grid(alpha=0.3, axis="y")
     figure.suptitle(title)

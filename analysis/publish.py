@@ -218,7 +218,9 @@ def publish(
     paths += figures.save(training, figure_dir, "training", (".png",))
     episode_table = pd.read_csv(out / EVALUATION_DIR / "episodes.csv")
     evaluated = evaluation.evaluated_threshold(out / EVALUATION_DIR)  # as `drs plot test` reads it
-    test_figure = figures.evaluation_figure(episode_table, str(out / EVALUATION_DIR), evaluated)
+    test_figure = figures.evaluation_figure(
+        episode_table, evaluation.evaluation_title(out / EVALUATION_DIR), evaluated
+    )
     paths += figures.save(test_figure, figure_dir, "test", (".png",))
     episode = render(copied, out / VIDEO, EPISODE_TERRAIN, EPISODE_SEED)  # its data draws the figures too
     title = f"{copied.name}, {EPISODE_TERRAIN} seed {EPISODE_SEED} ({episode.steps} steps)"

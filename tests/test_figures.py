@@ -288,3 +288,30 @@ def test_drs_curve_of_a_run_with_several_trials_names_them_instead_of_mixing_the
     assert main(["curve", str(run / "PPO_a_00001"), "--out", str(tmp_path / "one")]) == 0
     curve = pd.read_csv(tmp_path / "one" / "learning_curve.csv", index_col="training_iteration")
     assert curve["episode_return_mean"].tolist() == [101.0, 102.0, 103.0]  # that trial's own values
+
+
+def _titles(figure) -> list[str]:
+    return [figure._suptitle.get_text() if figure._suptitle else ""] + [a.get_title() for a in figure.axes]
+
+
+def test_figure_titles_name_the_row_never_a_path_and_the_return_axis_keeps_the_mean_in_view(
+    learning_curve_csv,
+):
+    evaluation = REPO / "results" / "exp6" / "evaluation"
+    episodes = pd.read_csv(evaluation / "episodes.csv")
+    from analysis.evaluation import evaluation_title
+
+    test = figures.evaluation_figure(episodes, evaluation_title(evaluation), 300.0)
+    assert _titles(test)[0] == "exp6, seed 0, iteration 1000"
+    # The outcome bars and their intervals share their centres.
+    bars = test.axes[0]
+    centres = sorted(round(p.get_x() + p.get_width() / 2, 6) for p in bars.patches if p.get_height() > 0)
+    caps = sorted({round(x, 6) for line in bars.lines for x in line.get_xdata()})
+    assert caps and set(caps) <= set(centres)
+    curves = pd.read_csv(learning_curve_csv, index_col="training_iteration")
+    curves.loc[5, "episode_return_min"] = -10_000.0  # one disastrous episode
+    training = figures.training_figure(curves, "exp6", 300.0)
+    low, high = training.axes[0].get_ylim()
+    assert low > -1_000 and curves["episode_return_mean"].min() > low and high > 300
+    for figure in (test, training, figures.curves_figure(curves, "exp6", 300.0)):
+        assert not any(title.startswith("/") or "/tmp/" in title for title in _titles(figure))

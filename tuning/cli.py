@@ -742,7 +742,7 @@ def _results(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from analysis import figures
-    from analysis.evaluation import evaluated_threshold
+    from analysis.evaluation import evaluated_threshold, evaluation_title
     from analysis.learning_curve import read_training_curves, recorded_threshold
     from tuning import run_record
     from tuning.experiment import ConfigError
@@ -764,7 +764,8 @@ def _plot(args: argparse.Namespace) -> int:
         elif args.figure == "test":
             directory = args.source if args.source.is_dir() else args.source.parent
             episodes = figures.pd.read_csv(directory / "episodes.csv")
-            figure = figures.evaluation_figure(episodes, str(directory), evaluated_threshold(directory))
+            title = evaluation_title(directory)
+            figure = figures.evaluation_figure(episodes, title, evaluated_threshold(directory))
             paths = figures.save(figure, args.out or directory, "test")
         elif args.figure == "episode":
             paths = _plot_episode(args, out)
