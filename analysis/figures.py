@@ -301,6 +301,52 @@ def evaluation_figure(episodes: pd.DataFrame, title: str, threshold: float) -> p
     return figure
 
 
+# --- Our rows against the thesis (the headline figure of README and RESULTS.md) ----------
+def thesis_comparison_figure(table: pd.DataFrame, per_seed: pd.DataFrame | None = None) -> plt.Figure:
+    """Success and falling rate of each row of table 4.3 on each terrain: ours (seed 0, with
+    its 95 % Wilson interval; other seeds as small dots) beside the thesis's number (a
+    hollow diamond). `table` is `drs table --paper`'s frame, `per_seed` `drs seeds`'."""
+    figure, axes = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
+    rows = list(table["Exp."])
+    x = np.arange(len(rows))
+    for axis, outcome in zip(axes, ("success", "falling")):
+        for offset, terrain in ((-0.17, "rough"), (0.17, "flat")):
+            column, colour = f"{terrain}_{outcome}", TERRAIN_COLOURS.get(terrain)
+            ours = table[column].to_numpy(dtype=float)
+            spread = np.maximum(0.0, [ours - table[f"{column}_low"], table[f"{column}_high"] - ours])
+            axis.errorbar(
+                x + offset, ours, yerr=spread, fmt="o", color=colour, capsize=3, label=f"ours, {terrain}"
+            )
+            axis.scatter(
+                x + offset,
+                table[f"{column} (thesis)"],
+                marker="D",
+                facecolor="none",
+                edgecolor="black",
+                zorder=3,
+                label="thesis" if terrain == "rough" else None,
+            )
+            if per_seed is not None and len(per_seed):
+                others = per_seed[(per_seed["seed"] != 0) & per_seed["Exp."].isin(rows)]
+                positions = [rows.index(name) + offset for name in others["Exp."]]
+                axis.scatter(
+                    positions,
+                    others[column],
+                    s=12,
+                    color=colour,
+                    alpha=0.6,
+                    label=f"seeds 1, 2, {terrain}" if len(others) else None,
+                )
+        axis.set_xticks(x, rows)
+        axis.set(title=f"{outcome} rate, 100 episodes per terrain", ylim=(-0.04, 1.04))
+        axis.grid(alpha=0.3, axis="y")
+    axes[0].set_ylabel("share of episodes")
+    handles, labels = axes[0].get_legend_handles_labels()
+    axes[1].legend(handles, labels, fontsize=8, loc="upper left", ncol=2)  # the falling panel's top is free
+    figure.suptitle("Tables 4.1-4.3: this reproduction (deterministic policy) against the thesis")
+    return figure
+
+
 # --- One episode (figures 4.7-4.8, 3.7-3.8) ---------------------------------------------
 def _joint_grid(title: str) -> tuple[plt.Figure, np.ndarray]:
     figure, axes = plt.subplots(2, C.NUM_LEGS, figsize=(15, 5.5), sharex=True)

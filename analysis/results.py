@@ -13,6 +13,7 @@ conclusions are checked on their means over the seeds as well.
 """
 
 import datetime
+import os
 import pathlib
 import re
 from collections.abc import Callable
@@ -333,7 +334,24 @@ def _trained(label: str, row_dir: pathlib.Path) -> tuple[str | None, int | None]
     return None, None
 
 
-def report(results: pathlib.Path) -> str:
+COMPARISON_FIGURE = "comparison.png"
+
+
+def comparison_figure(results: pathlib.Path) -> pathlib.Path | None:
+    """results/comparison.png: every evaluated row of table 4.3 against the thesis."""
+    from analysis import figures
+
+    directories = row_directories(results)
+    if not directories:
+        return None
+    table = tables.build_table(list(directories.values()), "4.3", paper=True)
+    several = [directory for row in seed_directories(results).values() for directory in row]
+    figure = figures.thesis_comparison_figure(table, seeds.per_seed(several) if several else None)
+    return figures.save(figure, results, COMPARISON_FIGURE.removesuffix(".png"), (".png",))[0]
+
+
+def report(results: pathlib.Path, figure: pathlib.Path | None = None) -> str:
+    """RESULTS.md's text; `figure` (relative to where it is written) is shown first."""
     directories = row_directories(results)
     entries = tables.thesis_entries()
     rows = {name: tables.measured_row(path, entries).values for name, path in directories.items()}
@@ -345,6 +363,7 @@ def report(results: pathlib.Path) -> str:
         "1000-1099) with its 95 % Wilson interval in brackets; `(thesis)` columns are the thesis's numbers, "
         "`(diff)` ours minus the thesis's. Success: reached the end, never fell, return above 300.",
         "",
+        *([f"![Every row against the thesis]({figure.as_posix()})", ""] if figure else []),
         "## What was trained",
         "",
         "The critic column: the share of the return's variance the critic explained, mean of the "
@@ -431,5 +450,7 @@ def write(results: pathlib.Path, out: pathlib.Path, force: bool = False) -> path
             f"{out} reports {previous.group(1)} evaluated rows, {results} has {rows}: "
             "not replaced (--force replaces it)"
         )
-    out.write_text(report(results) + f"\n<!-- drs results: {rows} evaluated rows -->\n")
+    figure = comparison_figure(results)
+    shown = pathlib.Path(os.path.relpath(figure, out.resolve().parent)) if figure else None
+    out.write_text(report(results, shown) + f"\n<!-- drs results: {rows} evaluated rows -->\n")
     return out

@@ -90,6 +90,8 @@ def test_results_command_writes_the_file(tmp_path, capsys):
     assert (
         "exp3 (v* = 5 m/s) succeeds in rough 0 % (0-4), flat 0 % (0-4): the claim holds." in out.read_text()
     )
+    assert "![Every row against the thesis](comparison.png)" in out.read_text()  # the headline figure
+    assert (tmp_path / "comparison.png").stat().st_size > 10_000
     assert cli.main(["results", "--results", str(tmp_path / "nowhere")]) == 2
     assert "no such directory" in capsys.readouterr().err
     # A wrong or emptier --results does not replace a report of more rows.
