@@ -1,6 +1,8 @@
-"""Report of a PBT sweep (section 4.4, figure 4.15): every trial's return over time with
-the exploits marked, the perturbation history, and the best trial's hyperparameters as a
-YAML fragment for an experiment file's `config:`.
+"""Report of a PBT sweep (section 4.4, figure 4.15): every member's score (the sweep's
+own `scheduler.metric`, named in words with the reward scale) over time with its exploits
+marked in its colour, each mutated hyperparameter's schedule per member, the perturbation
+history, and the best member's hyperparameters as a YAML fragment for an experiment
+file's `config:`.
 
     drs pbt-report RUN_DIR [--out DIR]
 """
@@ -15,6 +17,14 @@ import yaml
 from tuning import run_record
 
 DEFAULT_METRIC = "env_runners/episode_return_mean"
+# A metric's words on an axis; "{scale}" is the run's reward scale.
+METRIC_WORDS = {
+    "env_runners/episode_return_mean": "training return (stochastic policy, last 100), reward x {scale}",
+    "evaluation/env_runners/episode_return_mean": "evaluation return (deterministic), reward x {scale}",
+    "env_runners/success_rate": "training success rate (stochastic policy, last 100)",
+    "evaluation/env_runners/success_rate": "evaluation success rate (deterministic, 20 fixed worlds)",
+}
+LOG_SCALE_KINDS = ("loguniform",)
 
 
 @dataclass(frozen=True)
@@ -66,6 +76,8 @@ def read_trials(run_dir: pathlib.Path, metric: str = DEFAULT_METRIC) -> pd.DataF
                     "training_iteration": result["training_iteration"],
                     "time_total_s": result.get("time_total_s"),
                     "metric": _flat(result, metric),
+                    "evaluated": (result.get("drs") or {}).get("evaluated_at")
+                    == result["training_iteration"],
                     "config": result.get("config", {}),
                 }
             )
@@ -81,14 +93,23 @@ def read_exploits(run_dir: pathlib.Path) -> list[Exploit]:
     return [Exploit.from_log_line(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def mutated_keys(run_dir: pathlib.Path) -> list[str]:
+def _scheduler(run_dir: pathlib.Path) -> tuple[dict, dict]:
+    """The sweep's scheduler block and its experiment entry, from the run record."""
     record = run_record.read(str(run_dir.resolve()))
     if record is None:
         raise FileNotFoundError(f"{run_dir}: no {run_record.RUN_RECORD_FILE} (not a drs run directory)")
     scheduler = record.get("experiment", {}).get("scheduler")
     if not scheduler:
         raise ValueError(f"{run_dir}: not a PBT run (experiment {record.get('name')!r} has no scheduler)")
-    return list(scheduler["hyperparam_mutations"])
+    return scheduler, record["experiment"]
+
+
+def mutated_keys(run_dir: pathlib.Path) -> list[str]:
+    return list(_scheduler(run_dir)[0]["hyperparam_mutations"])
+
+
+def metric_words(metric: str, reward_scale: float) -> str:
+    return METRIC_WORDS.get(metric, metric).format(scale=f"{reward_scale:g}")
 
 
 def first_result_after(trials: pd.DataFrame, exploit: Exploit, keys: list[str]) -> pd.Series | None:
@@ -128,58 +149,104 @@ def best_trial(trials: pd.DataFrame) -> pd.Series:
     return last.loc[last["metric"].idxmax()]
 
 
+def _stretches(rows: pd.DataFrame) -> list[pd.DataFrame]:
+    """A member's results in the order reported, cut where an exploit restarted it at its
+    donor's iteration (the iteration does not grow): each stretch is drawn apart."""
+    rows = rows.sort_values("order")
+    stretch = (rows["training_iteration"].diff().fillna(1) <= 0).cumsum()
+    return [segment for _, segment in rows.groupby(stretch)]
+
+
 def plot(
-    trials: pd.DataFrame, exploits: list[Exploit], keys: list[str], path: pathlib.Path, metric: str
+    trials: pd.DataFrame,
+    exploits: list[Exploit],
+    keys: list[str],
+    path: pathlib.Path,
+    label: str,
+    log_keys: tuple[str, ...] = (),
 ) -> None:
+    """(a) every member's score, an exploit as a triangle in the replaced member's colour
+    at its restart; below, one panel per mutated hyperparameter: each member's value over
+    iterations (log axis for log-uniform spaces)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    figure, axis = plt.subplots(figsize=(9, 5))
+    columns = min(4, max(1, len(keys)))
+    rows_of_panels = -(-len(keys) // columns)
+    figure = plt.figure(figsize=(14, 4.5 + 2.4 * rows_of_panels))
+    grid = figure.add_gridspec(1 + rows_of_panels, columns, height_ratios=[2.2] + [1] * rows_of_panels)
+    axis = figure.add_subplot(grid[0, :])
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for index, (trial, rows) in enumerate(trials.groupby("trial", sort=True)):
-        rows = rows.sort_values("order")
-        colour = colours[index % len(colours)]
-        # An exploit restarts a trial at its donor's iteration: draw each stretch apart.
-        stretch = (rows["training_iteration"].diff().fillna(1) != 1).cumsum()
-        for number, segment in rows.groupby(stretch):
+    colour_of = {
+        trial: colours[i % len(colours)] for i, trial in enumerate(sorted(trials["trial"].unique(), key=int))
+    }
+    scored = trials[trials["evaluated"]] if trials["evaluated"].any() else trials
+    for trial, rows in scored.groupby("trial", sort=True):
+        for number, segment in enumerate(_stretches(rows)):
             axis.plot(
                 segment["training_iteration"],
                 segment["metric"],
-                color=colour,
+                color=colour_of[trial],
                 linewidth=1.2,
-                label=f"trial {trial}" if number == 0 else None,
+                marker="." if len(segment) < 40 else None,
+                label=f"member {trial}" if number == 0 else None,
             )
-    restarts = [r for r in (first_result_after(trials, e, keys) for e in exploits) if r is not None]
-    for number, restart in enumerate(restarts):
-        axis.scatter(
-            restart["training_iteration"],
-            restart["metric"],
-            marker="v",
-            color="black",
-            zorder=3,
-            s=28,
-            label="exploit" if number == 0 else None,
-        )
-    axis.set_xlabel("training iteration")
-    axis.set_ylabel(metric)
-    axis.set_title("PBT: return of every trial; triangles mark exploits (trial restarted from a donor)")
+    restarts = [(e, first_result_after(trials, e, keys)) for e in exploits]
+    for exploit, restart in restarts:
+        if restart is not None:
+            axis.scatter(
+                restart["training_iteration"],
+                restart["metric"],
+                marker="v",
+                color=colour_of[exploit.target],
+                edgecolor="black",
+                zorder=3,
+                s=40,
+            )
+    axis.scatter(
+        [], [], marker="v", color="white", edgecolor="black", label="exploit (replaced member's colour)"
+    )
+    axis.set(xlabel="training iteration", ylabel=label.split(", reward")[0])
+    axis.set_title(f"(a) PBT: {label}; triangles: a member restarted from a donor", fontsize=10)
     axis.grid(alpha=0.3)
-    axis.legend(fontsize=8, ncol=2)
+    axis.legend(fontsize=8, ncol=3)
+    for index, key in enumerate(keys):
+        panel = figure.add_subplot(grid[1 + index // columns, index % columns], sharex=axis)
+        for trial, rows in trials.groupby("trial", sort=True):
+            for segment in _stretches(rows):
+                values = segment["config"].map(lambda config, key=key: config.get(key))
+                panel.step(
+                    segment["training_iteration"], values, where="post", color=colour_of[trial], linewidth=1
+                )
+        if key in log_keys:
+            panel.set_yscale("log")
+        panel.set_title(f"({chr(ord('b') + index)}) {key}", fontsize=9)
+        panel.grid(alpha=0.3)
+        if index // columns == rows_of_panels - 1:
+            panel.set_xlabel("training iteration")
     figure.tight_layout()
     for suffix in (".png", ".pdf"):
         figure.savefig(path.with_suffix(suffix), dpi=110)
     plt.close(figure)
 
 
-def report(run_dir: pathlib.Path, out_dir: pathlib.Path, metric: str = DEFAULT_METRIC) -> list[pathlib.Path]:
+def report(run_dir: pathlib.Path, out_dir: pathlib.Path, metric: str | None = None) -> list[pathlib.Path]:
+    """The figure, the perturbation table and the best member's fragment; the score is the
+    sweep's own scheduler.metric unless `metric` names another."""
     run_dir = pathlib.Path(run_dir)
-    keys = mutated_keys(run_dir)
+    scheduler, entry = _scheduler(run_dir)
+    keys = list(scheduler["hyperparam_mutations"])
+    metric = metric or scheduler.get("metric", DEFAULT_METRIC)
     trials, exploits = read_trials(run_dir, metric), read_exploits(run_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     figure_path = out_dir / "pbt_returns.png"
-    plot(trials, exploits, keys, figure_path, metric)
+    scale = float(entry.get("config", {}).get("env_config", {}).get("reward_scale", 1.0))
+    log_keys = tuple(
+        k for k, space in scheduler["hyperparam_mutations"].items() if next(iter(space)) in LOG_SCALE_KINDS
+    )
+    plot(trials, exploits, keys, figure_path, metric_words(metric, scale), log_keys)
     table = perturbation_table(trials, exploits, keys)
     table.to_csv(out_dir / "pbt_perturbations.csv", index=False)
     best = best_trial(trials)

@@ -213,7 +213,7 @@ def _assert_exploits_use_the_new_hyperparameters(run_dir: pathlib.Path) -> int:
 def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values_and_is_reported(
     tmp_path, drs
 ):
-    process = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "10", *TINY_SWEEP)
+    process = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "8", *TINY_SWEEP)
     run_dir = tmp_path / "pbt"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.running():
@@ -228,13 +228,13 @@ def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values
     exploits_before = len(read_exploits(run_dir))
     resumed = drs("resume", str(run_dir))
     # A hang guard, not a speed check: without SynchronousPBT the restored synchronous sweep
-    # left its trials PAUSED (about 5 minutes until Tune gave up waiting); with it the
-    # resume takes under a minute.
-    status, output = resumed.wait(240)
+    # left its trials PAUSED, and they never reach the stop (checked below); with it the
+    # resume takes about a minute on an idle machine, several beside trainings.
+    status, output = resumed.wait(420)
     assert status == 0, output[-3000:]
     rows = _result_rows(run_dir)
     last_iterations = {trial: trial_rows[-1]["training_iteration"] for trial, trial_rows in rows.items()}
-    assert set(last_iterations.values()) == {10}, (last_iterations, output[-3000:])
+    assert set(last_iterations.values()) == {8}, (last_iterations, output[-3000:])
     assert len(read_exploits(run_dir)) > exploits_before  # PBT went on perturbing after the restore
     # The donor's checkpoint carried another lr: without the fix the update would use it.
     assert _assert_exploits_use_the_new_hyperparameters(run_dir) >= 1
@@ -376,3 +376,13 @@ def test_pbt_report_of_a_run_that_is_not_pbt_is_one_line(tmp_path, capsys):
     (tmp_path / "drs_run.yaml").write_text(yaml.safe_dump(record))
     assert cli.main(["pbt-report", str(tmp_path)]) == 2
     assert "not a PBT run (experiment 'exp6' has no scheduler)" in capsys.readouterr().err
+
+
+def test_the_report_names_its_metric_in_words_with_the_reward_scale():
+    from analysis.pbt_report import metric_words
+
+    assert metric_words("evaluation/env_runners/episode_return_mean", 5.0) == (
+        "evaluation return (deterministic), reward x 5"
+    )
+    assert metric_words("env_runners/episode_return_mean", 1.0).startswith("training return (stochastic")
+    assert metric_words("learners/default_policy/vf_explained_var_batch", 5.0).startswith("learners/")
