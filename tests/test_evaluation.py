@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from analysis.evaluation import evaluate, gait_label, summarize, wilson_interval
+from envs import constants as C
 from tuning import experiment
 from tuning.runner import build_ppo_config, register_env
 
@@ -21,20 +22,47 @@ def test_wilson_interval_known_values():
     assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
 
 
-def _pattern(rows: list[tuple[int, int, int, int]], repeats: int = 25) -> np.ndarray:
-    return np.array(rows * repeats, dtype=bool)
+def _synthetic(phases: tuple[float, ...], duty: float = 0.6, steps: int = 300, swing: float = 0.4):
+    """Commanded joint angles of legs with these hip phases (rad) at 2 Hz, and foot
+    contacts: a foot is down for the `duty` share of its cycle, as its hip swings back."""
+    t = np.arange(steps) / C.POLICY_HZ
+    phase = 2 * np.pi * 2.0 * t[:, None] + np.asarray(phases)
+    targets = np.zeros((steps, 8))
+    targets[:, 0::2] = 0.5 + swing * np.sin(phase)
+    contacts = (np.mod(phase, 2 * np.pi) / (2 * np.pi)) < duty
+    return targets, contacts
 
 
-def test_gait_labels_on_synthetic_contact_patterns():
-    trot = _pattern([(1, 0, 0, 1), (1, 0, 0, 1), (0, 1, 1, 0), (0, 1, 1, 0)])
-    pace = _pattern([(1, 0, 1, 0), (0, 1, 0, 1)])  # lateral pairs: not a trot
-    bound = _pattern([(1, 1, 0, 0), (0, 0, 1, 1)])  # front and rear pairs
-    front_hops = _pattern([(0, 0, 1, 1), (1, 1, 1, 1), (0, 0, 1, 1)])  # rear legs dragged
-    assert gait_label(trot, 4.0) == "trotting"
-    assert gait_label(pace, 4.0) == "skipping"
-    assert gait_label(bound, 4.0) == "skipping"
-    assert gait_label(front_hops, 4.0) == "skipping"
-    assert gait_label(trot, 0.3) == "crawling"  # figure 4.5b: below 0.5 m/s
+def test_gait_labels_on_synthetic_patterns_and_the_open_loop_trot():
+    from analysis.episode import OPEN_LOOP, load_policy, run_episode
+    from analysis.evaluation import gait_measures
+
+    pi = np.pi
+    patterns = {
+        "trotting": (0, pi, pi, 0),  # diagonal pairs together
+        "pacing": (0, pi, 0, pi),  # lateral pairs together
+        "bounding": (0, 0, pi, pi),  # front pair, then rear pair
+        "skipping": (0, pi / 2, pi, 3 * pi / 2),  # a walk's sequence: no pair together
+    }
+    for expected, phases in patterns.items():
+        assert gait_label(gait_measures(*_synthetic(phases)), 4.0) == expected, expected
+    targets, contacts = _synthetic((0, pi, pi, 0))
+    dragged = contacts.copy()
+    dragged[:, 3] = True  # the rear-right foot never leaves the ground
+    assert gait_label(gait_measures(targets, dragged), 4.0) == "dragging"
+    still = targets.copy()
+    still[:, 6] = 0.5  # the rear-right hip does not swing
+    assert gait_label(gait_measures(still, contacts), 4.0) == "dragging"
+    assert gait_label(gait_measures(targets, contacts), 0.3) == "crawling"  # figure 4.5b: below 0.5 m/s
+    measures = gait_measures(targets, contacts)
+    assert measures["stride_hz"] == pytest.approx(2.0, abs=0.1)
+    assert measures["duty/front-left"] == pytest.approx(0.6, abs=0.02)
+    # The project's open-loop trot (envs/open_loop.py) is a trot, at 1.3 m/s.
+    policy, env_config = load_policy(OPEN_LOOP)
+    episode = run_episode(policy, env_config, "flat", 0, max_steps=300)
+    measures = gait_measures(episode.stacked("joint_targets"), episode.stacked("foot_contacts"))
+    assert measures["sync/diagonal_a"] > 0.99 and measures["sync/front"] < -0.99
+    assert gait_label(measures, 1.3) == "trotting"
 
 
 @pytest.fixture(scope="module")
