@@ -141,6 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--verbose", action="store_true", help="Tune's own configuration dump and status tables too"
     )
+    run.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="check the file, the overrides, --seeds, --restore and --storage, print each run's "
+        "directory, and start nothing (no Ray)",
+    )
     resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
     resume.add_argument("run_dir", help="the run directory (or URI) drs run printed")
     _add_address(resume)
@@ -257,7 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_address(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--address",
-        help="an existing Ray cluster (host:port, auto, ray://...) (default: $RAY_ADDRESS, else a local Ray)",
+        help="an existing Ray cluster (host:port or auto; for a remote cluster submit drs as a Ray Job "
+        "instead, docker/README.md: Tune advises against ray://) (default: $RAY_ADDRESS, else a local Ray)",
     )
 
 
@@ -369,6 +376,8 @@ def _run(args: argparse.Namespace) -> int:
     if args.restore is not None:
         experiments = _with_restore(experiments, args.restore)
     jobs = {name: ["--only", name, "--storage", args.storage] for name in experiments}
+    if args.dry_run:
+        return _dry_run(args, experiments)
     if args.seeds is not None:
         jobs = {
             f"{name}_seed{seed}": [
@@ -393,6 +402,24 @@ def _run(args: argparse.Namespace) -> int:
             return code
         status = status or code
     return status
+
+
+def _dry_run(args: argparse.Namespace, experiments: dict[str, "Experiment"]) -> int:
+    """What `drs run` would start: one line per run, after every check that needs no Ray."""
+    from tuning import run_record
+
+    run_record.filesystem(args.storage, "--storage")
+    seeds = args.seeds or [None]
+    for name, experiment in experiments.items():
+        for seed in seeds:
+            storage = args.storage if seed is None else _seed_storage(args, seed)
+            chosen = experiment.seed if seed is None else seed
+            stop = experiment.stop.get("training_iteration")
+            print(
+                f"drs: would run {name!r} (seed {chosen}, {stop} iterations) in {storage.rstrip('/')}/{name}"
+                + (f" on the Ray cluster at {args.address}" if args.address else "")
+            )
+    return 0
 
 
 def _check_seeds(args: argparse.Namespace) -> None:

@@ -2,6 +2,7 @@
 torch/OpenMP thread per process, and what a trial may ask of it. Below training and
 evaluation alike (`drs run`, `drs evaluate --workers`)."""
 
+import json
 import os
 import signal
 import socket
@@ -25,6 +26,17 @@ for _variable, _value in ONE_THREAD.items():
     os.environ.setdefault(_variable, _value)
 
 
+def _thread_variables_for_workers() -> dict[str, str]:
+    """The thread variables for every worker, less those a Ray Job's own runtime env sets
+    (`ray job submit --runtime-env`): Ray refuses a driver runtime env that sets the same
+    variable again, and the job's value is what the user chose."""
+    from ray._private.runtime_env.constants import RAY_JOB_CONFIG_JSON_ENV_VAR
+
+    job = json.loads(os.environ.get(RAY_JOB_CONFIG_JSON_ENV_VAR, "{}"))
+    set_by_job = (job.get("runtime_env") or {}).get("env_vars") or {}
+    return {v: os.environ[v] for v in THREAD_VARIABLES if v not in set_by_job}
+
+
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     """Connect to the Ray cluster at `address` (or $RAY_ADDRESS, which ray.init reads when
     `address` is None), or start a local one with `num_cpus`."""
@@ -32,7 +44,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
 
     if ray.is_initialized():
         return
-    runtime_env = {"env_vars": {v: os.environ[v] for v in THREAD_VARIABLES}}
+    runtime_env = {"env_vars": _thread_variables_for_workers()}
     target = address or os.environ.get("RAY_ADDRESS") or None
     connecting = target is not None
     if connecting:
