@@ -45,29 +45,33 @@ def _tag(column: str) -> str | None:
 
 def write_run(curve: pathlib.Path, out: pathlib.Path) -> int:
     """One TensorBoard run from a learning curve; returns the number of scalars written.
-    Event files already in `out` are replaced (TensorBoard would draw both)."""
+    Event files already in `out` are replaced (TensorBoard would draw both). One event per
+    iteration holds all of its scalars (one per scalar took 8 s for a 1000-iteration row)."""
     from tensorboardX import SummaryWriter
+    from tensorboardX.proto.summary_pb2 import Summary
 
     frame = pd.read_csv(curve, index_col="training_iteration")
     out.mkdir(parents=True, exist_ok=True)
     for old in out.glob("events.out.tfevents.*"):
         old.unlink()
+    tags = {column: _tag(column) for column in frame if _tag(column)}
     written = 0
     with SummaryWriter(str(out)) as writer:
         writer.add_custom_scalars(LAYOUT)
-        for column in frame:
-            tag = _tag(column)
-            for iteration, value in frame[column].items() if tag else ():
-                if math.isfinite(value):
-                    writer.add_scalar(tag, value, global_step=int(iteration))
-                    written += 1
-        if "env_steps" in frame:
-            for name in ENV_STEP_CURVES:
-                if name in frame:
-                    for steps, value in zip(frame["env_steps"], frame[name]):
-                        if math.isfinite(value) and math.isfinite(steps):
-                            writer.add_scalar(f"env_steps/{name}", value, global_step=int(steps))
-                            written += 1
+        events = writer._get_file_writer()
+
+        def add(step: int, values: dict[str, float]) -> int:
+            finite = [Summary.Value(tag=t, simple_value=v) for t, v in values.items() if math.isfinite(v)]
+            if finite:
+                events.add_summary(Summary(value=finite), global_step=step)
+            return len(finite)
+
+        for iteration, row in frame.iterrows():
+            written += add(int(iteration), {tag: float(row[column]) for column, tag in tags.items()})
+            steps = row.get("env_steps", float("nan"))
+            if math.isfinite(steps):
+                curves = {f"env_steps/{name}": float(row[name]) for name in ENV_STEP_CURVES if name in frame}
+                written += add(int(steps), curves)
     return written
 
 
