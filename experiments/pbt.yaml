@@ -1,5 +1,7 @@
 # Section 4.4: the PPO hyperparameters tuned with Ray Tune's Population Based Training
-# (figure 4.15), on the DRS task (experiment 6) with the reward scaled by 5.
+# (figure 4.15), on the DRS task (experiment 6). Unscaled, unlike the thesis's reward x 5:
+# with it no critic learned in 100 iterations (docs/fidelity.md, "The PBT sweep runs
+# unscaled"); --set env_config.reward_scale=5.0 runs the thesis's.
 #   drs run experiments/pbt.yaml            # 4 trials, 2 at a time on 2 cores
 #   drs pbt-report runs/pbt                 # figure, perturbation table, best config
 # The whole population exists from the start; as many members train at a time as the CPUs
@@ -19,8 +21,6 @@ pbt:
     # The deterministic policy on 10 + 10 fixed worlds (terrain seeds 5000-5009, rough and
     # flat) every 20 iterations: what PBT selects on. Each perturbation point evaluates.
     evaluation_interval: 20
-    env_config:
-      reward_scale: 5.0  # "the reward is scaled up by a factor of 5 in this experiment"
   scheduler:
     type: PopulationBasedTraining
     time_attr: training_iteration

@@ -59,14 +59,14 @@ TINY_SWEEP = [
 ]
 
 
-def test_pbt_file_is_the_drs_task_with_reward_scale_5_and_fits_two_cores():
+def test_pbt_file_is_the_drs_task_unscaled_and_fits_two_cores():
     entry = experiment.load_file(PBT)["pbt"]
     experiment.validate("pbt", entry)
     env_config = entry["config"]["env_config"]
     assert (
         env_config["penalty"] == "drs" and env_config["lidar"] == "new" and env_config["velocity_dims"] == "x"
     )
-    assert env_config["reward_scale"] == 5.0
+    assert "reward_scale" not in env_config  # unscaled: docs/fidelity.md, "The PBT sweep runs unscaled"
     assert set(entry["scheduler"]["hyperparam_mutations"]) >= REQUIRED_MUTATIONS
     config = entry["config"]
     cpus_per_trial = config["num_env_runners"] * config["num_cpus_per_env_runner"] + 1
