@@ -23,6 +23,8 @@ class DrsProcess:
         env: dict[str, str] | None = None,
         sigint_ignored: bool = False,
     ) -> None:
+        # In a session of its own, as a scheduler starts a job: its process group can be
+        # signalled (`kill -TERM -PGID`) without signalling pytest.
         self.log = log
         self._output = log.open("w")
         self.process = subprocess.Popen(
@@ -33,6 +35,7 @@ class DrsProcess:
             env={**os.environ, **(env or {})},
             # As a job started with `&` by a script (no job control) inherits it.
             preexec_fn=(lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None,
+            start_new_session=True,
         )
 
     def running(self) -> bool:
@@ -40,6 +43,22 @@ class DrsProcess:
 
     def send_signal(self, signal_number: int) -> None:
         self.process.send_signal(signal_number)
+
+    def signal_group(self, signal_number: int) -> None:
+        """The signal to the whole process group, as systemd, SLURM or `kill -- -PGID` send it."""
+        os.killpg(self.process.pid, signal_number)
+
+    def session_processes(self) -> list[int]:
+        """The processes still in this run's session (drs and whatever it started)."""
+        alive = []
+        for stat in pathlib.Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == self.process.pid and fields[0] != "Z":  # session id; not a zombie
+                alive.append(int(stat.parent.name))
+        return alive
 
     def wait(self, timeout: float) -> tuple[int, str]:
         """Exit status and everything the command printed."""

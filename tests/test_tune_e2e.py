@@ -492,21 +492,41 @@ def _wait_for(path_glob: str, directory: pathlib.Path, process, timeout: float =
     assert process.running(), "the run ended before it could be stopped"
 
 
-def test_sigterm_stops_like_ctrl_c(tmp_path, drs):
-    process = tiny_exp6(drs, tmp_path, 300, *NO_COMPILE)
+def test_sigterm_to_the_process_group_stops_like_ctrl_c_and_resume_loses_nothing(tmp_path, drs):
+    process = tiny_exp6(drs, tmp_path, 8, *NO_COMPILE)
     _wait_for("PPO_*/checkpoint_000001", tmp_path / "exp6", process)
-    process.send_signal(signal.SIGTERM)  # a scheduler's stop, `kill`
+    # How systemd, SLURM and `kill -- -PGID` stop a job: drs and everything in its group.
+    # Ray's processes have a group of their own, so the GCS outlives the signal and the
+    # running iteration is checkpointed.
+    process.signal_group(signal.SIGTERM)
     status, output = process.wait(120)
-    assert status == 143, output  # not Ray's abort (134), not 0
+    assert status == 143, output  # not Ray's abort (134), not 0, not 1 after a dead GCS
+    assert "Failed to connect to GCS" not in output
     assert f"continue with: drs resume {tmp_path / 'exp6'}" in output
+    deadline = time.monotonic() + 30
+    while process.session_processes() and time.monotonic() < deadline:  # ray.shutdown's
+        time.sleep(0.5)
+    assert not process.session_processes(), "Ray processes outlived drs"
+    status, output = drs("resume", str(tmp_path / "exp6")).wait(300)
+    assert status == 0, output
+    status, output = drs("curve", str(tmp_path / "exp6"), "--out", str(tmp_path / "curve")).wait(120)
+    assert status == 0, output
+    curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv")
+    assert curve["training_iteration"].tolist() == list(range(1, 9))  # each iteration once
 
 
 def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_path, drs):
 
     process = tiny_exp6(drs, tmp_path, 12, *NO_COMPILE)
     _wait_for("PPO_*/checkpoint_000005", tmp_path / "exp6", process)
-    process.process.kill()  # SIGKILL, just after a checkpoint: Tune's state may lag behind
+    process.signal_group(signal.SIGKILL)  # just after a checkpoint: Tune's state may lag behind
     _, printed = process.wait(30)
+    # Ray's processes, in a group of their own, die with drs: the GCS and raylet at once
+    # (fate sharing), the raylet's agents when they see it gone (within about a minute).
+    deadline = time.monotonic() + 120
+    while process.session_processes() and time.monotonic() < deadline:
+        time.sleep(0.5)
+    assert not process.session_processes(), "Ray processes outlived a killed drs"
     trial = _trial_dir(tmp_path / "exp6")
     before = len(_iterations(trial))
     # Written through: the run directory's result.json has every iteration the run printed

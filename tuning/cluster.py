@@ -2,6 +2,7 @@
 torch/OpenMP thread per process, and what a trial may ask of it. Below training and
 evaluation alike (`drs run`, `drs evaluate --workers`)."""
 
+import contextlib
 import json
 import os
 import signal
@@ -37,6 +38,30 @@ def _thread_variables_for_workers() -> dict[str, str]:
     return {v: os.environ[v] for v in THREAD_VARIABLES if v not in set_by_job}
 
 
+@contextlib.contextmanager
+def _ray_in_its_own_process_group():
+    """Start the local Ray's processes (GCS, raylet, and the workers they start) in a process
+    group of their own. systemd, SLURM and `kill -TERM -PGID` stop a job by signalling its
+    process group: in drs's group, Ray's GCS died at once, drs waited 60 s for it and no
+    trial could checkpoint. In their own group they live on while drs stops like Ctrl-C
+    (each trial's iteration checkpointed), and ray.shutdown ends them; if drs is killed,
+    Ray's fate sharing (a parent-death signal on Linux) still takes them with it."""
+    from ray._private import services
+
+    plain = services.ConsolePopen
+
+    class OwnGroupPopen(plain):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            kwargs.setdefault("process_group", 0)
+            super().__init__(*args, **kwargs)
+
+    services.ConsolePopen = OwnGroupPopen
+    try:
+        yield
+    finally:
+        services.ConsolePopen = plain
+
+
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     """Connect to the Ray cluster at `address` (or $RAY_ADDRESS, which ray.init reads when
     `address` is None), or start a local one with `num_cpus`."""
@@ -53,13 +78,14 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     # command installed (tuning/cli.py: SIGTERM stops like Ctrl-C) is put back after it.
     sigterm_handler = signal.getsignal(signal.SIGTERM)
     try:
-        ray.init(
-            address=address,
-            num_cpus=None if connecting else num_cpus,
-            runtime_env=runtime_env,
-            include_dashboard=None if connecting else False,
-            log_to_driver=False,
-        )
+        with contextlib.nullcontext() if connecting else _ray_in_its_own_process_group():
+            ray.init(
+                address=address,
+                num_cpus=None if connecting else num_cpus,
+                runtime_env=runtime_env,
+                include_dashboard=None if connecting else False,
+                log_to_driver=False,
+            )
     except ConnectionError as error:
         raise ConfigError(f"cannot reach the Ray cluster at {target}: {error}") from None
     if callable(sigterm_handler) and threading.current_thread() is threading.main_thread():
