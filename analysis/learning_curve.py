@@ -85,10 +85,12 @@ def read_curves(run_dir: pathlib.Path) -> pd.DataFrame:
 
 
 def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
-    """A run directory (TensorBoard event files) or the CSV `drs curve` wrote."""
-    if source.is_file():
-        return pd.read_csv(source, index_col="training_iteration")
-    return read_curves(source)
+    """A run directory (TensorBoard event files) or the CSV `drs curve` wrote; refused
+    without a single iteration (ValueError)."""
+    frame = pd.read_csv(source, index_col="training_iteration") if source.is_file() else read_curves(source)
+    if frame.empty or "episode_return_mean" not in frame or frame["episode_return_mean"].isna().all():
+        raise ValueError(f"{source}: no training iteration with a return in it")
+    return frame
 
 
 def recorded_threshold(record: dict[str, Any] | None) -> float:

@@ -334,7 +334,16 @@ def test_success_needs_the_finish_no_fall_and_the_threshold():
 
 
 @pytest.mark.parametrize(
-    "action", [np.full(8, np.nan), np.array([0.0] * 7 + [np.inf]), np.zeros(7), np.zeros((2, 8)), 0.5, None]
+    "action",
+    [
+        np.full(8, np.nan),
+        np.array([0.0] * 7 + [np.inf]),
+        np.zeros(7),
+        np.zeros((2, 8)),
+        0.5,
+        None,
+        np.full(8, 0.1 + 0.2j),  # numpy would cast it to real with only a warning
+    ],
 )
 def test_a_non_finite_or_misshaped_action_is_a_python_error_not_an_abort(action):
     env = QuadrupedWalker()

@@ -174,10 +174,22 @@ def test_pd_response_improves_with_control_frequency_then_levels_off(tmp_path):
         (["render", "no/such/checkpoint", "--out", "x.mp4"], "not an RLlib checkpoint"),
         (["render", OPEN_LOOP, "--out", "x.avi"], ".mp4 or .gif"),
         (["render", OPEN_LOOP, "--every", "0"], "positive"),
+        (["render", OPEN_LOOP, "--seed", "-1", "--out", "x.mp4"], "--seed: must be non-negative, got -1"),
+        (["plot", "episode", OPEN_LOOP, "--seed", "-1"], "--seed: must be non-negative, got -1"),
+        (["plot", "episode", OPEN_LOOP, "--max-steps", "0"], "--max-steps: must be positive, got 0"),
+        (["plot", "training", "HEADER_ONLY"], "no training iteration with a return in it"),
     ],
 )
-def test_bad_plot_and_render_input_is_one_line_and_exit_2(args, message, capsys):
-    assert main(args) == 2
+def test_bad_plot_and_render_input_is_one_line_and_exit_2(args, message, capsys, tmp_path):
+    if "HEADER_ONLY" in args:  # what drs curve writes for a run without rows
+        (tmp_path / "curve.csv").write_text("training_iteration,episode_return_mean\n")
+        args = [str(tmp_path / "curve.csv") if a == "HEADER_ONLY" else a for a in args]
+    status = None
+    try:
+        status = main(args)
+    except SystemExit as exit_:  # argparse's own errors
+        status = exit_.code
+    assert status == 2
     error = capsys.readouterr().err
     assert message in error and error.count("\n") == 1
 

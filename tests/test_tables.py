@@ -109,6 +109,19 @@ def _check_latex(latex: str, tmp_path: pathlib.Path) -> None:
         assert run.returncode == 0, run.stdout[-2000:]
 
 
+def test_a_damaged_evaluation_is_one_line(tmp_path, capsys):
+    empty = _results(tmp_path, "exp6", (0.9, 0.1), (0.9, 0.1))
+    (empty / "evaluation.yaml").write_text("")
+    assert cli.main(["table", str(empty)]) == 2
+    assert "damaged evaluation" in capsys.readouterr().err
+    (tmp_path / "b").mkdir()
+    no_terrain = _results(tmp_path / "b", "exp6", (0.9, 0.1), (0.9, 0.1))
+    summary = pd.read_csv(no_terrain / "summary.csv").drop(columns="terrain")
+    summary.to_csv(no_terrain / "summary.csv", index=False)
+    assert cli.main(["table", str(no_terrain)]) == 2
+    assert "lacks terrain" in capsys.readouterr().err
+
+
 def test_table_rejects_results_outside_it_and_non_evaluation_dirs(tmp_path, capsys):
     exp6 = _results(tmp_path, "exp6", (0.9, 0.1), (0.9, 0.1))
     assert cli.main(["table", str(exp6), "--table", "4.1"]) == 2

@@ -28,7 +28,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 from envs.constants import TARGET_VELOCITY
 from envs.terrain import TERRAIN_KINDS
@@ -94,6 +94,14 @@ class HelpFormat(argparse.ArgumentDefaultsHelpFormatter):
 HELP_FORMAT = HelpFormat
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with bad input as one line, as drs's own checks give it: the problem and
+    where the usage is, exit status 2 (argparse prints the whole usage first)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 class _Commands:
     """argparse's subparsers, each made with HELP_FORMAT."""
 
@@ -105,7 +113,7 @@ class _Commands:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="drs", description="DRS quadruped experiments on Ray Tune / RLlib", formatter_class=HELP_FORMAT
     )
     parser.add_argument("--version", action=_PrintVersion, help="print the version and git commit")
@@ -268,11 +276,25 @@ def _add_address(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be non-negative, got {value}")
+    return value
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
 def _add_episode_source(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("source", help='a checkpoint directory, or "open-loop" for the untrained trot')
     parser.add_argument("--terrain", choices=TERRAIN_KINDS, default="rough", help="terrain of the episode")
-    parser.add_argument("--seed", type=int, default=0, help="terrain seed")
-    parser.add_argument("--max-steps", type=int, help="cut the episode after N policy steps")
+    parser.add_argument("--seed", type=_non_negative, default=0, help="terrain seed")
+    parser.add_argument("--max-steps", type=_positive, help="cut the episode after N policy steps")
 
 
 def _add_plot(commands) -> None:
@@ -720,11 +742,24 @@ def _publish(args: argparse.Namespace) -> int:
 
 
 def _check_evaluation_dirs(directories: list[pathlib.Path]) -> None:
+    import pandas as pd
+    import yaml
+
     from tuning.experiment import ConfigError
 
     for directory in directories:
         if not (directory / "summary.csv").is_file() or not (directory / "evaluation.yaml").is_file():
             raise ConfigError(f"{directory}: not a drs evaluate directory (summary.csv, evaluation.yaml)")
+        try:
+            info = yaml.safe_load((directory / "evaluation.yaml").read_text())
+            columns = pd.read_csv(directory / "summary.csv", nrows=0).columns
+        except (yaml.YAMLError, UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError) as error:
+            raise ConfigError(f"{directory}: damaged evaluation ({str(error).splitlines()[0]})") from None
+        if not isinstance(info, dict) or not {"terrain", "success_rate", "falling_rate"} <= set(columns):
+            raise ConfigError(
+                f"{directory}: damaged evaluation (evaluation.yaml is not a mapping, or summary.csv lacks "
+                "terrain, success_rate or falling_rate): evaluate the checkpoint again with drs evaluate"
+            )
 
 
 def _table(args: argparse.Namespace) -> int:
