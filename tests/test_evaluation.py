@@ -168,6 +168,12 @@ def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys, committed_c
     assert cli.main(["evaluate", str(tmp_path), "--episodes", "0"]) == 2
     assert cli.main(["evaluate", str(tmp_path), "--seed", "-1"]) == 2
     assert "--seed must be non-negative" in capsys.readouterr().err
+    from tuning import run_record
+
+    busy = tmp_path / "busy"
+    with run_record.exclusive(str(busy)):  # another drs evaluate writing the same --out
+        assert cli.main(["evaluate", checkpoint, "--out", str(busy), "--episodes", "1"]) == 2
+    assert "being written by another drs process" in capsys.readouterr().err
 
 
 def test_thesis_table_transcription_is_consistent_across_tables():

@@ -696,19 +696,27 @@ def _evaluate(args: argparse.Namespace) -> int:
     _check_evaluation_options(args.episodes, args.workers, args.address)
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
+    from analysis.episode import validate_checkpoint
+    from tuning import run_record
+
     checkpoint = args.checkpoint.resolve()
+    out = args.out or checkpoint.parent / f"evaluation_{checkpoint.name}"
     try:
-        paths = evaluation.write(
-            checkpoint,
-            args.out or checkpoint.parent / f"evaluation_{checkpoint.name}",
-            episodes=args.episodes,
-            terrains=tuple(args.terrain),
-            seed=evaluation.EVALUATION_SEED if args.seed is None else args.seed,
-            workers=args.workers,
-            address=args.address,
-        )
+        validate_checkpoint(checkpoint)  # before the lock makes --out
+        with run_record.exclusive(str(out)):  # two evaluations into one --out: the second refused
+            paths = evaluation.write(
+                checkpoint,
+                out,
+                episodes=args.episodes,
+                terrains=tuple(args.terrain),
+                seed=evaluation.EVALUATION_SEED if args.seed is None else args.seed,
+                workers=args.workers,
+                address=args.address,
+            )
     except (FileNotFoundError, PermissionError) as error:  # before any episode ran
         raise ConfigError(str(error)) from None
+    except OSError as error:  # the lock could not make --out (a file in the way)
+        raise ConfigError(f"--out {out}: cannot be written ({error.strerror})") from None
     summary = evaluation.pd.read_csv(paths[1])  # summary.csv, as written
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     print("drs: wrote " + ", ".join(map(str, paths)))
