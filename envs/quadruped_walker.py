@@ -239,7 +239,7 @@ class QuadrupedWalker(gym.Env):
         if self.terrain is None:
             raise RuntimeError("call reset() before step()")
         if np.iscomplexobj(action):  # numpy would drop the imaginary part with a warning
-            raise ValueError(f"action must be {C.NUM_JOINTS} real numbers, got {action!r}")
+            raise ValueError(f"action must be {C.NUM_JOINTS} finite numbers, got {action!r} (complex)")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (C.NUM_JOINTS,) or not np.isfinite(action).all():
             # Chipmunk aborts the process on a NaN torque ("maxForce must be positive").
