@@ -68,11 +68,35 @@ def tiny_exp6(drs, storage: pathlib.Path | str, iterations: int, *extra: str, en
     )
 
 
-@pytest.mark.smoke
-def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
-    status, output = tiny_exp6(drs, tmp_path, 2).wait(300)
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> tuple[pathlib.Path, str]:
+    """One 2-iteration run of exp6 as a user starts it (the compiled update included), for
+    the tests that read it: the run directory and what drs printed."""
+    from conftest import DrsProcess
+
+    storage = tmp_path_factory.mktemp("tiny_run")
+    process = DrsProcess(
+        (
+            "run",
+            "experiments/thesis.yaml",
+            "--only",
+            "exp6",
+            "--stop-iters",
+            "2",
+            "--storage",
+            str(storage),
+            *TINY,
+        ),
+        storage / "drs.log",
+    )
+    status, output = process.wait(300)
     assert status == 0, output
-    run_dir = tmp_path / "exp6"
+    return storage / "exp6", output
+
+
+@pytest.mark.smoke
+def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tiny_run):
+    run_dir, output = tiny_run
     trial = _trial_dir(run_dir)
     assert sorted(p.name for p in trial.glob("checkpoint_*")) == ["checkpoint_000000", "checkpoint_000001"]
     assert list(trial.glob("events.out.tfevents.*")), "no TensorBoard event file"
@@ -126,6 +150,9 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tmp_path, drs):
     assert "Trial status" not in output and "Tuner.restore" not in output
     assert "Configuration for experiment" not in output and "/tmp/ray" not in output  # Tune's box, its path
 
+
+def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, drs):
+    run_dir, _ = tiny_run
     relative = os.path.relpath(run_dir, REPO)  # as a user types it (README): relative to the repository
     status, curve_output = drs("curve", relative, "--out", str(tmp_path / "curve")).wait(120)
     assert status == 0, curve_output
