@@ -1,9 +1,10 @@
 """Every number the thesis specifies for the environment, in one place.
 
-Section references are to ../shared/thesis.md. Lengths written in pixels (px) are the
-thesis's drawing units; the simulation works in metres, px * SCALE, exactly as
-Gymnasium's BipedalWalker does. docs/fidelity.md maps each constant to its source and
-records the choices made where the thesis is silent or contradicts itself.
+Section references are to the thesis (*Learning Versatile Motor Skills for Dynamic
+Quadruped Locomotion*). Lengths written in pixels (px) are the thesis's drawing units;
+the simulation works in metres, px * SCALE, exactly as Gymnasium's BipedalWalker does.
+docs/fidelity.md maps each constant to its source and records the choices made where the
+thesis is silent or contradicts itself.
 """
 
 import math
