@@ -89,5 +89,5 @@ sessions:
   - '1'
   - --storage
   - runs
-  iterations_reached: 740
+  iterations_reached: 930
   in_progress_when_published: true

@@ -89,5 +89,5 @@ sessions:
   - '1'
   - --storage
   - runs
-  iterations_reached: 720
+  iterations_reached: 920
   in_progress_when_published: true
