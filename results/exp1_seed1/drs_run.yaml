@@ -78,7 +78,7 @@ experiment:
   description: ''
 sessions:
 - started: '2026-12-18T12:26:06'
-  ended: null
+  ended: '2026-12-18T15:08:37'
   command:
   - /work/main/.venv/bin/drs
   - run
@@ -89,5 +89,12 @@ sessions:
   - '1'
   - --storage
   - runs
-  iterations_reached: 920
-  in_progress_when_published: true
+  iterations_reached: 1000
+outcome:
+  recorded: '2026-12-18T15:08:37'
+  trials:
+    PPO_QuadrupedWalker-v0_32b1f_00000_0_2026-12-18_12-26-06:
+      iterations: 1000
+      entropy_converged_at: 500
+      learner_update: jax
+      checkpoint: /work/main/runs/seed1/exp1/PPO_QuadrupedWalker-v0_32b1f_00000_0_2026-12-18_12-26-06/checkpoint_000099
