@@ -11,7 +11,7 @@ them), the observation, and the diagnostics in `info`.
 """
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -45,6 +45,23 @@ OBS_FOOT_CONTACTS = slice(20, 24)
 OBS_LIDAR = slice(24, 44)
 OBS_SIZE = 44
 
+# The attributes of an episode's world, which a copy rebuilds by replay (__getstate__).
+WORLD = (
+    "terrain",
+    "_space",
+    "_robot",
+    "_body",
+    "_pending_polygons",
+    "_ground_built_until",
+    "_foot_contact_count",
+    "_body_touched_ground",
+    "_steps",
+    "_episode_return",
+    "_q",
+    "_qd",
+    "_previous_shaping",
+)
+
 SET_FRICTION = pymunk.Shape.friction.fset
 SET_COLLISION_TYPE = pymunk.Shape.collision_type.fset
 # Ground shapes exist at least this far ahead of the body (m): past the reach of the legs
@@ -60,6 +77,16 @@ def lidar_angles(preset: str) -> np.ndarray:
     return np.concatenate(
         [np.linspace(*ranges[side], C.LIDAR_RAYS_PER_SENSOR) * C.DEG for side in ("front", "rear")]
     )
+
+
+class EpisodeStart(NamedTuple):
+    """What an episode's world is built from: np_random's state before the terrain is
+    drawn, and the reset's options."""
+
+    rng_state: dict[str, Any]
+    terrain: str
+    obstacles: tuple[str, ...] | None
+    hold_body: bool
 
 
 class QuadrupedWalker(gym.Env):
@@ -115,18 +142,30 @@ class QuadrupedWalker(gym.Env):
             raise ValueError(f"obstacles must be a list of obstacle kinds, got {obstacles!r}")
         if not isinstance(hold, (bool, np.bool_)):
             raise ValueError(f"hold_body must be True or False, got {hold!r}")
-        self.terrain = generate_terrain(self.np_random, terrain_kind, obstacles)
+        # Where a copy's replay starts (see __getstate__): the generator before the terrain.
+        start = EpisodeStart(
+            self.np_random.bit_generator.state,
+            terrain_kind,
+            None if obstacles is None else tuple(obstacles),
+            bool(hold),
+        )
+        observation, info = self._build_world(start)
+        self._episode_start = start
+        return observation, info
+
+    def _build_world(self, start: EpisodeStart) -> tuple[np.ndarray, dict[str, Any]]:
+        """The episode's terrain (drawn from np_random), space and robot, at step 0."""
+        self.terrain = generate_terrain(self.np_random, start.terrain, start.obstacles)
 
         # A fresh space every episode: pymunk caches contact impulses between steps.
         self._space = pymunk.Space()
         self._space.gravity = (0.0, C.GRAVITY)
         self._pending_polygons = self.terrain.solid_polygons()[::-1]  # next one last
         self._build_ground_until(self.start_x + GROUND_LOOKAHEAD)
-        hold = bool(hold)
         start_y = self.terrain.ground_height(self.start_x) + LEG_LENGTH + BODY_HALF_HEIGHT + 0.02
-        if hold:
+        if start.hold_body:
             start_y += LEG_LENGTH  # high enough for the legs to swing freely
-        self._robot = Robot(self._space, self.start_x, start_y, hold=hold)
+        self._robot = Robot(self._space, self.start_x, start_y, hold=start.hold_body)
         self._body = self._robot.body
         self._foot_contact_count = [0] * C.NUM_LEGS
         self._body_touched_ground = False
@@ -141,6 +180,7 @@ class QuadrupedWalker(gym.Env):
         self._space.on_collision(COLLISION_BODY, COLLISION_GROUND, begin=self._body_begin)
 
         self._steps = 0
+        self._actions: list[np.ndarray] = []  # this episode's, for a copy's replay
         self._episode_return = 0.0
         self._q, self._qd = self._robot.read_joints()
         self._previous_shaping = 0.0
@@ -172,8 +212,8 @@ class QuadrupedWalker(gym.Env):
         self._ground_built_until = x
 
     # --- Contact detector --------------------------------------------------------------
-    # A replaced space (after reset, or an unpickled copy's) that is freed late still calls
-    # its separate callbacks: only the current space's events count.
+    # A space replaced by a reset that is freed late still calls its separate callbacks:
+    # only the current space's events count.
     def _foot_begin(self, arbiter: pymunk.Arbiter, space: pymunk.Space, leg: int) -> None:
         if space is self._space:
             self._foot_contact_count[leg] += 1
@@ -190,13 +230,39 @@ class QuadrupedWalker(gym.Env):
     def foot_contacts(self) -> np.ndarray:
         return np.array([count > 0 for count in self._foot_contact_count])
 
-    # --- Pickling: the robot rebuilds its Chipmunk pointers, the renderer is not kept ----
+    # --- Copies (pickle, deepcopy): the episode replayed, bit for bit ------------------
     def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_renderer": None}
+        """Everything but the world (and the renderer): a pickled pymunk space loses
+        Chipmunk's cached contact impulses and diverges at its next step, so a copy
+        rebuilds the world from the episode's start and replays its actions instead."""
+        state = {key: value for key, value in self.__dict__.items() if key not in WORLD}
+        if self.terrain is not None:
+            state["_copied_robot"] = self._robot.state()
+        return {**state, "_renderer": None}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        copied_robot = state.pop("_copied_robot", None)
+        self.__dict__.update(state)
+        self.terrain = None
+        if copied_robot is None:  # copied before its first reset
+            return
+        generator = self.np_random.bit_generator.state
+        self.np_random.bit_generator.state = self._episode_start.rng_state
+        self._build_world(self._episode_start)
+        for action in state["_actions"]:
+            self.step(action)
+        self.np_random.bit_generator.state = generator
+        if not np.array_equal(self._robot.state(), copied_robot):
+            raise TypeError(
+                "this QuadrupedWalker cannot be copied mid-episode: its robot was moved outside "
+                "step(), so replaying the episode does not rebuild it; copy it after reset()"
+            )
 
     # --- The step, in phases -----------------------------------------------------------
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        targets = self._joint_targets(action)
+        action = self._checked_action(action)
+        self._actions.append(action)
+        targets = action_to_targets(action)
         previous_qd = self._qd
         self._q, self._qd, torques, errors = self._robot.pd_control(targets, self._q, self._qd)
         self._steps += 1
@@ -235,16 +301,17 @@ class QuadrupedWalker(gym.Env):
         index, self._resets = self._resets, self._resets + 1
         return seeds[index % len(seeds)], terrains[(index // len(seeds)) % len(terrains)]
 
-    def _joint_targets(self, action: np.ndarray) -> np.ndarray:
+    def _checked_action(self, action: np.ndarray) -> np.ndarray:
+        """The action as a float64 array of its own (the caller may reuse theirs)."""
         if self.terrain is None:
             raise RuntimeError("call reset() before step()")
         if np.iscomplexobj(action):  # numpy would drop the imaginary part with a warning
             raise ValueError(f"action must be {C.NUM_JOINTS} finite numbers, got {action!r} (complex)")
-        action = np.asarray(action, dtype=np.float64)
+        action = np.array(action, dtype=np.float64)
         if action.shape != (C.NUM_JOINTS,) or not np.isfinite(action).all():
             # Chipmunk aborts the process on a NaN torque ("maxForce must be positive").
             raise ValueError(f"action must be {C.NUM_JOINTS} finite numbers, got {action!r}")
-        return action_to_targets(action)
+        return action
 
     def _stream_ground(self, x: float) -> None:
         if x + GROUND_LOOKAHEAD > self._ground_built_until:

@@ -7,8 +7,6 @@ upper and lower leg, positive when the lower leg folds backward. Both are 0 with
 straight down.
 """
 
-from typing import Any
-
 import numpy as np
 import pymunk
 import pymunk.batch
@@ -93,9 +91,6 @@ class Robot:
     """The body and four two-link legs, built into `space` with the body's centre at
     (x, y); `hold` pins the body (kinematic) so that the legs swing in the air."""
 
-    # Chipmunk's pointers and the read buffer are rebuilt on unpickling; the links are pickled.
-    UNPICKLABLE = ("_link_buffer", "_link_handles", "_motor_handles")
-
     def __init__(self, space: pymunk.Space, x: float, y: float, hold: bool) -> None:
         self.space = space
         body = pymunk.Body(body_type=pymunk.Body.KINEMATIC if hold else pymunk.Body.DYNAMIC)
@@ -155,12 +150,11 @@ class Robot:
         self._motor_handles = [motor._constraint for motor in self._motors]
         self._link_buffer = pymunk.batch.Buffer()
 
-    def __getstate__(self) -> dict[str, Any]:
-        return {key: value for key, value in self.__dict__.items() if key not in self.UNPICKLABLE}
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state)
-        self._bind_chipmunk()
+    def state(self) -> np.ndarray:
+        """Every link's position, velocity, angle and angular velocity (NUM_LINKS, 6)."""
+        return np.array(
+            [(*link.position, *link.velocity, link.angle, link.angular_velocity) for link in self._links]
+        )
 
     @property
     def masses(self) -> dict[str, float]:

@@ -209,26 +209,38 @@ def test_reset_options_are_validated():
         env.reset(seed=0, options={"hold_body": "no"})  # a non-empty string is not True
 
 
-def test_the_env_pickles_and_deep_copies_mid_episode():
+@pytest.mark.parametrize("copy_env", [lambda env: pickle.loads(pickle.dumps(env)), copy.deepcopy])
+def test_a_copy_made_mid_episode_continues_bit_for_bit(copy_env):
     env = QuadrupedWalker()
     env.reset(seed=3)
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        env.step(rng.uniform(-1, 1, 8))
-    for copy_ in (pickle.loads(pickle.dumps(env)), copy.deepcopy(env)):
-        assert copy_._body.position == env._body.position and copy_._steps == env._steps
-        # The copy goes on stepping its own world (Chipmunk's cached contact impulses are
-        # not pickled, so not bit for bit), and a reset makes it the same env again.
-        for _ in range(20):
-            observation, reward, *_ = copy_.step(rng.uniform(-1, 1, 8))
-            assert copy_.observation_space.contains(observation) and np.isfinite(reward)
-        assert all(count >= 0 for count in copy_._foot_contact_count)
-        np.testing.assert_array_equal(copy_.reset(seed=5)[0], QuadrupedWalker().reset(seed=5)[0])
-        actions = rng.uniform(-1, 1, (30, 8))
-        fresh = QuadrupedWalker()
-        fresh.reset(seed=5)
-        for action in actions:
-            np.testing.assert_array_equal(copy_.step(action)[0], fresh.step(action)[0])
+    gait, rng = SinusoidalGait(), np.random.default_rng(0)
+    action = np.empty(8, dtype=np.float32)  # one array, refilled: the env keeps its own
+    for step in range(60):  # walking: Chipmunk holds contact impulses from step to step
+        action[:] = gait.action(step) + rng.normal(0, 0.02, 8)
+        *_, info = env.step(action)
+    assert env.foot_contacts.any() and not info["fallen"]
+    copied = copy_env(env)
+    for step in range(60, 100):
+        action = gait.action(step) + rng.normal(0, 0.02, 8).astype(np.float32)
+        ours, theirs = env.step(action), copied.step(action)
+        np.testing.assert_array_equal(ours[0], theirs[0])
+        assert ours[1:4] == theirs[1:4]  # reward, terminated, truncated
+    assert env._episode_return == copied._episode_return and env._steps == copied._steps == 100
+    # Both draw the same next episode.
+    np.testing.assert_array_equal(env.reset()[0], copied.reset()[0])
+    np.testing.assert_array_equal(env.terrain.surface, copied.terrain.surface)
+
+
+def test_an_env_changed_outside_step_refuses_a_copy_and_a_fresh_one_copies():
+    env = QuadrupedWalker()
+    pickle.loads(pickle.dumps(env)).reset(seed=1)  # before its first reset
+    env.reset(seed=3)
+    env.step(np.zeros(8))
+    env.body.velocity = (5.0, 0.0)  # not something a replay of the actions can rebuild
+    with pytest.raises(TypeError, match="cannot be copied mid-episode: its robot was moved outside step"):
+        copy.deepcopy(env)
+    env.reset(seed=3)
+    np.testing.assert_array_equal(copy.deepcopy(env).step(np.zeros(8))[0], env.step(np.zeros(8))[0])
 
 
 @pytest.mark.parametrize(
