@@ -1,34 +1,29 @@
-"""RESULTS.md from the committed rows: tables 4.1-4.3 beside the thesis's numbers (drs
-table --paper), what trained each row, and the thesis's conclusions checked against the
-measured rates and their 95 % Wilson intervals.
+"""RESULTS.md from the committed rows: tables 4.1-4.3 over the training seeds beside the
+thesis's numbers, the curves over the seeds, the seed-0 tables of the thesis's protocol
+(drs table --paper), what trained each row, and the thesis's conclusions tested
+(analysis/conclusions.py).
 
     drs results [--results results] [--out RESULTS.md]
 
 A row's result is `results/<row>/` for the rows of table 4.3 (baseline, exp1 ... exp6):
 its evaluation/ (drs evaluate), drs_run.yaml and learning_curve.csv. Rows not there yet
 are reported as missing, and a conclusion that needs them as not yet checked. The same
-row trained with another seed N is `results/<row>_seed<N>/`; where a row has several
-seeds, a section reports them (drs seeds), and where exp5 and exp6 both have, the DRS
-conclusions are checked on their means over the seeds as well.
+row trained with another seed N is `results/<row>_seed<N>/`.
 """
 
 import datetime
 import os
 import pathlib
 import re
-from collections.abc import Callable
 
 import pandas as pd
 import yaml
 
-from analysis import seeds, tables
+from analysis import conclusions, seeds, tables
 from analysis.evaluation import evaluated_checkpoint, evaluated_env_config, finished_without_falling
 from envs import constants as C
-from envs.terrain import TERRAIN_KINDS
 from tuning import checkpoints
 
-Rates = dict[str, float | None]  # <rate>, <rate>_low, <rate>_high for each of tables.RATE_COLUMNS
-Rows = dict[str, Rates]
 COLLAPSED_EXPLAINED_VARIANCE = 0.005  # below this in every one of the last iterations
 NEARBY_THRESHOLDS = (250.0, 275.0, 300.0, 325.0, 350.0)  # "How much hangs on the threshold"
 TABLE_TITLES = {
@@ -58,161 +53,22 @@ def row_seed_directories(results: pathlib.Path, row: str) -> list[pathlib.Path]:
     return [results / row, *(other_seeds[seed] for seed in sorted(other_seeds))]
 
 
-def seed_directories(results: pathlib.Path) -> dict[str, list[pathlib.Path]]:
-    """The evaluation directories of each row of table 4.3 trained with more than one
-    seed: results/<row>/ and results/<row>_seed<N>/."""
+def seed_directories(results: pathlib.Path, fewest: int = 2) -> dict[str, list[pathlib.Path]]:
+    """The evaluation directories of each row of table 4.3 evaluated with at least `fewest`
+    seeds: results/<row>/ and results/<row>_seed<N>/."""
     found = {}
     for row in tables.TABLES["4.3"]:
         candidates = row_seed_directories(results, row)
         evaluations = [c / "evaluation" for c in candidates if (c / "evaluation" / "summary.csv").is_file()]
-        if len(evaluations) > 1:
+        if len(evaluations) >= fewest:
             found[row] = evaluations
     return found
 
 
-def _left_out(in_training: dict[str, list[str]], rows: tuple[str, ...]) -> str:
-    """The sentence naming the seeds of `rows` that the means over the seeds leave out."""
-    names = [name for row in rows for name in in_training.get(row, [])]
-    return f" Not in these means, not evaluated yet: {', '.join(names)}." if names else ""
-
-
-def _rate(row: Rates, column: str) -> str:
-    value, low, high = (row.get(f"{column}{suffix}") for suffix in ("", "_low", "_high"))
-    interval = f" ({100 * low:.0f}-{100 * high:.0f})" if low is not None else ""
-    return f"{100 * value:.0f} %{interval}"
-
-
-def _above(row: Rates, column: str, other: Rates) -> str:
-    """How `row`'s rate compares with `other`'s: beyond the intervals, in the point
-    estimates only, or not at all."""
-    value, other_value = row[column], other[column]
-    if row.get(f"{column}_low", value) > other.get(f"{column}_high", other_value):
-        return "higher beyond the 95 % intervals"
-    if value > other_value:
-        return "higher in the point estimate, within the intervals"
-    return "not higher"
-
-
-def _needs(rows: Rows, names: tuple[str, ...]) -> str | None:
-    missing = [name for name in names if name not in rows]
-    return f"Not checked yet: {', '.join(missing)} not evaluated." if missing else None
-
-
-def _drs_is_best(rows: Rows) -> str:
-    others = [name for name in ("exp1", "exp2", "exp4", "exp5") if name in rows]
-    if "exp6" not in rows or not others:
-        return _needs(rows, ("exp6", "exp1", "exp2", "exp4", "exp5")) or ""
-    lines = []
-    for terrain in TERRAIN_KINDS:
-        success, falling = f"{terrain}_success", f"{terrain}_falling"
-        exp6 = rows["exp6"]
-        verdicts = [
-            f"{name} {_rate(rows[name], success)}: {_above(exp6, success, rows[name])}" for name in others
-        ]
-        lowest = all(exp6[falling] <= rows[name][falling] for name in others if name != "exp1")
-        lines.append(
-            f"{terrain.capitalize()}: exp6 succeeds in {_rate(exp6, success)} of episodes; against "
-            + "; ".join(verdicts)
-            + f". Its falling rate {_rate(exp6, falling)} is "
-            + ("the lowest" if lowest else "not the lowest")
-            + " of the experiments with a high target (2, 4, 5)."
-        )
-    missing = _needs(rows, ("exp1", "exp2", "exp4", "exp5"))
-    return " ".join(lines) + (f" {missing}" if missing else "")
-
-
-def _v5_fails(rows: Rows) -> str:
-    if "exp3" not in rows:
-        return _needs(rows, ("exp3",)) or ""
-    exp3 = rows["exp3"]
-    rates = ", ".join(f"{t} {_rate(exp3, f'{t}_success')}" for t in TERRAIN_KINDS)
-    fails = all(exp3[f"{t}_success"] == 0 for t in TERRAIN_KINDS)
-    return f"exp3 (v* = 5 m/s) succeeds in {rates}: the claim {'holds' if fails else 'does not hold'}."
-
-
-def _new_lidar_helps(rows: Rows) -> str:
-    missing = _needs(rows, ("exp2", "exp4"))
-    if missing:
-        return missing
-    exp2, exp4 = rows["exp2"], rows["exp4"]
-    parts = [
-        f"{t}: exp4 succeeds in {_rate(exp4, f'{t}_success')} against exp2's {_rate(exp2, f'{t}_success')}, "
-        f"{_above(exp4, f'{t}_success', exp2)}; it falls in {_rate(exp4, f'{t}_falling')} against "
-        f"{_rate(exp2, f'{t}_falling')} (exp2's rate {_above(exp2, f'{t}_falling', exp4)})"
-        for t in TERRAIN_KINDS
-    ]
-    return "; ".join(parts) + (
-        " (thesis: success +6 points on both terrains; falling 13 % / 8 % for exp2, 14 % / 5 % for exp4)."
-    )
-
-
-def _drs_cuts_falling(rows: Rows) -> str:
-    missing = _needs(rows, ("exp5", "exp6"))
-    if missing:
-        return missing
-    parts = []
-    for t in TERRAIN_KINDS:
-        exp5, exp6 = rows["exp5"][f"{t}_falling"], rows["exp6"][f"{t}_falling"]
-        ratio = "no falls in exp6" if exp6 == 0 else f"{exp5 / exp6:.1f}x"
-        parts.append(
-            f"{t}: exp5 falls in {_rate(rows['exp5'], f'{t}_falling')}, exp6 in "
-            f"{_rate(rows['exp6'], f'{t}_falling')} ({ratio}; exp5's rate "
-            f"{_above(rows['exp5'], f'{t}_falling', rows['exp6'])})"
-        )
-    return "; ".join(parts) + " (thesis: 25 % / 17 % against 7 % / 5 %, about 3.5x)."
-
-
-def seed_means(aggregated: pd.DataFrame) -> Rows:
-    """Each experiment's rates averaged over its seeds (`seeds.aggregate`), with the bounds
-    of the bootstrap over the seeds in place of the Wilson interval."""
-    return {
-        record["Exp."]: {
-            f"{rate}{suffix}": record.get(f"{rate}_mean{suffix}")
-            for rate in tables.RATE_COLUMNS
-            for suffix in ("", "_low", "_high")
-        }
-        for record in aggregated.to_dict("records")
-    }
-
-
-def _seeds_of(per_seed: pd.DataFrame, experiment: str) -> str:
-    """ "seeds 0, 1, 2", and which of them were evaluated at an earlier iteration than the last."""
-    group = per_seed[per_seed["Exp."] == experiment]
-    text = "seeds " + ", ".join(str(seed) for seed in group["seed"])
-    iterations = pd.to_numeric(group["iteration"], errors="coerce")
-    earlier = group[iterations < iterations.max()]
-    if not earlier.empty:
-        at = ", ".join(f"{row.seed} at iteration {row.iteration}" for row in earlier.itertuples())
-        text += f", evaluated at iteration {iterations.max():.0f} except {at}"
-    return text
-
-
-def _drs_over_seeds(
-    per_seed: pd.DataFrame, aggregated: pd.DataFrame, in_training: dict[str, list[str]]
-) -> str | None:
-    """The DRS conclusions on the means over the seeds, where exp5 and exp6 both have several."""
-    means = seed_means(aggregated)
-    if "exp5" not in means or "exp6" not in means:
-        return None
-    success = "; ".join(
-        f"{t}: exp6 succeeds in {_rate(means['exp6'], f'{t}_success')} against exp5's "
-        f"{_rate(means['exp5'], f'{t}_success')}, {_above(means['exp6'], f'{t}_success', means['exp5'])}"
-        for t in TERRAIN_KINDS
-    )
-    which = "; ".join(f"{name}: {_seeds_of(per_seed, name)}" for name in ("exp5", "exp6"))
-    return (
-        f"Means over the seeds ({which}), with 95 % "
-        "bootstrap intervals over the seeds, which with so few seeds span at most the seeds' own range."
-        f"{_left_out(in_training, ('exp5', 'exp6'))} Success, {success}. Falling, {_drs_cuts_falling(means)}"
-    )
-
-
-CONCLUSIONS: tuple[tuple[str, Callable[[Rows], str]], ...] = (
-    ("DRS (exp6) has the best success rate and the lowest falling rate", _drs_is_best),
-    ("A target of v* = 5 m/s (exp3) fails", _v5_fails),
-    ("The new LIDAR (exp4) helps against the old (exp2)", _new_lidar_helps),
-    ("DRS cuts the falling rate of exp5 by about 3.5x", _drs_cuts_falling),
-)
+def _left_out(in_training: dict[str, list[str]]) -> str:
+    """The sentence naming the seeds still in training that the tables over the seeds leave out."""
+    names = [name for row in in_training.values() for name in row]
+    return f"Not in these tables, not evaluated yet: {', '.join(names)}." if names else ""
 
 
 def training_budget(row_dir: pathlib.Path, curve: pd.DataFrame | None) -> str:
@@ -350,8 +206,76 @@ def comparison_figure(results: pathlib.Path) -> pathlib.Path | None:
     return figures.save(figure, results, COMPARISON_FIGURE.removesuffix(".png"), (".png",))[0]
 
 
-def report(results: pathlib.Path, figure: pathlib.Path | None = None) -> str:
-    """RESULTS.md's text; `figure` (relative to where it is written) is shown first."""
+SEEDS_FIGURE = "seeds"  # results/<row>/figures/seeds.png: the row's curves over its seeds
+
+
+def seed_figures(results: pathlib.Path) -> dict[str, pathlib.Path]:
+    """results/<row>/figures/seeds.png for each row with at least two evaluated seeds that
+    have a learning curve: return, success, falling and the critic's fit over the seeds."""
+    from analysis import figures
+    from analysis.learning_curve import read_training_curves
+
+    written = {}
+    for row, evaluations in seed_directories(results).items():
+        curves = {
+            evaluation.parent.name: read_training_curves(evaluation.parent / "learning_curve.csv")
+            for evaluation in evaluations
+            if (evaluation.parent / "learning_curve.csv").is_file()
+        }
+        if len(curves) >= 2:
+            figure = figures.seeds_figure(curves, row)
+            written[row] = figures.save(figure, results / row / "figures", SEEDS_FIGURE, (".png",))[0]
+    return written
+
+
+def _tables(directories: dict[str, pathlib.Path], heading: str) -> list[str]:
+    """The seed-0 tables 4.1-4.3 beside the thesis's numbers (drs table --paper)."""
+    lines = []
+    for table, title in TABLE_TITLES.items():
+        lines += ["", f"{heading} {title}", ""]
+        present = [directories[name] for name in tables.TABLES[table] if name in directories]
+        if not present:
+            lines.append(f"No row of table {table} has been evaluated yet.")
+            continue
+        lines.append(tables.render(tables.build_table(present, table, paper=True), "markdown").rstrip())
+        lines += ["", f"Regenerate: `drs table {' '.join(map(str, present))} --table {table} --paper`"]
+    return lines
+
+
+def _tables_over_seeds(per_seed: pd.DataFrame, everything: list[pathlib.Path], left_out: str) -> list[str]:
+    lines = [
+        "",
+        "## Tables 4.1-4.3 over the training seeds",
+        "",
+        "Each cell: the mean over the row's training seeds, its 95 % bootstrap interval over the seeds "
+        "(with so few seeds it spans at most the seeds' own range) and each seed's rate in brackets, in "
+        "the order of the seeds column; `(thesis)` the thesis's number. The last column says whether each "
+        "of the thesis's numbers lies inside the range of our seeds (with one seed: equals it).",
+    ]
+    if left_out:
+        lines += ["", left_out]
+    aggregated = seeds.aggregate(per_seed)
+    for table, title in TABLE_TITLES.items():
+        frame = seeds.table_over_seeds(per_seed, aggregated, table)
+        lines += ["", f"### {title}", ""]
+        if frame.empty:
+            lines.append(f"No row of table {table} has been evaluated yet.")
+        else:
+            lines.append(tables.render(frame, "markdown").rstrip())
+    lines += [
+        "",
+        f"Regenerate (the mean and IQM over the seeds): `drs seeds {' '.join(map(str, everything))}`",
+    ]
+    return lines
+
+
+def report(
+    results: pathlib.Path,
+    figure: pathlib.Path | None = None,
+    seed_figures: dict[str, pathlib.Path] | None = None,
+) -> str:
+    """RESULTS.md's text; `figure` and `seed_figures` (relative to where it is written) are
+    shown first and with the curves over the seeds."""
     directories = row_directories(results)
     entries = tables.thesis_entries()
     rows = {name: tables.measured_row(path, entries).values for name, path in directories.items()}
@@ -360,8 +284,10 @@ def report(results: pathlib.Path, figure: pathlib.Path | None = None) -> str:
         "",
         f"Generated by `drs results` on {datetime.date.today():%Y-%m-%d} from `{results}/<row>/`. Every "
         "rate is measured by `drs evaluate` (deterministic policy, 100 episodes per terrain, terrain seeds "
-        "1000-1099) with its 95 % Wilson interval in brackets; `(thesis)` columns are the thesis's numbers, "
-        "`(diff)` ours minus the thesis's. Success: reached the end, never fell, return above 300.",
+        "1000-1099). The main tables give each row over its training seeds; the thesis's own protocol, "
+        "one trained policy per row, follows with each rate's 95 % Wilson interval in brackets, "
+        "`(thesis)` columns the thesis's numbers and `(diff)` ours minus the thesis's. Success: reached "
+        "the end, never fell, return above 300.",
         "",
         *([f"![Every row against the thesis]({figure.as_posix()})", ""] if figure else []),
         "## What was trained",
@@ -383,51 +309,48 @@ def report(results: pathlib.Path, figure: pathlib.Path | None = None) -> str:
             if iteration is not None:
                 pending = f"{directory.name} (in training, iteration {iteration})"
                 in_training.setdefault(name, []).append(pending)
-    for table, title in TABLE_TITLES.items():
-        lines += ["", f"## {title}", ""]
-        present = [directories[name] for name in tables.TABLES[table] if name in directories]
-        if present:
-            frame = tables.build_table(present, table, paper=True)
-            lines.append(tables.render(frame, "markdown").rstrip())
-        else:
-            lines.append(f"No row of table {table} has been evaluated yet.")
-        if present:
-            lines += ["", f"Regenerate: `drs table {' '.join(map(str, present))} --table {table} --paper`"]
+    everything = [directory for row in seed_directories(results, fewest=1).values() for directory in row]
+    per_seed = (
+        seeds.per_seed(everything) if everything else pd.DataFrame(columns=["Exp.", *tables.RATE_COLUMNS])
+    )
+    if everything:
+        lines += _tables_over_seeds(per_seed, everything, _left_out(in_training))
+    if seed_figures:
+        lines += ["", "## Curves over the seeds", ""]
+        for row, path in seed_figures.items():
+            lines += [f"![{row} over its seeds]({path.as_posix()})", ""]
+        lines.pop()
+    lines += ["", "## The thesis's protocol: one seed", "", "Seed 0 of each row (`results/<row>/`)."]
+    lines += _tables(directories, "###")
     if directories:
         lines += [
             "",
             "## Where the returns go",
             "",
-            "Episodes that reached the end of the course, per row and terrain: their median return "
-            "and the mean of each reward term over them (eq. 4.1 / 4.5; `drs evaluate`'s episodes.csv).",
+            "Episodes that reached the end of the course, per row and terrain (seed 0): their median "
+            "return and the mean of each reward term over them (eq. 4.1 / 4.5; `drs evaluate`'s "
+            "episodes.csv).",
             "",
             tables.render(returns_breakdown(directories), "markdown").rstrip(),
             "",
             "## How much hangs on the threshold",
             "",
             f"The thesis does not print its success threshold; {C.SUCCESS_THRESHOLD:g} is this project's "
-            "reading (docs/fidelity.md). The same episodes, counted as successes at other thresholds, "
-            "and the quartiles of the returns of those that finished: where the returns bunch near the "
-            "threshold, a few points of reward per episode move the success rate by tens of percent.",
+            "reading (docs/fidelity.md). The same episodes (seed 0), counted as successes at other "
+            "thresholds, and the quartiles of the returns of those that finished: where the returns bunch "
+            "near the threshold, a few points of reward per episode move the success rate by tens of "
+            "percent.",
             "",
             tables.render(threshold_sensitivity(directories), "markdown").rstrip(),
         ]
-    several, over_seeds = seed_directories(results), None
+    several = seed_directories(results)
     if several:
-        lines += ["", "## Several seeds", ""]
-        everything = [directory for directories in several.values() for directory in directories]
-        frame = seeds.per_seed(everything)
-        aggregated = seeds.aggregate(frame)
-        lines.append(seeds.render(frame, aggregated, "markdown").rstrip())
-        if in_training:
-            lines += ["", _left_out(in_training, tuple(in_training)).strip()]
-        lines += ["", f"Regenerate: `drs seeds {' '.join(map(str, everything))}`"]
-        over_seeds = _drs_over_seeds(frame, aggregated, in_training)
-    lines += ["", "## The thesis's conclusions, checked", ""]
-    for title, check in CONCLUSIONS:
-        lines += [f"**{title}.** {check(rows)}", ""]
-    if over_seeds:
-        lines += [f"**Over the seeds: DRS (exp6) against exp5.** {over_seeds}", ""]
+        lines += ["", "## Each seed", ""]
+        multi = [directory for row in several.values() for directory in row]
+        frame = seeds.per_seed(multi)
+        lines.append(seeds.render(frame, seeds.aggregate(frame), "markdown").rstrip())
+    lines += ["", "## The thesis's conclusions, tested", ""]
+    lines += conclusions.report(rows, per_seed)
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -450,7 +373,12 @@ def write(results: pathlib.Path, out: pathlib.Path, force: bool = False) -> path
             f"{out} reports {previous.group(1)} evaluated rows, {results} has {rows}: "
             "not replaced (--force replaces it)"
         )
+
+    def shown(path: pathlib.Path) -> pathlib.Path:
+        return pathlib.Path(os.path.relpath(path, out.resolve().parent))
+
     figure = comparison_figure(results)
-    shown = pathlib.Path(os.path.relpath(figure, out.resolve().parent)) if figure else None
-    out.write_text(report(results, shown) + f"\n<!-- drs results: {rows} evaluated rows -->\n")
+    curves = {row: shown(path) for row, path in seed_figures(results).items()}
+    text = report(results, shown(figure) if figure else None, curves)
+    out.write_text(text + f"\n<!-- drs results: {rows} evaluated rows -->\n")
     return out

@@ -21,8 +21,10 @@ import pandas as pd
 
 from analysis import tables
 from analysis.evaluation import recorded_run
+from envs.terrain import TERRAIN_KINDS
 
 RATES = tables.RATE_COLUMNS
+EPISODE_COLUMNS = tuple(f"{terrain}_episodes" for terrain in TERRAIN_KINDS)  # what a rate is out of
 BOOTSTRAP_SEED = 0  # the resampling is itself seeded: the same intervals every time
 
 
@@ -37,8 +39,8 @@ def training_seed(results_dir: pathlib.Path, run: dict | None = None) -> int:
 
 def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:
     """One row per evaluation: experiment (label), seed, the training iteration of the
-    evaluated checkpoint ("-" where it is not there to read) and the rates; a seed evaluated
-    twice for one experiment is an error."""
+    evaluated checkpoint ("-" where it is not there to read), the rates and the episodes per
+    terrain they are out of; a seed evaluated twice for one experiment is an error."""
     entries = tables.thesis_entries()
     rows = []
     for directory in map(pathlib.Path, results_dirs):
@@ -50,9 +52,10 @@ def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:
                 "seed": training_seed(directory, run),
                 "iteration": "-" if iteration is None else str(iteration),
                 **{rate: measured.values.get(rate) for rate in RATES},
+                **{column: measured.values.get(column) for column in EPISODE_COLUMNS},
             }
         )
-    frame = pd.DataFrame(rows, columns=["Exp.", "seed", "iteration", *RATES])
+    frame = pd.DataFrame(rows, columns=["Exp.", "seed", "iteration", *RATES, *EPISODE_COLUMNS])
     repeated = frame[frame.duplicated(["Exp.", "seed"], keep=False)]
     if not repeated.empty:
         first = repeated.iloc[0]
@@ -113,7 +116,37 @@ def render(frame: pd.DataFrame, aggregated: pd.DataFrame, fmt: str) -> str:
         return aggregated.to_csv(index=False)
     return (
         "Per seed:\n\n"
-        + tables.render(frame, "markdown")
+        + tables.render(frame.drop(columns=list(EPISODE_COLUMNS)), "markdown")
         + "\nOver the seeds (95 % bootstrap intervals over the seeds):\n\n"
         + tables.render(aggregated, "markdown")
     )
+
+
+def table_over_seeds(frame: pd.DataFrame, aggregated: pd.DataFrame, table: str) -> pd.DataFrame:
+    """Table `table` over the seeds: per row and rate the mean over the seeds with its
+    bootstrap interval and each seed's value, "66 % (49-80) [68, 80, 49]", beside the
+    thesis's number, and whether every thesis number lies inside the seeds' range."""
+    thesis = tables.paper_table(table)
+    records = []
+    for name in tables.TABLES[table]:
+        group, over = frame[frame["Exp."] == name], aggregated[aggregated["Exp."] == name]
+        if group.empty:
+            continue
+        record: dict[str, str] = {"Exp.": name, "seeds": over.iloc[0]["seeds"]}
+        outside = []
+        for rate in RATES:
+            values = group[rate].dropna().to_numpy(dtype=float)
+            reported = thesis.loc[name, rate]
+            if len(values):
+                mean, low, high = (over.iloc[0][f"{rate}_mean{suffix}"] for suffix in ("", "_low", "_high"))
+                per_seed_values = ", ".join(f"{100 * value:.0f}" for value in values)
+                record[rate] = f"{100 * mean:.0f} % ({100 * low:.0f}-{100 * high:.0f}) [{per_seed_values}]"
+            else:
+                record[rate] = "-"
+            record[f"{rate} (thesis)"] = "-" if pd.isna(reported) else f"{100 * reported:.0f} %"
+            in_range = pd.isna(reported) or not len(values)
+            if not in_range and not values.min() - 1e-9 <= reported <= values.max() + 1e-9:
+                outside.append(rate)
+        record["thesis in seed range"] = "no: " + ", ".join(outside) if outside else "yes"
+        records.append(record)
+    return pd.DataFrame(records)

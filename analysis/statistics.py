@@ -28,6 +28,8 @@ def boschloo(successes_a: int, trials_a: int, successes_b: int, trials_b: int) -
             raise ValueError(
                 f"a proportion needs 0 <= successes <= trials, trials >= 1: {successes}/{trials}"
             )
+    if successes_a + successes_b in (0, trials_a + trials_b):  # both none or both all: no difference
+        return 1.0  # (scipy gives NaN: its statistic is undefined on such a table)
     table = [[successes_a, trials_a - successes_a], [successes_b, trials_b - successes_b]]
     return float(stats.boschloo_exact(table, alternative="two-sided").pvalue)
 

@@ -1,8 +1,6 @@
 """`drs results`: RESULTS.md from results/<row>/, the thesis's conclusions checked from the
 measured rates and their intervals."""
 
-import pickle
-
 import pandas as pd
 import yaml
 
@@ -54,42 +52,54 @@ def _row(
     pd.DataFrame(episodes).to_csv(directory / "episodes.csv", index=False)
 
 
-def test_results_checks_the_conclusions_it_has_rows_for(tmp_path):
+def _conclusion(text: str, title: str) -> str:
+    """A conclusion's paragraph and its table of comparisons."""
+    return text.split(f"**{title}.**")[1].split("\n**")[0]
+
+
+def test_results_tests_the_conclusions_it_has_rows_for(tmp_path):
     _row(tmp_path, "exp5", rough=(70, 25), flat=(80, 17))
     _row(tmp_path, "exp6", rough=(91, 7), flat=(92, 5))
     text = results.report(tmp_path)
     assert "| exp6 | not trained yet" not in text and "| exp1 | not trained yet | - |" in text
-    assert "No row of table 4.1 has been evaluated yet." in text
-    assert "| exp5 | new | v_x* = 4 | static |" in text and "| exp6 | new | v_x* = 4 | DRS |" in text
-    # DRS against exp5: the falling rates and their ratio, from the rows.
-    beyond = "exp5's rate higher beyond the 95 % intervals"
-    assert f"rough: exp5 falls in 25 % (18-34), exp6 in 7 % (3-14) (3.6x; {beyond})" in text
-    within = "exp5's rate higher in the point estimate, within the intervals"  # 11 % touches 11 %
-    assert f"flat: exp5 falls in 17 % (11-26), exp6 in 5 % (2-11) (3.4x; {within})" in text
-    assert "exp5 70 % (60-78): higher beyond the 95 % intervals" in text  # exp6's 91 % (84-95)
-    assert "Not checked yet: exp3 not evaluated." in text
+    one_seed = text.split("## The thesis's protocol: one seed")[1]
+    assert "No row of table 4.1 has been evaluated yet." in one_seed
+    assert "| exp5 | new | v_x* = 4 | static |" in one_seed and "| exp6 | new | v_x* = 4 | DRS |" in one_seed
+    # DRS against exp5, seed 0: Boschloo on the same 100 episodes; 25/100 against 7/100 is
+    # significant, 17/100 against 5/100 too (both p < 0.05), in the claimed direction.
+    cuts = _conclusion(text, "DRS cuts the falling rate of exp5 by about 3.5x")
+    assert cuts.startswith(" Seed 0: **holds**; over the seeds: **cannot be told with these seeds**.")
+    assert "| exp6 < exp5: rough falling | 7 % against 25 %, p = 0.00" in cuts
+    assert "How many times as often exp5 falls as exp6: rough: seed 0 3.6x" in cuts
+    # One seed a side: the permutation test cannot go below p = 1.
+    assert "P(improvement) 1.00 (1.00-1.00), p = 1 (at best 1 with 1 + 1 seeds) | cannot be told" in cuts
+    best = _conclusion(text, "DRS (exp6) has the best success rate and the lowest falling rate")
+    assert "| exp6 > exp5: rough success | 91 % against 70 %, p = 0.00" in best and "| holds |" in best
+    assert "Not evaluated yet: exp1, exp2, exp4." in best and "not checked in full" in best
+    assert _conclusion(text, "A target of v* = 5 m/s (exp3) fails").startswith(" Not checked yet.")
     assert f"drs table {tmp_path}/exp5/evaluation {tmp_path}/exp6/evaluation --table 4.3 --paper" in text
 
 
-def test_the_lidar_conclusion_compares_falling_too_where_neither_succeeds(tmp_path):
-    _row(tmp_path, "exp2", rough=(0, 10), flat=(1, 6))
-    _row(tmp_path, "exp4", rough=(0, 5), flat=(0, 4))
-    text = results.report(tmp_path)
-    within = "exp2's rate higher in the point estimate, within the intervals"
-    assert (
-        f"rough: exp4 succeeds in 0 % (0-4) against exp2's 0 % (0-4), not higher; "
-        f"it falls in 5 % (2-11) against 10 % (6-17) ({within})"
-    ) in text
-    assert "flat: exp4 succeeds in 0 % (0-4) against exp2's 1 % (0-5), not higher" in text
+def test_a_conclusion_that_goes_the_other_way_does_not_hold(tmp_path):
+    _row(tmp_path, "exp2", rough=(60, 10), flat=(70, 6))
+    _row(tmp_path, "exp4", rough=(20, 5), flat=(72, 4))
+    lidar = _conclusion(results.report(tmp_path), "The new LIDAR (exp4) helps against the old (exp2)")
+    assert lidar.startswith(" Seed 0: **does not hold**")  # rough: 20 % against 60 %, the other way
+    assert "| exp4 > exp2: rough success | 20 % against 60 %" in lidar and "| does not hold |" in lidar
+    assert "| exp4 > exp2: flat success | 72 % against 70 %, p = 0.76" in lidar  # can't be told alone
+    _row(tmp_path, "exp3", rough=(8, 19), flat=(0, 17))  # 8 successes: told from none
+    fails = _conclusion(results.report(tmp_path), "A target of v* = 5 m/s (exp3) fails")
+    assert fails.startswith(" Seed 0: **does not hold**; over the seeds: **does not hold**.")
+    assert "| exp3: no rough success | 8 of 100, p = 0.00" in fails
+    assert "| exp3: no flat success | 0 of 100, p = 1 against none | holds |" in fails
 
 
 def test_results_command_writes_the_file(tmp_path, capsys):
     _row(tmp_path, "exp3", rough=(0, 19), flat=(0, 17))
     out = tmp_path / "RESULTS.md"
     assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0
-    assert (
-        "exp3 (v* = 5 m/s) succeeds in rough 0 % (0-4), flat 0 % (0-4): the claim holds." in out.read_text()
-    )
+    fails = _conclusion(out.read_text(), "A target of v* = 5 m/s (exp3) fails")
+    assert fails.startswith(" Seed 0: **holds**; over the seeds: **holds**.")
     assert "![Every row against the thesis](comparison.png)" in out.read_text()  # the headline figure
     assert (tmp_path / "comparison.png").stat().st_size > 10_000
     assert cli.main(["results", "--results", str(tmp_path / "nowhere")]) == 2
@@ -107,60 +117,51 @@ def test_results_command_writes_the_file(tmp_path, capsys):
     assert "no evaluated row" in capsys.readouterr().err
 
 
-def test_a_row_with_several_seeds_gets_a_section_and_keeps_seed_0_in_the_tables(tmp_path):
+def test_the_main_tables_are_over_the_seeds_and_the_seed_0_tables_follow(tmp_path):
     _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
     _row(tmp_path, "exp6", rough=(50, 10), flat=(60, 5), seed=1, directory_name="exp6_seed1")
+    _row(tmp_path, "exp3", rough=(0, 19), flat=(0, 17))
     text = results.report(tmp_path)
-    assert "## Several seeds" in text
-    assert f"drs seeds {tmp_path}/exp6/evaluation {tmp_path}/exp6_seed1/evaluation" in text
-    assert "| exp6 | 0, 1 | 59% (50-68)" in text  # the mean of the two seeds' rough success
-    table_4_3 = text.split("## Table 4.3")[1].split("##")[0]
-    assert "68% (58-76)" in table_4_3 and "50% (40-60)" not in table_4_3  # the thesis's row: seed 0
+    over_seeds = text.split("## Tables 4.1-4.3 over the training seeds")[1].split("\n## ")[0]
+    table_4_3 = over_seeds.split("### Table 4.3")[1]
+    # mean 59 % of (68, 50); thesis 91 % lies outside [50, 68]; falling 7 % inside [6, 10]
+    assert "| exp6 | 0, 1 | 59 % (50-68) [68, 50] | 91 % | 8 % (6-10) [6, 10] | 7 % |" in table_4_3
+    assert table_4_3.split("| exp6 |")[1].split("\n")[0].endswith("| no: rough_success, flat_success |")
+    assert "| exp3 | 0 | 0 % (0-0) [0] | 0 % | 19 % (19-19) [19] | 19 % |" in table_4_3  # one seed
+    assert "| 17 % | yes |" in table_4_3
+    assert f"drs seeds {tmp_path}/exp3/evaluation {tmp_path}/exp6/evaluation {tmp_path}/exp6_seed1" in text
+    one_seed = text.split("## The thesis's protocol: one seed")[1].split("\n## ")[0]
+    assert "68% (58-76)" in one_seed and "50% (40-60)" not in one_seed  # the thesis's row: seed 0
+    assert "## Each seed" in text and "| exp6 | 0, 1 | 59% (50-68)" in text  # the mean and IQM
+    assert "Not in these tables" not in over_seeds
+    (tmp_path / "exp6_seed2").mkdir()  # committed checkpoint-only: a curve, no evaluation
+    curve = {"training_iteration": [1, 355], "env_steps": [4000.0, 1420000.0]}
+    pd.DataFrame(curve).to_csv(tmp_path / "exp6_seed2" / "learning_curve.csv", index=False)
+    over_seeds = results.report(tmp_path).split("## Tables 4.1-4.3 over the training seeds")[1]
+    assert "Not in these tables, not evaluated yet: exp6_seed2 (in training, iteration 355)." in over_seeds
 
 
-def test_the_drs_conclusions_are_checked_on_the_seed_means_where_exp5_and_exp6_have_several(tmp_path):
-    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
-    _row(tmp_path, "exp6", rough=(80, 6), flat=(85, 5), seed=1, directory_name="exp6_seed1")
-    text = results.report(tmp_path)
-    assert "**Over the seeds" not in text  # exp5 has no second seed: nothing to compare over seeds
-    _row(tmp_path, "exp5", rough=(42, 8), flat=(58, 8))
-    _row(tmp_path, "exp5", rough=(22, 16), flat=(14, 22), seed=1, directory_name="exp5_seed1")
-    paragraph = results.report(tmp_path).split("**Over the seeds: DRS (exp6) against exp5.**")[1]
-    assert paragraph.startswith(" Means over the seeds (exp5: seeds 0, 1; exp6: seeds 0, 1)")
-    for directory, iteration in (("exp5", 1000), ("exp5_seed1", 136)):  # seed 1 was stopped early
-        checkpoint = tmp_path / directory / "checkpoint_000099"  # the one evaluation.yaml names
-        checkpoint.mkdir()
-        (checkpoint / "algorithm_state.pkl").write_bytes(pickle.dumps({"training_iteration": iteration}))
-    paragraph = results.report(tmp_path).split("**Over the seeds: DRS (exp6) against exp5.**")[1]
-    assert "(exp5: seeds 0, 1, evaluated at iteration 1000 except 1 at iteration 136; exp6: seeds 0, 1)" in (
-        paragraph
-    )
-    # rough success: exp6 averages 74 % over (68, 80), exp5 32 % over (42, 22)
-    assert "rough: exp6 succeeds in 74 % (68-80) against exp5's 32 % (22-42), higher beyond" in paragraph
-    # rough falling: 12 % over (8, 16) against 6 % over (6, 6), 2.0x
-    assert "rough: exp5 falls in 12 % (8-16), exp6 in 6 % (6-6) (2.0x; exp5's rate higher beyond" in paragraph
-    assert "flat: exp5 falls in 15 % (8-22), exp6 in 4 % (2-5) (4.3x;" in paragraph
-
-
-def test_the_means_over_the_seeds_name_the_seeds_still_in_training_they_leave_out(tmp_path):
+def test_the_conclusions_are_tested_over_the_seeds_each_row_has(tmp_path):
     for directory, seed, rates in (
         ("exp5", 0, ((42, 8), (58, 8))),
         ("exp5_seed1", 1, ((22, 16), (14, 22))),
+        ("exp5_seed2", 2, ((30, 12), (40, 12))),
         ("exp6", 0, ((68, 6), (77, 2))),
         ("exp6_seed1", 1, ((80, 6), (85, 5))),
+        ("exp6_seed2", 2, ((70, 5), (75, 4))),
     ):
         _row(tmp_path, directory.split("_")[0], *rates, seed=seed, directory_name=directory)
-    text = results.report(tmp_path)
-    assert "Not in these means" not in text
-    (tmp_path / "exp5_seed2").mkdir()  # committed checkpoint-only: a curve, no evaluation
-    curve = {"training_iteration": [1, 355], "env_steps": [4000.0, 1420000.0]}
-    pd.DataFrame(curve).to_csv(tmp_path / "exp5_seed2" / "learning_curve.csv", index=False)
-    text = results.report(tmp_path)
-    left_out = "Not in these means, not evaluated yet: exp5_seed2 (in training, iteration 355)."
-    assert left_out in text.split("## Several seeds")[1].split("## ")[0]
-    paragraph = text.split("**Over the seeds: DRS (exp6) against exp5.**")[1]
-    assert paragraph.startswith(" Means over the seeds (exp5: seeds 0, 1; exp6: seeds 0, 1)")
-    assert left_out in paragraph
+    cuts = _conclusion(results.report(tmp_path), "DRS cuts the falling rate of exp5 by about 3.5x")
+    # Every exp6 seed falls less than every exp5 seed: P(improvement) 1, and p = 0.1, the
+    # smallest three seeds a side can give: it cannot be told at 5 %.
+    assert (
+        "| exp6 < exp5: rough falling | 6 % against 8 %, p = 0.6 | cannot be told with these seeds |" in cuts
+    )
+    assert (
+        "6 % [6, 6, 5] against 12 % [8, 16, 12], P(improvement) 1.00 (1.00-1.00), p = 0.1 (at best 0.1 "
+        "with 3 + 3 seeds) | cannot be told with these seeds |"
+    ) in cuts
+    assert "over the seeds' means 2.1x" in cuts
 
 
 def test_other_seeds_are_listed_in_the_order_of_their_number(tmp_path):

@@ -11,6 +11,8 @@ def test_boschloo_separates_what_overlapping_wilson_intervals_do_not():
     assert statistics.boschloo(8, 100, 2, 100) == pytest.approx(0.0562, abs=5e-4)
     assert statistics.boschloo(50, 100, 50, 100) > 0.9  # no evidence of a difference
     assert statistics.boschloo(90, 100, 10, 100) < 1e-20
+    # Both none or both all: no difference, where scipy's statistic is undefined (NaN).
+    assert statistics.boschloo(0, 100, 0, 100) == 1.0 and statistics.boschloo(100, 100, 50, 50) == 1.0
     with pytest.raises(ValueError, match="successes"):
         statistics.boschloo(101, 100, 2, 100)
 
