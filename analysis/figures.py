@@ -5,6 +5,7 @@ drs plot seeds RUN_DIR|ROW_DIR ...             one row's learning curves over tr
 drs plot test EVALUATION_DIR                   figures 4.2, 4.16: test outcomes
 drs plot episode CHECKPOINT|open-loop          figures 4.7-4.8 (and 4.11-4.12, 4.18-4.19),
                                                3.7-3.8: joints, torques, PD errors
+drs plot gait CHECKPOINT|open-loop             the gait column: frames over a stride, footfalls
 drs plot velocity-reward                       figure 4.9: the velocity reward's shape
 drs plot pd-response                           figure 3.6: PD control frequency
 """
@@ -444,6 +445,62 @@ def episode_figures(
     paths += save(pd_error_figure(episode, title), out_dir, "pd_error", suffixes)
     paths += save(velocity_figure(episode, title), out_dir, "velocity", suffixes)
     return paths
+
+
+GAIT_FRAMES = 8  # frames over one stride
+GAIT_WINDOW_S = 3.0  # s of footfalls and hip angles shown
+GAIT_START_S = 4.0  # s: where the window starts, well after the start from rest
+GAIT_CROP_PX = (-90, 150)  # the frames' columns around the robot, px from where the camera keeps it
+
+
+def gait_figure(episode: Episode, title: str) -> plt.Figure:
+    """One episode's gait, to check its label by eye: frames over one stride, the
+    footfall diagram (a bar where a foot is on the ground) and the commanded hip angles
+    over GAIT_WINDOW_S, and the numbers the label is read from (analysis/evaluation.py)."""
+    from analysis.evaluation import gait_label, gait_measures
+    from envs.rendering import CAMERA_LEAD, VIEWPORT_W
+
+    contacts, targets = episode.stacked("foot_contacts"), episode.stacked("joint_targets")
+    measures = gait_measures(targets, contacts)
+    label = gait_label(measures, float(np.mean(episode.x_velocities)))
+    window = int(GAIT_WINDOW_S * C.POLICY_HZ)
+    start = max(0, min(int(GAIT_START_S * C.POLICY_HZ), episode.steps - window))
+    steps = np.arange(start, min(start + window, episode.steps))
+    figure = plt.figure(figsize=(13, 8))
+    grid = figure.add_gridspec(3, GAIT_FRAMES, height_ratios=[1.6, 1, 1])
+    stride_steps = C.POLICY_HZ / measures["stride_hz"] if measures["stride_hz"] > 0 else window
+    centre = int(CAMERA_LEAD * VIEWPORT_W)
+    if episode.frames:
+        for index in range(GAIT_FRAMES):
+            step = min(start + round(index * stride_steps / GAIT_FRAMES), len(episode.frames) - 1)
+            axis = figure.add_subplot(grid[0, index])
+            axis.imshow(episode.frames[step][:, centre + GAIT_CROP_PX[0] : centre + GAIT_CROP_PX[1]])
+            axis.set_title(f"t = {step / C.POLICY_HZ:.2f} s", fontsize=8)
+            axis.axis("off")
+    seconds = steps / C.POLICY_HZ
+    footfalls = figure.add_subplot(grid[1, :])
+    for leg in range(C.NUM_LEGS):
+        on_ground = contacts[steps, leg].astype(bool)
+        footfalls.fill_between(seconds, leg - 0.4, leg + 0.4, where=on_ground, step="mid", color="black")
+    footfalls.set_yticks(range(C.NUM_LEGS), C.LEG_NAMES)
+    footfalls.set_ylim(-0.6, C.NUM_LEGS - 0.4)
+    footfalls.invert_yaxis()
+    footfalls.set_title("footfalls: black where the foot is on the ground", fontsize=10)
+    hips = figure.add_subplot(grid[2, :], sharex=footfalls)
+    for leg, name in enumerate(C.LEG_NAMES):  # front legs dashed: a trot's diagonals overlap
+        hips.plot(seconds, targets[steps, 2 * leg], label=name, linestyle="--" if leg < 2 else "-")
+    hips.set(xlabel="time (s)", ylabel="commanded hip angle (rad)")
+    hips.legend(fontsize=8, ncol=C.NUM_LEGS)
+    hips.grid(alpha=0.3)
+    sync = ", ".join(
+        f"{pair} {measures[f'sync/{pair}']:+.2f}" for pair in ("diagonal_a", "diagonal_b", "front", "rear")
+    )
+    duty = ", ".join(f"{name} {measures[f'duty/{name}']:.2f}" for name in C.LEG_NAMES)
+    figure.suptitle(
+        f"{title}: {label}\nhip correlation {sync}; duty {duty}; stride {measures['stride_hz']:.2f} Hz",
+        fontsize=10,
+    )
+    return figure
 
 
 def _terms_title(terms: dict[str, float]) -> str:

@@ -7,7 +7,7 @@
     results/<row>/learning_curve.csv    and .png (`drs curve`), up to the checkpoint's iteration
   and, unless --checkpoint-only (a run still training, committed at the end of a session):
     results/<row>/evaluation/           `drs evaluate`: 100 rough + 100 flat episodes
-    results/<row>/figures/*.png         `drs plot training`, `test`, `episode` (rough, seed 1000)
+    results/<row>/figures/*.png         `drs plot training`, `test`, `episode` and `gait` (rough, seed 1000)
     results/<row>/rough_seed1000.mp4    `drs render` of that episode
 
 The evaluation runs on the copied checkpoint, so evaluation.yaml names the committed path.
@@ -225,5 +225,6 @@ def publish(
     episode = render(copied, out / VIDEO, EPISODE_TERRAIN, EPISODE_SEED)  # its data draws the figures too
     title = f"{copied.name}, {EPISODE_TERRAIN} seed {EPISODE_SEED} ({episode.steps} steps)"
     paths += [out / VIDEO, *figures.episode_figures(episode, title, figure_dir, (".png",))]
+    paths += figures.save(figures.gait_figure(episode, title), figure_dir, "gait", (".png",))
     say(f"drs: {out}: evaluation, figures, {VIDEO}")
     return paths

@@ -147,6 +147,36 @@ def returns_breakdown(directories: dict[str, pathlib.Path]) -> pd.DataFrame:
     return pd.DataFrame(records).fillna("-")
 
 
+GAIT_PAIRS = ("diagonal_a", "diagonal_b", "front", "rear")  # a trot: +, +, -, -
+GAIT_FIGURE = pathlib.Path("figures") / "gait.png"  # in a row's directory, as drs publish writes it
+
+
+def gait_table(directories: dict[str, pathlib.Path]) -> pd.DataFrame:
+    """Per evaluated directory and terrain: the labels of its episodes and the means over
+    them of the numbers the labels are read from (analysis/evaluation.py, gait_measures):
+    the correlation of the commanded hips of each pair of legs, each foot's duty factor and
+    the stride frequency. Evaluations made before drs measured them say so."""
+    records = []
+    for name, directory in directories.items():
+        episodes = pd.read_csv(directory / "episodes.csv")
+        for terrain, group in episodes.groupby("terrain", sort=False):
+            record = {"row": name, "terrain": terrain}
+            if "gait/stride_hz" not in group:  # its labels are of an older rule: not shown
+                records.append({**record, "labels": "evaluated before drs measured gaits"})
+                continue
+            labels = group["gait"].value_counts()
+            record["labels"] = ", ".join(f"{count} {gait}" for gait, count in labels.items())
+            record["hip correlation: " + " / ".join(GAIT_PAIRS)] = " / ".join(
+                f"{group[f'gait/sync/{pair}'].mean():+.2f}" for pair in GAIT_PAIRS
+            )
+            record["duty: " + " / ".join(C.LEG_NAMES)] = " / ".join(
+                f"{group[f'gait/duty/{leg}'].mean():.2f}" for leg in C.LEG_NAMES
+            )
+            record["stride (Hz)"] = f"{group['gait/stride_hz'].mean():.2f}"
+            records.append(record)
+    return pd.DataFrame(records).fillna("-")
+
+
 def threshold_sensitivity(
     directories: dict[str, pathlib.Path], thresholds: tuple[float, ...] = NEARBY_THRESHOLDS
 ) -> pd.DataFrame:
@@ -273,9 +303,10 @@ def report(
     results: pathlib.Path,
     figure: pathlib.Path | None = None,
     seed_figures: dict[str, pathlib.Path] | None = None,
+    gait_figures: dict[str, pathlib.Path] | None = None,
 ) -> str:
-    """RESULTS.md's text; `figure` and `seed_figures` (relative to where it is written) are
-    shown first and with the curves over the seeds."""
+    """RESULTS.md's text; `figure`, `seed_figures` and `gait_figures` (relative to where it
+    is written) are shown first, with the curves over the seeds and with the gaits."""
     directories = row_directories(results)
     entries = tables.thesis_entries()
     rows = {name: tables.measured_row(path, entries).values for name, path in directories.items()}
@@ -343,6 +374,20 @@ def report(
             "",
             tables.render(threshold_sensitivity(directories), "markdown").rstrip(),
         ]
+    if everything:
+        lines += [
+            "",
+            "## Gaits",
+            "",
+            "The gait column's numbers, from the commanded hip angles and the foot contacts after the "
+            "first second of each test episode (`drs evaluate`; a trot moves the diagonal pairs together, "
+            "+1, and front against rear, -1), and the labels they give; then one episode per row "
+            "(rough, terrain seed 1000, `drs plot gait`) to check the label by eye.",
+            "",
+            tables.render(gait_table({d.parent.name: d for d in everything}), "markdown").rstrip(),
+        ]
+        for name, path in (gait_figures or {}).items():
+            lines += ["", f"![{name}'s gait]({path.as_posix()})"]
     several = seed_directories(results)
     if several:
         lines += ["", "## Each seed", ""]
@@ -379,6 +424,11 @@ def write(results: pathlib.Path, out: pathlib.Path, force: bool = False) -> path
 
     figure = comparison_figure(results)
     curves = {row: shown(path) for row, path in seed_figures(results).items()}
-    text = report(results, shown(figure) if figure else None, curves)
+    gaits = {
+        row: shown(directory.parent / GAIT_FIGURE)
+        for row, directory in row_directories(results).items()
+        if (directory.parent / GAIT_FIGURE).is_file()
+    }
+    text = report(results, shown(figure) if figure else None, curves, gaits)
     out.write_text(text + f"\n<!-- drs results: {rows} evaluated rows -->\n")
     return out

@@ -129,6 +129,24 @@ def test_plot_episode_of_a_checkpoint(tmp_path):
     _assert_images(tmp_path, ["joints_25hz", "torques_100hz", "pd_error", "velocity"])
 
 
+def test_the_gait_figure_shows_the_open_loop_trot_as_a_trot(tmp_path):
+    args = ["plot", "gait", OPEN_LOOP, "--terrain", "flat", "--max-steps", "200", "--out", str(tmp_path)]
+    assert main(args) == 0
+    _assert_images(tmp_path, ["gait"])
+    policy, env_config = load_policy(OPEN_LOOP)
+    episode = run_episode(policy, env_config, "flat", seed=0, render=True, max_steps=200)
+    figure = figures.gait_figure(episode, "open-loop")
+    assert figure.texts[0].get_text().startswith("open-loop: trotting\nhip correlation diagonal_a +1.00")
+    frames = [axis for axis in figure.axes if axis.images]
+    assert len(frames) == figures.GAIT_FRAMES
+    # The frames span one stride of the 2 Hz trot, from t = 4 s: 0.5 s in 8 steps of 1/16 s.
+    assert [axis.get_title() for axis in frames[:2]] == ["t = 4.00 s", "t = 4.08 s"]
+    footfalls = next(axis for axis in figure.axes if axis.get_title().startswith("footfalls"))
+    assert [label.get_text() for label in footfalls.get_yticklabels()] == list(C.LEG_NAMES)
+    assert len(footfalls.collections) == C.NUM_LEGS  # one band of contacts per leg
+    figures.plt.close(figure)
+
+
 def test_episode_record_has_25_hz_and_100_hz_rows():
     policy, env_config = load_policy(OPEN_LOOP)
     episode = run_episode(policy, env_config, "flat", seed=0, max_steps=30)

@@ -96,8 +96,11 @@ def test_a_conclusion_that_goes_the_other_way_does_not_hold(tmp_path):
 
 def test_results_command_writes_the_file(tmp_path, capsys):
     _row(tmp_path, "exp3", rough=(0, 19), flat=(0, 17))
+    (tmp_path / "exp3" / "figures").mkdir()
+    (tmp_path / "exp3" / "figures" / "gait.png").write_bytes(b"drawn by drs publish")
     out = tmp_path / "RESULTS.md"
     assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0
+    assert "![exp3's gait](exp3/figures/gait.png)" in out.read_text().split("## Gaits")[1]
     fails = _conclusion(out.read_text(), "A target of v* = 5 m/s (exp3) fails")
     assert fails.startswith(" Seed 0: **holds**; over the seeds: **holds**.")
     assert "![Every row against the thesis](comparison.png)" in out.read_text()  # the headline figure
@@ -232,3 +235,25 @@ def test_the_nearby_thresholds_are_of_the_unscaled_return_whatever_the_reward_sc
     scaled = results.threshold_sensitivity({"exp6": directory}, (200.0, 300.0))
     pd.testing.assert_frame_equal(scaled, unscaled)
     assert scaled.loc[0, "finished: return quartiles"] == "250 / 350 / 350"
+
+
+def test_the_gaits_section_gives_the_numbers_behind_each_label(tmp_path):
+    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
+    _row(tmp_path, "exp5", rough=(42, 8), flat=(58, 8))
+    directory = tmp_path / "exp6" / "evaluation"
+    episodes = pd.read_csv(directory / "episodes.csv")
+    trot = {"diagonal_a": 0.9, "diagonal_b": 0.7, "front": -0.8, "rear": -0.6, "lateral_left": -0.7}
+    for pair, value in {**trot, "lateral_right": -0.7}.items():
+        episodes[f"gait/sync/{pair}"] = value
+    for leg, duty in zip(("front-left", "front-right", "rear-left", "rear-right"), (0.4, 0.5, 0.6, 0.3)):
+        episodes[f"gait/duty/{leg}"], episodes[f"gait/swing/{leg}"] = duty, 0.3
+    episodes["gait/stride_hz"] = [2.0 if index % 2 else 3.0 for index in range(len(episodes))]
+    episodes["gait"] = ["trotting"] * 150 + ["skipping"] * 50  # flat: 50 trotting, 50 skipping
+    episodes.to_csv(directory / "episodes.csv", index=False)
+    section = results.report(tmp_path).split("## Gaits")[1].split("\n## ")[0]
+    assert (
+        "| exp6 | rough | 100 trotting | +0.90 / +0.70 / -0.80 / -0.60 | 0.40 / 0.50 / 0.60 / 0.30 | 2.50 |"
+        in (section)
+    )
+    assert "| exp6 | flat | 50 trotting, 50 skipping |" in section
+    assert "| exp5 | rough | evaluated before drs measured gaits | - | - | - |" in section

@@ -323,6 +323,8 @@ def _add_plot(commands) -> None:
     test.add_argument("source", type=pathlib.Path, help="directory with episodes.csv")
     episode = kinds.add_parser("episode", help="figures 4.7-4.8, 3.7-3.8: joints, torques, PD errors")
     _add_episode_source(episode)
+    gait = kinds.add_parser("gait", help="the gait column: frames over a stride, footfalls, hip angles")
+    _add_episode_source(gait)
     reward = kinds.add_parser("velocity-reward", help="figure 4.9: the velocity reward and its zeros")
     reward.add_argument(
         "--target",
@@ -339,7 +341,7 @@ def _add_plot(commands) -> None:
         metavar="HZ",
         help="PD control frequencies",
     )
-    for parser in (training, compare, over_seeds, test, episode, reward, response):
+    for parser in (training, compare, over_seeds, test, episode, gait, reward, response):
         default = "the source directory" if parser in (training, test) else DEFAULT_FIGURES
         parser.add_argument("--out", type=pathlib.Path, help=f"output directory (default: {default})")
 
@@ -837,7 +839,7 @@ def _plot(args: argparse.Namespace) -> int:
             title = evaluation_title(directory)
             figure = figures.evaluation_figure(episodes, title, evaluated_threshold(directory))
             paths = figures.save(figure, args.out or directory, "test")
-        elif args.figure == "episode":
+        elif args.figure in ("episode", "gait"):
             paths = _plot_episode(args, out)
         elif args.figure == "velocity-reward":
             paths = figures.save(figures.velocity_reward_figure(args.target), out, "velocity_reward")
@@ -891,13 +893,17 @@ def _run_label(source: pathlib.Path) -> str:
 
 
 def _plot_episode(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.Path]:
+    """`drs plot episode` (joints, torques, PD errors) or `drs plot gait` (frames, footfalls)."""
     from analysis import figures
     from analysis.episode import load_policy, run_episode
 
     policy, env_config = load_policy(args.source)
-    episode = run_episode(policy, env_config, args.terrain, args.seed, max_steps=args.max_steps)
+    gait = args.figure == "gait"
+    episode = run_episode(policy, env_config, args.terrain, args.seed, render=gait, max_steps=args.max_steps)
     name = "open-loop" if args.source == "open-loop" else pathlib.Path(args.source).name
     title = f"{name}, {args.terrain} seed {args.seed} ({episode.steps} steps)"
+    if gait:
+        return figures.save(figures.gait_figure(episode, title), out, "gait")
     return figures.episode_figures(episode, title, out)
 
 
