@@ -257,17 +257,24 @@ def evaluated_run(checkpoint: pathlib.Path) -> dict[str, Any]:
     }
 
 
-def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
-    """The experiment, training seed and iteration of an evaluation directory's checkpoint: as its
-    evaluation.yaml says, else from the run record of the checkpoint it names, else from
-    the record of the results directory it lies in (results/<row>/evaluation, written
-    before evaluation.yaml named them). A key nothing names is None."""
-    info = yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())
+def evaluated_record(evaluation_dir: pathlib.Path) -> dict[str, Any] | None:
+    """The run record of an evaluation directory's checkpoint, else of the results
+    directory it lies in (results/<row>/evaluation); None where there is neither."""
     checkpoint = evaluated_checkpoint(evaluation_dir)
     record = run_record.of_checkpoint(checkpoint) if checkpoint else None
     beside = evaluation_dir.parent / run_record.RUN_RECORD_FILE
     if record is None and beside.is_file():
         record = yaml.safe_load(beside.read_text())
+    return record
+
+
+def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
+    """The experiment, training seed and iteration of an evaluation directory's checkpoint: as its
+    evaluation.yaml says, else from the run record (evaluated_record; evaluations written
+    before evaluation.yaml named them). A key nothing names is None."""
+    info = yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())
+    checkpoint = evaluated_checkpoint(evaluation_dir)
+    record = evaluated_record(evaluation_dir)
     return {
         "experiment": info.get("experiment") or (run_record.experiment_name(record) if record else None),
         "training_seed": info["training_seed"]

@@ -5,8 +5,10 @@
 
 Each RESULTS is an evaluation directory (summary.csv + evaluation.yaml). Its row is the
 experiment its run record names (evaluation.yaml's `experiment`, written by `drs
-evaluate` from drs_run.yaml). An evaluation whose env differs from that experiment's
-entry in experiments/thesis.yaml is a variant and is labelled with what differs.
+evaluate` from drs_run.yaml). An evaluation whose env or PPO settings (its run record's)
+differ from that experiment's entry in experiments/thesis.yaml is a variant, labelled with
+what differs; so is, in a table, one whose budget differs (the evaluated checkpoint's
+iteration against the entry's stop.training_iteration).
 Evaluations written before the record was read fall back on the record beside them, and
 then on matching their env_config against thesis.yaml.
 """
@@ -20,10 +22,11 @@ import pandas as pd
 import yaml
 
 from analysis.episode import DEFAULTS_OF_OLDER_CHECKPOINTS
-from analysis.evaluation import recorded_run
+from analysis.evaluation import evaluated_record, recorded_run
 from envs.config import EnvConfig
 from envs.terrain import TERRAIN_KINDS
-from tuning.experiment import load_file
+from tuning import run_record
+from tuning.experiment import Experiment, load_file
 
 PAPER_TABLES = pathlib.Path(__file__).parent / "thesis_tables.csv"
 THESIS_FILE = pathlib.Path("experiments") / "thesis.yaml"
@@ -43,6 +46,22 @@ DUPLICATE_POLICIES = ("error", "latest", "all")
 # Env parameters that do not make a different row: the terrain an evaluation chose, and
 # the per-step diagnostics.
 NOT_A_VARIANT = ("terrain",)
+# A run's settings that make a variant where they differ from the entry's: what the update
+# computes (vf_clip's meaning, the initial weights; the lean learner and sampler compute
+# RLlib's) and every setting of config but these: the env (compared on its own), the
+# training seed (a row's seeds are one row, analysis/seeds.py), how many processes and envs
+# sample the batch (the batch and each env's fragment stay the same), the learner's own
+# options (compile_update, jax_update, a --restore origin), the evaluation during training.
+VARIANT_ENTRY_KEYS = ("vf_clip", "model_init")
+NOT_A_PPO_VARIANT = (
+    "env_config",
+    "seed",
+    "num_env_runners",
+    "num_envs_per_env_runner",
+    "num_cpus_per_env_runner",
+    "learner_config_dict",
+    "evaluation_interval",
+)
 
 
 @dataclass
@@ -51,13 +70,21 @@ class Measured:
 
     source: pathlib.Path
     experiment: str  # the thesis.yaml entry (or the recorded name of another file's entry)
-    variant: str  # "" for the entry as thesis.yaml defines it, else "key=value, ..."
+    variant: str  # "" for the entry's settings as thesis.yaml defines them, else "key=value, ..."
     evaluated: str  # ISO time, for --duplicates latest
     values: dict[str, Any]
+    budget: str = ""  # "" for the entry's budget, else "iterations=N"
 
     @property
     def label(self) -> str:
+        """The row over the seeds (analysis/seeds.py, which shows each seed's iteration)."""
         return f"{self.experiment} ({self.variant})" if self.variant else self.experiment
+
+    @property
+    def table_label(self) -> str:
+        """The row of a table: the thesis's only with its settings and its budget."""
+        differs = ", ".join(filter(None, (self.variant, self.budget)))
+        return f"{self.experiment} ({differs})" if differs else self.experiment
 
 
 def paper_table(table: str) -> pd.DataFrame:
@@ -87,6 +114,42 @@ def differences(env_config: dict, entry_env_config: dict) -> dict:
         for key in sorted(set(evaluated) | set(entry))
         if evaluated.get(key) != entry.get(key)
     }
+
+
+def _flat(config: dict, prefix: str = "") -> dict:
+    """Nested settings as dotted keys: {"_model_config.fcnet_hiddens": [256, 256], ...}."""
+    flat = {}
+    for key, value in config.items():
+        if isinstance(value, dict):
+            flat.update(_flat(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def training_differences(record: dict | None, entry: dict) -> dict:
+    """The PPO settings in which a run (its record) differs from a thesis.yaml entry; a
+    setting the run left to RLlib's default shows as None."""
+    if record is None:
+        return {}
+    run, thesis = run_record.experiment(record), Experiment(name="thesis", **entry)
+    changed = {
+        key: getattr(run, key) for key in VARIANT_ENTRY_KEYS if getattr(run, key) != getattr(thesis, key)
+    }
+    ours, theirs = (
+        _flat({key: value for key, value in e.config.items() if key not in NOT_A_PPO_VARIANT})
+        for e in (run, thesis)
+    )
+    for key in sorted(set(ours) | set(theirs)):
+        if ours.get(key) != theirs.get(key):
+            changed[key] = ours.get(key)
+    return changed
+
+
+def budget_difference(entry: dict, iteration: int | None) -> str:
+    """The label "iterations=N" where the evaluated checkpoint's iteration is not the entry's budget."""
+    budget = entry.get("stop", {}).get("training_iteration")
+    return "" if iteration is None or budget is None or iteration == budget else f"iterations={iteration}"
 
 
 def matching_experiment(env_config: dict, entries: dict[str, dict] | None) -> str:
@@ -120,15 +183,21 @@ def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = No
         values[f"{terrain}_episodes"] = int(summary.loc[terrain, "episodes"])
     gaits = [summary.loc[t, "gait"] for t in TERRAIN_KINDS if t in summary.index]
     values["gait"] = gaits[0] if gaits else None
-    name = recorded_run(results_dir)["experiment"] or matching_experiment(info["env_config"], entries)
-    variant = ""
+    run = recorded_run(results_dir)
+    name = run["experiment"] or matching_experiment(info["env_config"], entries)
+    variant = budget = ""
     if entries is not None and name in entries:
-        changed = differences(info["env_config"], entries[name]["config"]["env_config"])
+        entry = entries[name]
+        changed = {
+            **differences(info["env_config"], entry["config"]["env_config"]),
+            **training_differences(evaluated_record(results_dir), entry),
+        }
         variant = ", ".join(f"{key}={value}" for key, value in changed.items())
+        budget = budget_difference(entry, run["iteration"])
     evaluated = str(
         info.get("evaluated") or pd.Timestamp((results_dir / "summary.csv").stat().st_mtime, unit="s")
     )
-    return Measured(results_dir, name, variant, evaluated, values)
+    return Measured(results_dir, name, variant, evaluated, values, budget)
 
 
 def choose(measured: list[Measured], duplicates: str) -> list[Measured]:
@@ -138,7 +207,7 @@ def choose(measured: list[Measured], duplicates: str) -> list[Measured]:
         raise ValueError(f"duplicates must be one of {DUPLICATE_POLICIES}, got {duplicates!r}")
     by_label: dict[str, list[Measured]] = {}
     for row in measured:
-        by_label.setdefault(row.label, []).append(row)
+        by_label.setdefault(row.table_label, []).append(row)
     chosen = []
     for label, rows in by_label.items():
         if len(rows) > 1 and duplicates == "error":
@@ -164,19 +233,19 @@ def build_table(
     for row in measured:
         if row.experiment not in TABLES[table]:
             print(
-                f"drs table: {row.source}: {row.label} is not a row of table {table}; left out",
+                f"drs table: {row.source}: {row.table_label} is not a row of table {table}; left out",
                 file=sys.stderr,
             )
     order = {name: index for index, name in enumerate(TABLES[table])}
     in_table = sorted(
-        (r for r in measured if r.experiment in order), key=lambda r: (order[r.experiment], r.variant)
+        (r for r in measured if r.experiment in order), key=lambda r: (order[r.experiment], r.table_label)
     )
     if not in_table:
         raise ValueError(f"none of the results belongs to table {table} ({', '.join(TABLES[table])})")
     rows = []
     for row in in_table:
         name = row.experiment
-        out = {"Exp.": row.label, **thesis.loc[name, ["lidar", "target_velocity", "penalty"]].to_dict()}
+        out = {"Exp.": row.table_label, **thesis.loc[name, ["lidar", "target_velocity", "penalty"]].to_dict()}
         out["gait"] = row.values["gait"]
         for column in RATE_COLUMNS:
             value = row.values.get(column)
@@ -185,7 +254,7 @@ def build_table(
                 if f"{column}_{bound}" in row.values:
                     out[f"{column}_{bound}"] = row.values[f"{column}_{bound}"]
             if paper:
-                reported = None if row.variant else thesis.loc[name, column]
+                reported = None if row.table_label != name else thesis.loc[name, column]
                 out[f"{column} (thesis)"] = reported
                 out[f"{column} (diff)"] = (
                     None if value is None or reported is None or pd.isna(reported) else value - reported

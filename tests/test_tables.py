@@ -2,6 +2,7 @@
 from the one data file."""
 
 import pathlib
+import pickle
 import shutil
 import subprocess
 
@@ -160,6 +161,56 @@ def test_a_variant_is_labelled_with_what_differs_and_not_compared_with_the_thesi
     assert frame.loc["exp6 (fall_penalty=-100.0)", "rough_success"] == 0.4
 
 
+def _trained_row(tmp_path, row: str, iteration: int, stop: int, **config) -> pathlib.Path:
+    """A results row of exp6 as `drs publish` lays it out: its run record (thesis.yaml's
+    entry with `config` changed and stopped at `stop`), a checkpoint at `iteration`, and
+    the evaluation of that checkpoint."""
+    entry = experiment.load_file("experiments/thesis.yaml")["exp6"]
+    entry = {**entry, "config": {**entry["config"], **config}, "stop": {"training_iteration": stop}}
+    record = {"name": row, "experiment_name": "exp6", "seed": entry["config"]["seed"], "experiment": entry}
+    (tmp_path / row).mkdir()
+    (tmp_path / row / "drs_run.yaml").write_text(yaml.safe_dump(record))
+    checkpoint = tmp_path / row / "checkpoint_000001"
+    checkpoint.mkdir()
+    with (checkpoint / "algorithm_state.pkl").open("wb") as handle:
+        pickle.dump({"training_iteration": iteration}, handle)
+    evaluation = _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), directory_name=f"{row}/evaluation")
+    info = yaml.safe_load((evaluation / "evaluation.yaml").read_text())
+    (evaluation / "evaluation.yaml").write_text(
+        yaml.safe_dump({**info, "checkpoint": "../checkpoint_000001"})
+    )
+    return evaluation
+
+
+def test_a_run_with_other_ppo_settings_or_budget_is_a_variant_not_the_thesis_row(tmp_path, capsys):
+    smoke = _trained_row(
+        tmp_path,
+        "smoke",
+        iteration=2,
+        stop=2,
+        train_batch_size=200,
+        minibatch_size=100,
+        num_epochs=1,
+        _model_config={"fcnet_hiddens": [32, 32], "fcnet_activation": "tanh"},
+    )
+    frame = build_table([smoke], "4.3", paper=True).set_index("Exp.")
+    label = (
+        "exp6 (_model_config.fcnet_hiddens=[32, 32], minibatch_size=100, num_epochs=1, "
+        "train_batch_size=200, iterations=2)"
+    )
+    assert list(frame.index) == [label]
+    assert pd.isna(frame.loc[label, "rough_success (thesis)"])  # not beside the thesis's 91 %
+    # Stopped early at the thesis's settings: still not the thesis's budget.
+    early = _trained_row(tmp_path, "early", iteration=500, stop=1000)
+    assert list(build_table([early], "4.3")["Exp."]) == ["exp6 (iterations=500)"]
+    # Another seed, other sampling processes, the full budget: the thesis's row.
+    thesis = _trained_row(tmp_path, "thesis", iteration=1000, stop=1000, seed=3, num_env_runners=8)
+    frame = build_table([thesis], "4.3", paper=True)
+    assert list(frame["Exp."]) == ["exp6"] and frame.loc[0, "rough_success (thesis)"] == 0.91
+    assert cli.main(["table", "--paper", str(smoke)]) == 0
+    assert f"| {label} |" in capsys.readouterr().out
+
+
 def test_matching_an_env_without_a_record_uses_every_env_setting(tmp_path):
     entries = tables.thesis_entries()
     baseline_v4 = {**entries["baseline"]["config"]["env_config"], "target_velocity": 4.0}
@@ -222,6 +273,6 @@ def test_committed_evaluations_find_their_run_records():
     frame = build_table(["results/exp6/evaluation"], "4.3", paper=True)
     assert list(frame["Exp."]) == ["exp6"]
     per_second = build_table(["results/qddot_per_second/evaluation"], "4.3")
-    assert list(per_second["Exp."]) == ["exp6 (joint_acceleration_unit=per_second)"]
+    assert list(per_second["Exp."]) == ["exp6 (joint_acceleration_unit=per_second, iterations=250)"]
     cells = render(frame, "markdown").splitlines()[2]
     assert "% (" in cells  # a rate with its Wilson interval
