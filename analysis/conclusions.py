@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from analysis import statistics
+from analysis import statistics, tables
 from envs.terrain import TERRAIN_KINDS
 
 Rows = dict[str, dict]  # seed 0's measured values per row: tables.measured_row(...).values
@@ -53,7 +53,19 @@ class Comparison:
 class Conclusion:
     title: str
     comparisons: tuple[Comparison, ...]
-    thesis: str  # the thesis's numbers behind it
+
+    def thesis(self) -> str:
+        """The thesis's numbers behind it (table 4.3, analysis/thesis_tables.csv)."""
+        paper = tables.paper_table("4.3")
+        parts = []
+        for row in dict.fromkeys(name for c in self.comparisons for name in c.rows):
+            kinds = dict.fromkeys(c.rate.split("_")[1] for c in self.comparisons if row in c.rows)
+            rates = [
+                f"{kind} " + " / ".join(f"{100 * paper.loc[row, f'{t}_{kind}']:.0f} %" for t in TERRAIN_KINDS)
+                for kind in kinds
+            ]
+            parts.append(f"{row} {', '.join(rates)}")
+        return "thesis (rough / flat): " + "; ".join(parts)
 
 
 def _on_both_terrains(better: str, others: tuple[str | None, ...], rate: str) -> tuple[Comparison, ...]:
@@ -65,23 +77,18 @@ CONCLUSIONS = (
         "DRS (exp6) has the best success rate and the lowest falling rate",
         _on_both_terrains("exp6", ("exp1", "exp2", "exp4", "exp5"), "success")
         + _on_both_terrains("exp6", ("exp2", "exp4", "exp5"), "falling"),
-        "thesis: exp6 91 % / 92 % success (rough / flat), the highest; 7 % / 5 % falling, the lowest "
-        "of the rows with a high target",
     ),
     Conclusion(
         "A target of v* = 5 m/s (exp3) fails",
         _on_both_terrains("exp3", (None,), "success"),
-        "thesis: exp3 0 % / 0 % success",
     ),
     Conclusion(
         "The new LIDAR (exp4) helps against the old (exp2)",
         _on_both_terrains("exp4", ("exp2",), "success"),
-        "thesis: exp4 85 % / 94 % success against exp2's 79 % / 88 %",
     ),
     Conclusion(
         "DRS cuts the falling rate of exp5 by about 3.5x",
         _on_both_terrains("exp6", ("exp5",), "falling"),
-        "thesis: exp5 25 % / 17 % falling against exp6's 7 % / 5 %, about 3.5x",
     ),
 )
 
@@ -220,7 +227,7 @@ def report(rows: Rows, per_seed: pd.DataFrame) -> list[str]:
         if missing:
             lines[-1] += f" Not evaluated yet: {', '.join(missing)}."
         ratio = _falling_ratio(conclusion, rows, per_seed) if "3.5x" in conclusion.title else ""
-        lines[-1] += f"{ratio} ({conclusion.thesis}.)"
+        lines[-1] += f"{ratio} ({conclusion.thesis()}.)"
         present = [(c, s, o) for c, s, o in tested if s is not None or o is not None]
         if present:
             lines += [
