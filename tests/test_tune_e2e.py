@@ -467,12 +467,59 @@ def test_a_trial_the_machine_can_never_host_is_refused_not_left_pending(tmp_path
     assert "a trial needs 129 CPU, the Ray cluster has" in output
 
 
-def test_a_run_that_diverges_fails_at_that_iteration_and_keeps_no_nan_checkpoint(tmp_path, drs):
-    status, output = tiny_exp6(drs, tmp_path, 5, "--set", "lr=1e30", *NO_COMPILE).wait(300)
+def test_a_run_that_diverges_fails_once_at_that_iteration_and_keeps_no_nan_checkpoint(tmp_path, drs):
+    status, output = tiny_exp6(
+        drs, tmp_path, 5, "--set", "lr=1e30", "--set", "max_failures=2", *NO_COMPILE
+    ).wait(300)
     assert status == 1, output  # not 0: the run did not train
-    assert "trial failed: iteration 1: non-finite losses" in output or "NaN or infinite" in output, output
+    failed = [line for line in output.splitlines() if "trial failed:" in line]
+    assert len(failed) == 1 and (
+        "iteration 1: non-finite losses" in failed[0] or "NaN or infinite" in failed[0]
+    )
     assert "fix what the line above names" in output and "drs resume" not in output.split("trial failed")[-1]
-    assert not list((tmp_path / "exp6").glob("PPO_*/checkpoint_*"))  # nothing NaN was saved
+    trial = _trial_dir(tmp_path / "exp6")
+    # Not retried although max_failures allows 2 retries: the same seed and weights would
+    # fail again at the same iteration (tuning/retries.py).
+    assert (trial / "error.txt").read_text().count("Failure #") == 1
+    assert not list(trial.glob("checkpoint_*"))  # nothing NaN was saved
+
+
+def test_a_training_failure_ends_the_trial_where_a_lost_process_is_retried():
+    from types import SimpleNamespace
+
+    from ray.exceptions import RayActorError, RayTaskError
+    from ray.tune.execution.tune_controller import TuneController
+    from ray.tune.experiment import Trial
+
+    from tuning.callbacks import TrainingFailure
+    from tuning.retries import dont_retry_training_failures
+
+    dont_retry_training_failures()
+    dont_retry_training_failures()  # once is enough: not wrapped twice
+
+    def handled(error: Exception) -> list[str]:
+        """What Tune's failure handling does with a trial allowed 2 retries."""
+        trial = Trial("PPO", stub=True, max_failures=2)
+        # Tune's count of the failure, without the error file (which needs a Ray session).
+        trial.handle_error = lambda error: setattr(trial.run_metadata, "num_failures", trial.num_failures + 1)
+        trial.set_status(Trial.RUNNING)
+        done: list[str] = []
+        controller = SimpleNamespace(
+            _iteration=0,
+            _trials=[trial],
+            _callbacks=SimpleNamespace(on_trial_recover=lambda **_: None, on_trial_error=lambda **_: None),
+            _try_recover=lambda trial, exc: done.append("retried"),
+            _schedule_trial_stop=lambda trial, exception: done.append("ended"),
+            _scheduler_alg=SimpleNamespace(on_trial_error=lambda *_: None),
+            _search_alg=SimpleNamespace(on_trial_complete=lambda *_, **__: None),
+        )
+        TuneController._process_trial_failure(controller, trial, error)
+        assert trial.max_failures == 2  # as its experiment state keeps it
+        return done
+
+    assert handled(RayTaskError("train", "", TrainingFailure("iteration 3: non-finite losses"))) == ["ended"]
+    assert handled(RayActorError()) == ["retried"]  # its process or node was lost
+    assert handled(RayTaskError("train", "", ConnectionError("storage"))) == ["retried"]
 
 
 def test_what_is_not_training_is_named():

@@ -239,6 +239,7 @@ def run_experiment(
     from tuning.interrupt import CheckpointOnInterrupt, checkpoint_on_interrupt
     from tuning.loggers import result_loggers
     from tuning.progress import ProgressLines
+    from tuning.retries import dont_retry_training_failures
 
     storage = storage_location(storage)
     with contextlib.ExitStack() as held:
@@ -286,6 +287,7 @@ def run_experiment(
             ),
         )
         quiet_tune(verbose)
+        dont_retry_training_failures()
         info = run_info(experiment, run_name)
         run_record.write(run_dir, info)
         run_record.start_session(run_dir, info["started"], info["command"])
@@ -310,6 +312,7 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
     from ray import tune
 
     from tuning.interrupt import checkpoint_on_interrupt
+    from tuning.retries import dont_retry_training_failures
 
     run_dir = storage_location(run_dir)
     if "://" not in run_dir and not pathlib.Path(run_dir).is_dir():
@@ -321,6 +324,7 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
         import_rllib_algorithms()
         register_env()
         quiet_tune(verbose)
+        dont_retry_training_failures()
         if "://" not in run_dir:
             _drop_cut_lines(pathlib.Path(run_dir))
         tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
