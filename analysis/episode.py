@@ -64,21 +64,29 @@ def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
     return {**DEFAULTS_OF_OLDER_CHECKPOINTS, **trained}
 
 
-@functools.lru_cache(maxsize=4)
-def _load_module(checkpoint: str):
-    """The policy network, loaded once per process and checkpoint."""
+def load_module(directory: pathlib.Path):
+    """The policy network from a module directory (`module_path` of a checkpoint)."""
     import torch
     from ray.rllib.core.rl_module.rl_module import RLModule
 
     torch.set_num_threads(1)
-    return RLModule.from_checkpoint(str(module_path(pathlib.Path(checkpoint))))
+    return RLModule.from_checkpoint(str(directory))
+
+
+@functools.lru_cache(maxsize=4)
+def _load_module(checkpoint: str):
+    """The policy network, loaded once per process and checkpoint."""
+    return load_module(module_path(pathlib.Path(checkpoint)))
 
 
 def checkpoint_policy(checkpoint: str | pathlib.Path) -> Policy:
     """The checkpoint's deterministic policy: the mean of its action distribution."""
-    import torch
+    return module_policy(_load_module(str(pathlib.Path(checkpoint).resolve())))
 
-    module = _load_module(str(pathlib.Path(checkpoint).resolve()))
+
+def module_policy(module: Any) -> Policy:
+    """A policy network's deterministic policy: the mean of its action distribution."""
+    import torch
 
     def act(observation: np.ndarray, step: int) -> np.ndarray:
         with torch.no_grad():

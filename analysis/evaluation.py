@@ -15,6 +15,7 @@ import math
 import os
 import pathlib
 import sys
+import tempfile
 import time
 from typing import Any
 
@@ -22,7 +23,16 @@ import numpy as np
 import pandas as pd
 import yaml
 
-from analysis.episode import checkpoint_env_config, checkpoint_policy, run_episode, validate_checkpoint
+from analysis.episode import (
+    Policy,
+    checkpoint_env_config,
+    checkpoint_policy,
+    load_module,
+    module_path,
+    module_policy,
+    run_episode,
+    validate_checkpoint,
+)
 from envs import constants as C
 from envs.config import EnvConfig
 from envs.constants import LEG_NAMES
@@ -121,9 +131,8 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [seed + index for index in range(episodes)]
 
 
-def run_episodes(checkpoint: str, env_config: dict, jobs: list[tuple[str, int]]) -> list[dict]:
-    """Run (terrain, seed) episodes with the checkpoint's mean action; one row each."""
-    policy = checkpoint_policy(checkpoint)
+def run_episodes(policy: Policy, env_config: dict, jobs: list[tuple[str, int]]) -> list[dict]:
+    """Run (terrain, seed) episodes with a policy (a checkpoint's mean action); one row each."""
     rows = []
     for terrain, seed in jobs:
         episode = run_episode(policy, env_config, terrain, seed)
@@ -150,6 +159,30 @@ def run_episodes(checkpoint: str, env_config: dict, jobs: list[tuple[str, int]])
     return rows
 
 
+def module_files(checkpoint: pathlib.Path) -> dict[str, bytes]:
+    """The files of a checkpoint's policy network (tens of kB), by their relative path."""
+    directory = module_path(checkpoint)
+    return {p.relative_to(directory).as_posix(): p.read_bytes() for p in directory.rglob("*") if p.is_file()}
+
+
+class EpisodeWorker:
+    """A Ray actor of `drs evaluate --workers N`: it loads the policy once, from the module
+    files the driver put in the object store (no node needs the checkpoint on its disk, and
+    a URI's checkpoint is downloaded once, by the driver), then runs the episodes it is given."""
+
+    def __init__(self, files: dict[str, bytes], env_config: dict[str, Any]) -> None:
+        with tempfile.TemporaryDirectory(prefix="drs-policy-") as directory:
+            for name, data in files.items():
+                path = pathlib.Path(directory, name)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_bytes(data)
+            self.policy = module_policy(load_module(pathlib.Path(directory)))
+        self.env_config = env_config
+
+    def run(self, job: tuple[str, int]) -> list[dict]:
+        return run_episodes(self.policy, self.env_config, [job])
+
+
 def evaluate(checkpoint: pathlib.Path, **options: Any) -> pd.DataFrame:
     """Episodes (`run_evaluation`'s options) of a checkpoint in the env it was trained in."""
     checkpoint = pathlib.Path(checkpoint).resolve()
@@ -166,28 +199,30 @@ def run_evaluation(
     workers: int = 1,
     address: str | None = None,
 ) -> pd.DataFrame:
-    """Episodes of a validated checkpoint spread over `workers` Ray tasks (in-process when
-    1 and no cluster `address` is given), progress on stderr."""
+    """Episodes of a validated checkpoint spread over `workers` Ray actors (EpisodeWorker;
+    in-process when 1 and no cluster `address` is given), progress on stderr. The rows are
+    the same however many workers ran them."""
     jobs = [(terrain, s) for terrain in terrains for s in episode_seeds(seed, episodes)]
     rows: list[dict] = []
     start = time.monotonic()
     if workers == 1 and address is None:
+        policy = checkpoint_policy(checkpoint)
         for job in jobs:
-            rows += run_episodes(str(checkpoint), env_config, [job])
+            rows += run_episodes(policy, env_config, [job])
             _progress(len(rows), len(jobs), start)
     else:
         import ray
+        from ray.util import ActorPool
 
         from tuning.cluster import init_ray
 
         init_ray(address, num_cpus=workers)
-        remote = ray.remote(num_cpus=1)(run_episodes)
-        # One episode per task, so that the progress line moves and the workers stay busy.
-        pending = [remote.remote(str(checkpoint), env_config, [job]) for job in jobs]
-        while pending:
-            ready, pending = ray.wait(pending)
-            for ref in ready:
-                rows += ray.get(ref)
+        files = ray.put(module_files(checkpoint))  # once, for every worker
+        actor = ray.remote(num_cpus=1)(EpisodeWorker)
+        pool = ActorPool([actor.remote(files, env_config) for _ in range(workers)])
+        # One episode per call, so that the progress line moves and the workers stay busy.
+        for episode_rows in pool.map_unordered(lambda worker, job: worker.run.remote(job), jobs):
+            rows += episode_rows
             _progress(len(rows), len(jobs), start)
     print(file=sys.stderr)
     frame = pd.DataFrame(rows)

@@ -3,6 +3,7 @@ built (untrained) policy."""
 
 import pathlib
 import shutil
+import sys
 
 import numpy as np
 import pandas as pd
@@ -142,15 +143,68 @@ def test_summary_counts_finished_episodes_and_success_at_each_threshold():
     assert row["success_rate"] == pytest.approx(0.2)  # the env's own threshold (300)
 
 
-def test_same_seeds_same_results_in_process_and_on_ray_workers(untrained_checkpoint):
+def test_same_seeds_same_results(untrained_checkpoint):
     first = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=3)
     again = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=3)
-    parallel = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=3, workers=2)
-    pd.testing.assert_frame_equal(first, again)
-    pd.testing.assert_frame_equal(first, parallel)
+    pd.testing.assert_frame_equal(first, again)  # on Ray workers too: the test below
     other = evaluate(untrained_checkpoint, episodes=2, terrains=("rough",), seed=5)
     assert not np.allclose(first["return"], other["return"])
     assert summarize(first)["episodes"].iloc[0] == 2
+
+
+def _log_policy_loads() -> None:
+    """A Ray worker setup hook: each RLModule.from_checkpoint in the worker appends its pid
+    and the directory it read to $DRS_TEST_LOAD_LOG."""
+    import os
+
+    from ray.rllib.core.rl_module.rl_module import RLModule
+
+    load = RLModule.from_checkpoint.__func__
+
+    def logged(cls, path, *args, **kwargs):
+        with open(os.environ["DRS_TEST_LOAD_LOG"], "a") as log:
+            log.write(f"{os.getpid()} {path}\n")
+        return load(cls, path, *args, **kwargs)
+
+    RLModule.from_checkpoint = classmethod(logged)
+
+
+def test_each_ray_worker_loads_the_policy_once_from_the_object_store(untrained_checkpoint, tmp_path):
+    """4 episodes on 2 and on 3 workers: one load per worker, from the files the driver put in
+    the object store (not the checkpoint's path, which a node of a cluster may not see), and
+    episodes.csv byte for byte the in-process one."""
+    import ray
+    from ray import cloudpickle
+
+    from analysis.episode import checkpoint_env_config
+    from analysis.evaluation import run_evaluation
+
+    options = {"episodes": 2, "terrains": ("rough", "flat"), "seed": 11}
+    env_config = {**checkpoint_env_config(untrained_checkpoint), "max_episode_steps": 25}  # 1 s each
+    in_process = run_evaluation(untrained_checkpoint, env_config, **options).to_csv(index=False)
+    log = tmp_path / "loads.log"
+    ray.shutdown()  # a Ray of an earlier test, without the hook
+    # The hook is a test function: shipped by value (tests/ is not importable in a worker).
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        ray.init(
+            num_cpus=3,
+            include_dashboard=False,
+            runtime_env={
+                "worker_process_setup_hook": _log_policy_loads,
+                "env_vars": {"DRS_TEST_LOAD_LOG": str(log)},
+            },
+        )
+        for workers in (2, 3):
+            log.unlink(missing_ok=True)
+            frame = run_evaluation(untrained_checkpoint, env_config, workers=workers, **options)
+            assert frame.to_csv(index=False) == in_process, workers
+            loads = [line.split(" ", 1) for line in log.read_text().splitlines()]
+            assert len(loads) == len({pid for pid, _ in loads}) == workers
+            assert not any(path.startswith(str(untrained_checkpoint)) for _, path in loads)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+        ray.shutdown()
 
 
 def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys, committed_checkpoint):
