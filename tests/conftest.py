@@ -22,6 +22,7 @@ class DrsProcess:
         log: pathlib.Path,
         env: dict[str, str] | None = None,
         sigint_ignored: bool = False,
+        cwd: pathlib.Path = REPO,
     ) -> None:
         # In a session of its own, as a scheduler starts a job: its process group can be
         # signalled (`kill -TERM -PGID`) without signalling pytest.
@@ -29,7 +30,7 @@ class DrsProcess:
         self._output = log.open("w")
         self.process = subprocess.Popen(
             [sys.executable, "-m", "tuning.cli", *args],
-            cwd=REPO,
+            cwd=cwd,
             stdout=self._output,
             stderr=subprocess.STDOUT,
             env={**os.environ, **(env or {})},
@@ -74,8 +75,10 @@ def drs(tmp_path):
     started: list[DrsProcess] = []
     numbers = itertools.count()
 
-    def start(*args: str, env: dict[str, str] | None = None, sigint_ignored: bool = False) -> DrsProcess:
-        process = DrsProcess(args, tmp_path / f"drs-{next(numbers)}.log", env, sigint_ignored)
+    def start(
+        *args: str, env: dict[str, str] | None = None, sigint_ignored: bool = False, cwd: pathlib.Path = REPO
+    ) -> DrsProcess:
+        process = DrsProcess(args, tmp_path / f"drs-{next(numbers)}.log", env, sigint_ignored, cwd)
         started.append(process)
         return process
 

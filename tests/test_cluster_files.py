@@ -16,7 +16,8 @@ import ray
 import yaml
 
 from tuning import cli
-from tuning.cluster import THREAD_VARIABLES, _thread_variables_for_workers
+from tuning.cluster import THREAD_VARIABLES, _variables_for_workers
+from tuning.storage import ENDPOINT_VARIABLES
 
 REPO = pathlib.Path(__file__).parent.parent
 DOCKER = REPO / "docker"
@@ -154,11 +155,16 @@ def test_the_ray_job_runtime_env_ships_the_code_and_pyprojects_pins():
     assert "https://download.pytorch.org/whl/cpu" in environment["pip"]["pip_install_options"]
 
 
-def test_a_ray_jobs_own_thread_variables_are_not_set_again(monkeypatch):
+def test_a_ray_jobs_own_variables_are_not_set_again(monkeypatch):
     from ray._private.runtime_env.constants import RAY_JOB_CONFIG_JSON_ENV_VAR
 
-    assert set(_thread_variables_for_workers()) == set(THREAD_VARIABLES)
+    for variable in ENDPOINT_VARIABLES:
+        monkeypatch.delenv(variable, raising=False)
+    assert set(_variables_for_workers()) == set(THREAD_VARIABLES)
+    # The object store's endpoint goes to every worker, which writes checkpoints there.
+    monkeypatch.setenv("AWS_ENDPOINT_URL", "http://127.0.0.1:9000")
+    assert _variables_for_workers()["AWS_ENDPOINT_URL"] == "http://127.0.0.1:9000"
     job = {"runtime_env": {"working_dir": "gcs://x.zip", "env_vars": {"OMP_NUM_THREADS": "2"}}}
     monkeypatch.setenv(RAY_JOB_CONFIG_JSON_ENV_VAR, json.dumps(job))
     # Ray refuses a driver runtime env that sets a variable the job's sets ("conflict").
-    assert set(_thread_variables_for_workers()) == set(THREAD_VARIABLES) - {"OMP_NUM_THREADS"}
+    assert "OMP_NUM_THREADS" not in _variables_for_workers()

@@ -162,9 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     validate = commands.add_parser("validate", help="check an experiment file without running it")
     _add_selection(validate)
     curve = commands.add_parser("curve", help="learning curves of a run (TensorBoard data) to CSV and PNG")
-    curve.add_argument(
-        "run_dir", type=pathlib.Path, help="a run directory (runs/NAME) or one trial's directory in it"
-    )
+    curve.add_argument("run_dir", help="a run directory (runs/NAME or a URI) or one trial's directory in it")
     curve.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
     board = commands.add_parser(
         "tensorboard", help="committed learning curves as TensorBoard runs (rows and seeds overlaid)"
@@ -174,13 +172,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     board.add_argument("--out", type=pathlib.Path, required=True, help="directory for tensorboard --logdir")
     pbt = commands.add_parser("pbt-report", help="PBT sweep: returns figure, perturbations, best config")
-    pbt.add_argument("run_dir", type=pathlib.Path, help="the PBT run directory (runs/pbt)")
+    pbt.add_argument("run_dir", help="the PBT run directory (runs/pbt or a URI)")
     pbt.add_argument("--out", type=pathlib.Path, help="output directory (default: the run directory)")
     evaluate = commands.add_parser("evaluate", help="deterministic policy over fixed terrain seeds: CSVs")
     evaluate.add_argument(
         "checkpoint",
-        type=pathlib.Path,
-        help="a checkpoint directory (runs/NAME/TRIAL/checkpoint_* or results/ROW/checkpoint_*)",
+        help="a checkpoint directory (runs/NAME/TRIAL/checkpoint_*, results/ROW/checkpoint_*) or its URI",
     )
     evaluate.add_argument("--episodes", type=int, default=100, help="episodes per terrain kind")
     evaluate.add_argument(
@@ -196,12 +193,12 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--workers", type=int, default=1, help="Ray worker processes")
     _add_address(evaluate)
     evaluate.add_argument(
-        "--out", type=pathlib.Path, help="output directory (default: evaluation_<checkpoint> beside it)"
+        "--out", help="output directory or URI (default: evaluation_<checkpoint> beside it)"
     )
     publish = commands.add_parser(
         "publish", help="a run's checkpoint, record, curve, evaluation, figures and video for results/"
     )
-    publish.add_argument("run_dir", type=pathlib.Path, help="the run directory drs run wrote (runs/NAME)")
+    publish.add_argument("run_dir", help="the run directory drs run wrote (runs/NAME or a URI)")
     publish.add_argument(
         "--out", type=pathlib.Path, required=True, help="the row's directory, e.g. results/exp6"
     )
@@ -400,6 +397,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.restore is not None:
         experiments = _with_restore(experiments, args.restore)
     jobs = {name: ["--only", name, "--storage", args.storage] for name in experiments}
+    from tuning import storage
+
+    storage.check(args.storage, "--storage")  # an unknown scheme, a missing bucket: before Ray
     if args.dry_run:
         return _dry_run(args, experiments)
     if args.seeds is not None:
@@ -430,9 +430,6 @@ def _run(args: argparse.Namespace) -> int:
 
 def _dry_run(args: argparse.Namespace, experiments: dict[str, "Experiment"]) -> int:
     """What `drs run` would start: one line per run, after every check that needs no Ray."""
-    from tuning import run_record
-
-    run_record.filesystem(args.storage, "--storage")
     seeds = args.seeds or [None]
     for name, experiment in experiments.items():
         for seed in seeds:
@@ -636,6 +633,8 @@ def _terminated_status(status: int) -> int:
 def _report(name: str, results, run_dir: str) -> int:
     """The final line per trial; exit status 1 if a trial failed, 130 if the run was
     interrupted (a trial's last result is not its last: Tune returns normally on Ctrl-C)."""
+    from tuning import storage
+
     errors = results.errors
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done", False)]
     for result in results:
@@ -646,7 +645,7 @@ def _report(name: str, results, run_dir: str) -> int:
             f"return {runners.get('episode_return_mean', float('nan')):.1f}, "
             f"success {runners.get('success_rate', float('nan')):.2f}, "
             f"distance {runners.get('distance', float('nan')):.1f} m, "
-            f"checkpoint {result.checkpoint.path if result.checkpoint else None}"
+            f"checkpoint {storage.location_of(result.checkpoint) if result.checkpoint else None}"
         )
     if errors:
         for error in errors:
@@ -681,13 +680,15 @@ def _report_files(args: argparse.Namespace) -> int:
         from analysis.learning_curve import export as make
     else:
         from analysis.pbt_report import report as make
-    if not args.run_dir.is_dir():
-        raise ConfigError(f"{args.run_dir}: no such run directory")
+    from tuning import storage
+
+    run_dir = storage.pull_run(args.run_dir)  # a URI's files into the local mirror
     try:
-        paths = make(args.run_dir, args.out or args.run_dir)
+        paths = make(run_dir, args.out or run_dir)
     except (FileNotFoundError, ValueError) as error:
         raise ConfigError(str(error)) from None
-    print("drs: wrote " + ", ".join(map(str, paths)))
+    written = paths if args.out else storage.push(paths, args.run_dir)
+    print("drs: wrote " + ", ".join(map(str, written)))
     return 0
 
 
@@ -699,13 +700,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be non-negative, got {args.seed}")
     from analysis.episode import validate_checkpoint
-    from tuning import run_record
+    from tuning import run_record, storage
 
-    checkpoint = args.checkpoint.resolve()
-    out = args.out or checkpoint.parent / f"evaluation_{checkpoint.name}"
+    checkpoint = storage.pull_checkpoint(args.checkpoint)  # a URI's files into the local mirror
+    out_location = args.out or storage.beside(args.checkpoint, f"evaluation_{checkpoint.name}")
+    storage.check(out_location, "--out")
+    out = storage.local_path(out_location)
     try:
         validate_checkpoint(checkpoint)  # before the lock makes --out
-        with run_record.exclusive(str(out)):  # two evaluations into one --out: the second refused
+        with run_record.exclusive(out_location):  # two evaluations into one --out: the second refused
             paths = evaluation.write(
                 checkpoint,
                 out,
@@ -721,7 +724,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {out}: cannot be written ({error.strerror})") from None
     summary = evaluation.pd.read_csv(paths[1])  # summary.csv, as written
     print(summary.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-    print("drs: wrote " + ", ".join(map(str, paths)))
+    print("drs: wrote " + ", ".join(storage.push(paths, out_location)))
     return 0
 
 
@@ -737,14 +740,14 @@ def _check_evaluation_options(episodes: int, workers: int, address: str | None =
 
 def _publish(args: argparse.Namespace) -> int:
     from analysis.publish import publish
+    from tuning import storage
     from tuning.experiment import ConfigError
 
     if not args.checkpoint_only:
         _check_evaluation_options(args.episodes, args.workers)
-    if not args.run_dir.is_dir():
-        raise ConfigError(f"{args.run_dir}: no such run directory")
+    run_dir = storage.pull_run(args.run_dir, with_checkpoints=True)  # a URI's files into the local mirror
     try:
-        paths = publish(args.run_dir, args.out, args.checkpoint_only, args.episodes, args.workers)
+        paths = publish(run_dir, args.out, args.checkpoint_only, args.episodes, args.workers)
     except (FileNotFoundError, PermissionError, ValueError) as error:
         raise ConfigError(str(error)) from None
     print(f"drs: wrote {len(paths)} paths under {args.out}; to commit them: git add {args.out}")
@@ -1006,8 +1009,9 @@ def main(argv: list[str] | None = None) -> int:
             return _critic(args)
         if args.command == "tensorboard":
             return _tensorboard(args)
-        from tuning import runner
+        from tuning import runner, storage
 
+        storage.check(args.run_dir, "")  # a missing bucket, an object store that does not answer
         with _terminate_as_interrupt():
             results, run_dir = runner.resume(args.run_dir, args.address, args.verbose)
             return _terminated_status(_report(run_dir.rstrip("/").rsplit("/", 1)[-1], results, run_dir))

@@ -11,6 +11,7 @@ import threading
 from typing import Any
 
 from tuning.experiment import ConfigError
+from tuning.storage import ENDPOINT_VARIABLES
 
 # One torch/OpenMP thread per process unless the user says otherwise: on 2 cores the
 # learner and the env runners oversubscribe the CPU and an iteration grows from 20 s to
@@ -27,15 +28,17 @@ for _variable, _value in ONE_THREAD.items():
     os.environ.setdefault(_variable, _value)
 
 
-def _thread_variables_for_workers() -> dict[str, str]:
-    """The thread variables for every worker, less those a Ray Job's own runtime env sets
-    (`ray job submit --runtime-env`): Ray refuses a driver runtime env that sets the same
-    variable again, and the job's value is what the user chose."""
+def _variables_for_workers() -> dict[str, str]:
+    """The thread variables and the object store's endpoint (tuning/storage.py, where set)
+    for every worker, less those a Ray Job's own runtime env sets (`ray job submit
+    --runtime-env`): Ray refuses a driver runtime env that sets the same variable again,
+    and the job's value is what the user chose."""
     from ray._private.runtime_env.constants import RAY_JOB_CONFIG_JSON_ENV_VAR
 
     job = json.loads(os.environ.get(RAY_JOB_CONFIG_JSON_ENV_VAR, "{}"))
     set_by_job = (job.get("runtime_env") or {}).get("env_vars") or {}
-    return {v: os.environ[v] for v in THREAD_VARIABLES if v not in set_by_job}
+    wanted = [*THREAD_VARIABLES, *(v for v in ENDPOINT_VARIABLES if os.environ.get(v))]
+    return {v: os.environ[v] for v in wanted if v not in set_by_job}
 
 
 @contextlib.contextmanager
@@ -69,7 +72,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
 
     if ray.is_initialized():
         return
-    runtime_env = {"env_vars": _thread_variables_for_workers()}
+    runtime_env = {"env_vars": _variables_for_workers()}
     target = address or os.environ.get("RAY_ADDRESS") or None
     connecting = target is not None
     if connecting:

@@ -137,6 +137,8 @@ def record_outcome(run_dir: str, results: Any, started: str, command: list[str])
     """Add each trial's outcome (iterations reached, the first iteration algorithm 4 fired
     at, -1 for never, what ran the learner's update, the last checkpoint) and complete
     this session's line."""
+    from tuning import storage
+
     record = read(run_dir)
     if record is None:
         return
@@ -149,7 +151,7 @@ def record_outcome(run_dir: str, results: Any, started: str, command: list[str])
             "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
             # what ran the learner's update (tuning/learner.py): jax, torch-compiled, ...
             "learner_update": metrics.get("drs", {}).get("learner_update"),
-            "checkpoint": result.checkpoint.path if result.checkpoint else None,
+            "checkpoint": storage.location_of(result.checkpoint) if result.checkpoint else None,
         }
     now = datetime.datetime.now().isoformat(timespec="seconds")
     record["outcome"] = {"recorded": now, "trials": trials}

@@ -1,0 +1,202 @@
+"""Runs in an object store, end to end, against a real S3-compatible server started here on
+loopback (moto's standalone server): `drs run`, `drs resume`, `drs evaluate`, `drs curve`
+and `drs publish` through `s3://` URIs, and bad storage as one line and exit 2."""
+
+import json
+import os
+import pathlib
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from tests.test_tune_e2e import NO_COMPILE, TINY
+from tuning import cli
+from tuning.run_record import RUN_RECORD_FILE
+
+REPO = pathlib.Path(__file__).parent.parent
+BUCKET = "drs-runs"
+CREDENTIALS = {  # moto accepts any; set so that no AWS lookup (instance metadata) is tried
+    "AWS_ACCESS_KEY_ID": "testing",
+    "AWS_SECRET_ACCESS_KEY": "testing",
+    "AWS_DEFAULT_REGION": "us-east-1",
+    "AWS_EC2_METADATA_DISABLED": "true",
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def s3_server(tmp_path_factory):
+    """moto's S3 server on 127.0.0.1 with an empty bucket BUCKET; the environment that
+    points pyarrow (and so Tune and drs) at it."""
+    import pyarrow.fs
+
+    port = _free_port()
+    log = (tmp_path_factory.mktemp("moto") / "moto.log").open("w")
+    server = subprocess.Popen(
+        [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    endpoint = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            break
+        except OSError:
+            assert server.poll() is None and time.monotonic() < deadline, "moto's server did not start"
+            time.sleep(0.2)
+    environment = {**CREDENTIALS, "AWS_ENDPOINT_URL": endpoint}
+    saved = {name: os.environ.get(name) for name in environment}
+    os.environ.update(environment)  # pyarrow in this process reads them too
+    pyarrow.fs.S3FileSystem(endpoint_override=endpoint, allow_bucket_creation=True).create_dir(BUCKET)
+    yield environment
+    for name, value in saved.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+    server.terminate()
+    server.wait(timeout=30)
+    log.close()
+
+
+def _bucket_files(prefix: str) -> dict[str, int]:
+    """The objects under s3://BUCKET/prefix, by their key below it, with their sizes."""
+    import pyarrow.fs
+
+    filesystem, path = pyarrow.fs.FileSystem.from_uri(f"s3://{BUCKET}/{prefix}")
+    selector = pyarrow.fs.FileSelector(path, recursive=True, allow_not_found=True)
+    return {
+        info.path[len(path) + 1 :]: info.size
+        for info in filesystem.get_file_info(selector)
+        if info.type == pyarrow.fs.FileType.File
+    }
+
+
+def _read(key: str) -> bytes:
+    import pyarrow.fs
+
+    filesystem, path = pyarrow.fs.FileSystem.from_uri(f"s3://{BUCKET}/{key}")
+    with filesystem.open_input_stream(path) as stream:
+        return stream.read()
+
+
+def _local_files(directory: pathlib.Path) -> list[str]:
+    return sorted(str(p.relative_to(directory)) for p in directory.rglob("*") if p.is_file())
+
+
+def _wait_for_line(process, text: str, timeout: float = 300) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and process.running() and text not in process.log.read_text():
+        time.sleep(0.2)
+    assert process.running(), f"the run ended before {text!r}: {process.log.read_text()}"
+
+
+def test_a_run_resume_evaluation_curve_and_publish_through_the_bucket(s3_server, drs, tmp_path):
+    """From an empty working directory and an empty home: nothing lands on the local disk
+    but caches (the run, its checkpoints and evaluation are in the bucket only)."""
+    cwd, home = tmp_path / "cwd", tmp_path / "home"
+    cwd.mkdir()
+    home.mkdir()
+    env = {"HOME": str(home), "XDG_CACHE_HOME": str(home / ".cache")}
+    storage, run_uri = f"s3://{BUCKET}/runs", f"s3://{BUCKET}/runs/exp6"
+    experiments = str(REPO / "experiments" / "thesis.yaml")
+
+    process = drs(
+        "run", experiments, "--only", "exp6", "--stop-iters", "4", "--storage", storage, *TINY, *NO_COMPILE,
+        env=env, cwd=cwd,
+    )  # fmt: skip
+    _wait_for_line(process, "iter 1/4")
+    process.send_signal(signal.SIGINT)  # the end of a session: the iteration checkpointed
+    status, output = process.wait(180)
+    assert status == 130, output
+    assert f"continue with: drs resume {run_uri}" in output
+    status, output = drs("resume", run_uri, env=env, cwd=cwd).wait(300)
+    assert status == 0, output
+    assert f"drs: resuming {run_uri}" in output and f"checkpoint {run_uri}/PPO_" in output
+
+    files = _bucket_files("runs/exp6")
+    (trial,) = {key.split("/")[0] for key in files if key.startswith("PPO_")}
+    results = [json.loads(line) for line in _read(f"runs/exp6/{trial}/result.json").splitlines()]
+    assert [r["training_iteration"] for r in results] == [1, 2, 3, 4]  # each iteration once
+    record = yaml.safe_load(_read(f"runs/exp6/{RUN_RECORD_FILE}"))
+    assert len(record["sessions"]) == 2 and record["sessions"][-1]["iterations_reached"] == 4
+    assert record["outcome"]["trials"][trial]["checkpoint"] == f"{run_uri}/{trial}/checkpoint_000003"
+    assert f"{trial}/checkpoint_000003/algorithm_state.pkl" in files
+
+    checkpoint = f"{run_uri}/{trial}/checkpoint_000003"
+    evaluate = ("evaluate", checkpoint, "--episodes", "2", "--terrain", "flat", "--workers", "2")
+    status, output = drs(*evaluate, env=env, cwd=cwd).wait(300)
+    assert status == 0, output
+    evaluation = f"runs/exp6/{trial}/evaluation_checkpoint_000003"
+    assert f"drs: wrote s3://{BUCKET}/{evaluation}/episodes.csv" in output
+    assert len(_read(f"{evaluation}/episodes.csv").splitlines()) == 3  # header + 2 episodes
+    info = yaml.safe_load(_read(f"{evaluation}/evaluation.yaml"))
+    assert info["experiment"] == "exp6" and info["checkpoint"] == "../checkpoint_000003"  # the record read
+
+    status, output = drs("curve", run_uri, env=env, cwd=cwd).wait(120)
+    assert status == 0, output
+    curve = _read("runs/exp6/learning_curve.csv").decode().splitlines()
+    assert [line.split(",")[0] for line in curve[1:]] == ["1", "2", "3", "4"]
+
+    assert _local_files(cwd) == []  # no run directory, no evaluation, no curve here
+    # In the home directory: caches (the mirror, XLA's, matplotlib's) and Ray's own token.
+    outside_caches = [f for f in _local_files(home) if pathlib.Path(f).parts[0] != ".cache"]
+    assert outside_caches == [".ray/auth_token"]
+
+    row = tmp_path / "results" / "exp6"
+    publish = ("publish", run_uri, "--out", str(row), "--checkpoint-only")
+    status, output = drs(*publish, env=env, cwd=cwd).wait(120)
+    assert status == 0, output
+    assert (row / "checkpoint_000003" / "algorithm_state.pkl").is_file()
+    assert yaml.safe_load((row / RUN_RECORD_FILE).read_text())["name"] == "exp6"
+    assert len((row / "learning_curve.csv").read_text().splitlines()) == 5  # header + 4 iterations
+
+
+def _one_error_line(capsys) -> str:
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("drs: error: "), captured.err
+    return lines[0]
+
+
+def test_a_missing_bucket_or_checkpoint_is_one_line_and_exit_2_before_ray(s3_server, capsys):
+    import ray
+
+    run = ["run", "experiments/thesis.yaml", "--only", "exp6", "--storage", "s3://no-such-bucket/runs"]
+    assert cli.main(run) == 2
+    assert "--storage s3://no-such-bucket/runs: no bucket 'no-such-bucket'" in _one_error_line(capsys)
+    assert cli.main(["resume", "s3://no-such-bucket/runs/exp6"]) == 2
+    assert "no bucket 'no-such-bucket'" in _one_error_line(capsys)
+    assert cli.main(["evaluate", f"s3://{BUCKET}/nothing/checkpoint_000001"]) == 2
+    assert f"s3://{BUCKET}/nothing/checkpoint_000001: no such checkpoint" in _one_error_line(capsys)
+    assert cli.main(["curve", f"s3://{BUCKET}/nothing"]) == 2
+    assert "no such run directory" in _one_error_line(capsys)
+    import pyarrow.fs
+
+    filesystem, path = pyarrow.fs.FileSystem.from_uri(f"s3://{BUCKET}/not-a-checkpoint/file.txt")
+    with filesystem.open_output_stream(path) as stream:
+        stream.write(b"not a checkpoint")
+    assert cli.main(["evaluate", f"s3://{BUCKET}/not-a-checkpoint"]) == 2
+    assert "not an RLlib checkpoint" in _one_error_line(capsys)
+    assert not ray.is_initialized()
+
+
+def test_an_object_store_that_does_not_answer_is_one_line_and_exit_2(s3_server, monkeypatch, capsys):
+    monkeypatch.setenv("AWS_ENDPOINT_URL", f"http://127.0.0.1:{_free_port()}")  # nobody listens
+    run = ["run", "experiments/thesis.yaml", "--only", "exp6", "--storage", f"s3://{BUCKET}/runs"]
+    assert cli.main([*run, "--dry-run"]) == 2
+    assert "cannot reach the object store" in _one_error_line(capsys)
+    assert cli.main(["evaluate", f"s3://{BUCKET}/runs/exp6/trial/checkpoint_000001"]) == 2
+    assert "cannot reach the object store" in _one_error_line(capsys)
