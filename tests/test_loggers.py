@@ -67,6 +67,41 @@ def test_the_progress_csv_keeps_its_rows_too(tmp_path):
         assert len(lines) - 1 == kept, (logger_class, lines)
 
 
+@pytest.mark.parametrize("ours", [False, True])
+def test_a_resumed_trial_whose_columns_change_keeps_one_header_that_pandas_reads(tmp_path, ours):
+    staging, storage = tmp_path / "staging", tmp_path / "run"
+    storage.mkdir()
+    trial = _Trial(staging, storage)
+    results = [
+        {"training_iteration": 1, "loss": 0.1, "env_runners": {"return": 10.0}},
+        {"training_iteration": 2, "loss": 0.2, "env_runners": {"return": 20.0}},
+        # resumed: the first result after the restore has the lr it applied, and no loss
+        {"training_iteration": 3, "drs": {"lr_applied": 5e-5}, "env_runners": {"return": 30.0}},
+        {"training_iteration": 4, "loss": 0.4, "env_runners": {"return": 40.0}},
+        {
+            "training_iteration": 5,
+            "loss": 0.5,
+            "env_runners": {"return": 50.0},
+            "evaluation": {"success": 1.0},
+        },
+    ]
+    logger_class = CsvLogger if ours else CSVLoggerCallback
+    for session in (results[:2], results[2:]):  # a driver each
+        logger = logger_class()
+        for result in session:
+            logger.log_trial_result(result["training_iteration"], trial, result)
+        logger.on_experiment_end([trial])
+    frame = pd.read_csv(staging / "progress.csv")
+    if not ours:  # Tune's: the resumed rows in the order of their session's first, misaligned
+        assert frame.loc[2, "loss"] == 5e-5 and "evaluation/success" not in frame
+        return
+    assert frame["training_iteration"].tolist() == [1, 2, 3, 4, 5]
+    assert frame["env_runners/return"].tolist() == [10.0, 20.0, 30.0, 40.0, 50.0]
+    assert frame["loss"].fillna(-1).tolist() == [0.1, 0.2, -1, 0.4, 0.5]
+    assert frame["drs/lr_applied"].fillna(-1).tolist() == [-1, -1, 5e-5, -1, -1]
+    assert frame["evaluation/success"].fillna(-1).tolist() == [-1, -1, -1, -1, 1.0]  # new mid-session
+
+
 def test_a_new_driver_gets_the_rows_from_the_run_directory(tmp_path):
     staging, storage = tmp_path / "new_session_staging", tmp_path / "run"
     storage.mkdir()

@@ -587,6 +587,20 @@ def test_sigterm_to_the_process_group_stops_like_ctrl_c_and_resume_loses_nothing
     assert status == 0, output
     curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv")
     assert curve["training_iteration"].tolist() == list(range(1, 9))  # each iteration once
+    # progress.csv under one header, though the resumed session's first result has more
+    # columns (the lr its restore applied): each row's values are result.json's.
+    trial = _trial_dir(tmp_path / "exp6")
+    progress = pd.read_csv(trial / "progress.csv")
+    results = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
+    assert progress["training_iteration"].tolist() == [r["training_iteration"] for r in results]
+    assert progress["training_iteration"].tolist() == list(range(1, 9))
+    for column, key in (
+        ("num_env_steps_sampled_lifetime", None),
+        ("env_runners/episode_return_mean", "env_runners"),
+    ):
+        expected = [r[column] if key is None else r[key][column.split("/")[1]] for r in results]
+        assert progress[column].tolist() == pytest.approx(expected, nan_ok=True)
+    assert progress["drs/lr_applied"].notna().sum() == 1  # the first iteration after the restore
 
 
 def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_path, drs):

@@ -20,6 +20,7 @@ The copy is needed only where the driver has no file of its own: a run resumed i
 process (`drs resume`). These callbacks copy then, and otherwise keep the driver's file.
 """
 
+import csv
 import math
 import os
 import pathlib
@@ -28,6 +29,8 @@ from typing import Any
 
 from ray.tune import Callback
 from ray.tune.logger import CSVLoggerCallback, JsonLoggerCallback, TBXLoggerCallback
+from ray.tune.result import EXPR_PROGRESS_FILE
+from ray.tune.utils import flatten_dict
 
 from tuning.entropy import result_value
 
@@ -116,7 +119,51 @@ class JsonLogger(_KeepsTheDriversRows, JsonLoggerCallback):
 
 
 class CsvLogger(_KeepsTheDriversRows, CSVLoggerCallback):
-    """Tune's CSVLoggerCallback (progress.csv), keeping a restarted trial's rows."""
+    """Tune's CSVLoggerCallback (progress.csv), keeping a restarted trial's rows, and one
+    header for all of them. Tune's writes the header from a trial's first result and, in a
+    file it continues (a resumed or restarted trial), no header but each row in the order
+    of the session's first result: a result with other keys than the file's (the first
+    after a checkpoint restore adds drs/lr_applied, a newer drs may add or drop a metric)
+    put its values under the wrong columns, and pandas could not read the file. Here a
+    result's keys that the header lacks rewrite the file with the union of the columns
+    (old rows empty in the new ones); keys a result lacks stay empty in its row."""
+
+    def log_trial_result(self, iteration: int, trial: Any, result: dict) -> None:
+        if trial not in self._trial_files:
+            self._setup_trial(trial)
+        keys = flatten_dict({k: v for k, v in result.items() if k != "config"}, delimiter="/")
+        path = pathlib.Path(trial.local_path, EXPR_PROGRESS_FILE)
+        writer = self._trial_csv[trial]
+        if writer is not None:
+            header = list(writer.fieldnames)
+        elif self._trial_continue[trial]:
+            self._trial_files[trial].flush()
+            with path.open(newline="") as handle:
+                header = next(csv.reader(handle), [])
+        else:  # a new file: Tune writes its header from this result
+            super().log_trial_result(iteration, trial, result)
+            return
+        missing = [key for key in keys if key not in header]
+        if missing:
+            header += missing
+            self._rewrite(trial, path, header)
+        if writer is None or missing:
+            self._trial_csv[trial] = csv.DictWriter(self._trial_files[trial], header)
+        super().log_trial_result(iteration, trial, result)
+
+    def _rewrite(self, trial: Any, path: pathlib.Path, header: list[str]) -> None:
+        """The file's rows under `header`, through a temporary file and a rename; the
+        trial's file handle is reopened on it."""
+        self._trial_files[trial].close()
+        temporary = path.with_name(f".{path.name}.drs-partial")
+        with path.open(newline="") as old, temporary.open("w", newline="") as new:
+            rewritten = csv.DictWriter(new, header)
+            rewritten.writeheader()
+            rewritten.writerows(
+                {k: v for k, v in row.items() if k is not None} for row in csv.DictReader(old)
+            )
+        os.replace(temporary, path)
+        self._trial_files[trial] = path.open("at")
 
 
 class DashboardLogger(TBXLoggerCallback):
