@@ -27,6 +27,7 @@ LAYERS = {
     "tuning.progress": (2, "training"),
     "tuning.loggers": (2, "training"),
     "tuning.interrupt": (2, "training"),
+    "tuning.retries": (2, "training"),
     "tuning.pbt": (2, "training"),
     "tuning.synchronous_pbt": (2, "training"),
     "analysis.episode": (2, "evaluation"),

@@ -634,40 +634,116 @@ def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_
     assert status == 0, output  # the lock died with the killed process
     assert ("dropped a line cut short" in output) == cut
     assert f"{newest}: incomplete or damaged" in output
-    # Tune continues in the trial if its state names `intact`, else a new run does.
-    continued = _iterations(trial)[before:] + [
-        i for run in tmp_path.glob("exp6_*") for i in _iterations(_trial_dir(run))
-    ]
-    assert continued == list(range(first, 13)), continued  # nothing lost, nothing from the damaged one
+    # In place, whatever checkpoint Tune's state named: nothing lost, nothing from the damaged one.
+    assert not [path for path in tmp_path.iterdir() if path.name.startswith("exp6_")]
+    continued = _iterations(trial)[before:]
+    assert continued == list(range(first, 13)), continued
+    # The damaged checkpoint stays as it was; the new ones are numbered past every old one.
+    assert newest.is_dir() and not checkpoints.is_complete(newest)
+    new = [path.name for path in trial.glob("checkpoint_*") if path.name not in {c.name for c in saved}]
+    assert new and min(new) > saved[-1].name, (new, saved[-1].name)
+    status, output = drs("curve", str(tmp_path / "exp6"), "--out", str(tmp_path / "curve")).wait(120)
+    assert status == 0, output
+    curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv")
+    assert curve["training_iteration"].tolist() == list(range(1, 13))  # each iteration once
 
 
-def test_resume_picks_the_newest_complete_checkpoint_over_an_older_one_tune_names(
-    tmp_path, capsys, committed_checkpoint
-):
-    from types import SimpleNamespace
+def _tune_state(run_dir: pathlib.Path, known: int | None) -> pathlib.Path:
+    """Tune's experiment state for one trial, PPO_trial, whose newest checkpoint it knows
+    is checkpoint_00000<known> (None: no checkpoint yet); written as Tune writes it."""
+    from ray.train import Checkpoint, CheckpointConfig
+    from ray.train._internal.session import _TrainingResult
+    from ray.train._internal.storage import StorageContext
+    from ray.tune import PlacementGroupFactory
+    from ray.tune.experiment import Trial
 
-    from tuning.runner import _checkpoint_to_restart_from
+    storage = StorageContext(str(run_dir.parent), run_dir.name, trial_dir_name="PPO_trial")
+    trial = Trial(
+        "PPO",
+        stub=True,
+        storage=storage,
+        checkpoint_config=CheckpointConfig(num_to_keep=5),
+        placement_group_factory=PlacementGroupFactory([{"CPU": 1}]),
+    )
+    trial.create_placement_group_factory()
+    trial.stub = False  # as Tune's own trials are
+    if known is not None:
+        checkpoint = Checkpoint(f"{storage.trial_fs_path}/checkpoint_00000{known}")
+        trial.run_metadata.checkpoint_manager.register_checkpoint(_TrainingResult(checkpoint, {}))
+        trial.storage.current_checkpoint_index = known
+    path = run_dir / "experiment_state-2026-12-18_10-00-00.json"
+    path.write_text(
+        json.dumps({"trial_data": [list(trial.get_json_state())], "runner_data": {}, "stats": {}})
+    )
+    return path
 
-    trial = tmp_path / "exp6" / "PPO_trial"
+
+def _what_tune_resumes_from(state: pathlib.Path) -> tuple[str | None, int, int]:
+    """The checkpoint a trial restored from `state` starts from, the index its next
+    checkpoint gets, and how many checkpoints it keeps track of."""
+    from ray.tune.experiment import Trial
+
+    ((trial_json, metadata_json),) = json.loads(state.read_text())["trial_data"]
+    trial = Trial.from_json_state(trial_json, stub=True)
+    trial.restore_run_metadata(metadata_json)
+    assert not json.loads(trial_json)["stub"]
+    checkpoint = trial.checkpoint.path.rsplit("/", 1)[-1] if trial.checkpoint else None
+    kept = len(trial.run_metadata.checkpoint_manager.best_checkpoint_results)
+    return checkpoint, trial.storage.current_checkpoint_index + 1, kept
+
+
+def test_resume_sets_tunes_state_to_the_newest_complete_checkpoint(tmp_path, capsys, committed_checkpoint):
+    from tuning.runner import _state_at_newest_checkpoints
+
+    run_dir = tmp_path / "exp6"
+    trial = run_dir / "PPO_trial"
     for index in (3, 4, 5):
         shutil.copytree(committed_checkpoint, trial / f"checkpoint_00000{index}")
+    iteration = checkpoints.training_iteration(trial / "checkpoint_000005")
+    (trial / "result.json").write_text(json.dumps({"training_iteration": iteration, "marker": 1}) + "\n")
     record = {"name": "exp6", "experiment": {"config": {}}}
 
-    def restart(known: int | None):
-        checkpoint = SimpleNamespace(path=str(trial / f"checkpoint_00000{known}")) if known else None
-        return _checkpoint_to_restart_from(
-            str(tmp_path / "exp6"), [SimpleNamespace(path=str(trial), checkpoint=checkpoint)], record
-        )
-
-    assert restart(5) is None  # Tune's state is up to date: its own resume
-    assert restart(3) == trial / "checkpoint_000005"  # its state lagged behind the kill
-    assert restart(None) == trial / "checkpoint_000005"
-    (trial / "checkpoint_000005" / "algorithm_state.pkl").write_bytes(b"\x80\x04cut")
-    assert not checkpoints.is_complete(trial / "checkpoint_000005")
-    assert restart(5) == trial / "checkpoint_000004"  # the newest is damaged
+    state = _tune_state(run_dir, 5)
+    unchanged = state.read_text()
+    _state_at_newest_checkpoints(run_dir, record)
+    assert state.read_text() == unchanged  # up to date: Tune's own resume
+    state = _tune_state(run_dir, 3)  # its state lagged behind the kill
+    _state_at_newest_checkpoints(run_dir, record)
+    assert _what_tune_resumes_from(state) == ("checkpoint_000005", 6, 3)
+    assert "names checkpoint_000003, the newest complete one is checkpoint_000005" in capsys.readouterr().out
+    state = _tune_state(run_dir, None)  # killed before it recorded its first checkpoint
+    _state_at_newest_checkpoints(run_dir, record)
+    assert _what_tune_resumes_from(state) == ("checkpoint_000005", 6, 3)
+    (trial / "checkpoint_000005" / "algorithm_state.pkl").write_bytes(b"\x80\x04cut")  # the kill cut it
+    state = _tune_state(run_dir, 5)
+    _state_at_newest_checkpoints(run_dir, record)
+    assert _what_tune_resumes_from(state) == ("checkpoint_000004", 6, 2)  # not into the damaged one
     assert "checkpoint_000005: incomplete or damaged" in capsys.readouterr().out
-    population = {**record, "experiment": {"scheduler": {}}}
-    assert _checkpoint_to_restart_from(str(tmp_path / "exp6"), [None, None], population) is None
+    population = {**record, "experiment": {"config": {}, "scheduler": {"type": "pbt"}}}
+    state = _tune_state(run_dir, 3)
+    unchanged = state.read_text()
+    _state_at_newest_checkpoints(run_dir, population)  # PBT moves checkpoints between trials
+    assert state.read_text() == unchanged
+
+
+def test_a_run_an_older_resume_continued_as_a_new_run_is_followed_there(tmp_path, capsys):
+    from tuning import run_record
+    from tuning.runner import _continuation
+
+    original, fork, other = (str(tmp_path / name) for name in ("exp6", "exp6_2026-12-17_10-00-00", "exp6_b"))
+    run_record.write(original, {"name": "exp6", "experiment": {"config": {}}})
+    restore = {"learner_config_dict": {"restore_from": f"{original}/PPO_trial/checkpoint_000004"}}
+    # `drs run --restore` of the original's checkpoint: a run of its own, not a continuation.
+    run_record.write(other, {"command": ["drs", "run", "x.yaml"], "experiment": {"config": restore}})
+    assert _continuation(original) == original
+    # What `drs resume` did before it continued in place: a new run from the newest checkpoint.
+    run_record.write(fork, {"command": ["drs", "resume", original], "experiment": {"config": restore}})
+    assert _continuation(original) == fork
+    assert run_record.read(original)["continued_in"] == fork  # recorded in the original
+    assert f"{original} was continued in {fork} by an earlier drs resume" in capsys.readouterr().out
+    shutil.rmtree(other)
+    assert _continuation(original) == fork  # from the record
+    assert _continuation(fork) == fork
 
 
 def test_resume_drops_a_result_line_a_kill_cut_short(tmp_path, capsys):
