@@ -200,3 +200,35 @@ def test_an_object_store_that_does_not_answer_is_one_line_and_exit_2(s3_server, 
     assert "cannot reach the object store" in _one_error_line(capsys)
     assert cli.main(["evaluate", f"s3://{BUCKET}/runs/exp6/trial/checkpoint_000001"]) == 2
     assert "cannot reach the object store" in _one_error_line(capsys)
+
+
+def test_a_mirrored_run_has_each_trials_newest_complete_checkpoint_and_nothing_stale(
+    s3_server, committed_checkpoint, tmp_path, monkeypatch
+):
+    import pyarrow.fs
+
+    from tuning import storage
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    run_uri = f"s3://{BUCKET}/mirrored/exp6"
+    filesystem, run_path = pyarrow.fs.FileSystem.from_uri(run_uri)
+    trial = f"{run_path}/PPO_0"
+    for name in ("checkpoint_000000", "checkpoint_000001"):
+        pyarrow.fs.copy_files(str(committed_checkpoint), f"{trial}/{name}", destination_filesystem=filesystem)
+    with filesystem.open_output_stream(f"{trial}/checkpoint_000002/algorithm_state.pkl") as stream:
+        stream.write(b"cut short")  # a checkpoint a kill left incomplete
+    with filesystem.open_output_stream(f"{trial}/result.json") as stream:
+        stream.write(b"{}\n")
+    stale = storage.local_path(run_uri) / "PPO_0" / "events.out.tfevents.old"
+    stale.parent.mkdir(parents=True)
+    stale.write_text("of a run deleted from the bucket")
+
+    mirror = storage.pull_run(run_uri, with_checkpoints=True)
+    port = s3_server["AWS_ENDPOINT_URL"].rsplit(":", 1)[1]
+    assert mirror == tmp_path / "cache/drs/storage/s3" / f"127.0.0.1_{port}" / BUCKET / "mirrored/exp6"
+    assert (mirror / "PPO_0" / "result.json").read_text() == "{}\n"
+    assert not stale.exists()
+    downloaded = sorted(p.name for p in (mirror / "PPO_0").glob("checkpoint_*"))
+    assert downloaded == ["checkpoint_000001", "checkpoint_000002"]  # the older one is not needed
+    storage.pull_run(run_uri)  # again, for `drs curve`: the checkpoints mirrored stay
+    assert sorted(p.name for p in (mirror / "PPO_0").glob("checkpoint_*")) == downloaded
