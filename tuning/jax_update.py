@@ -218,10 +218,11 @@ def _compilation_cache() -> None:
     directory (a cache keyed by program, JAX version and CPU, so never stale)."""
     import jax
 
+    from tuning.storage import cache_dir
+
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return  # JAX reads it itself
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    jax.config.update("jax_compilation_cache_dir", os.path.join(base, "drs", "xla"))
+    jax.config.update("jax_compilation_cache_dir", str(cache_dir() / "xla"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
 
 
