@@ -22,6 +22,7 @@ from tuning.experiment import ConfigError
 
 ENDPOINT_VARIABLES = ("AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3")
 BUCKET_FILESYSTEMS = ("s3", "gcs")  # where a location's first path component is a bucket
+LOCAL_SCHEMES = ("file", "local")  # URIs of this machine's filesystem (pyarrow's)
 CHECKPOINT_DIR = re.compile(r"checkpoint_\d+")
 # What marks an RLlib checkpoint at a URI, before anything is downloaded.
 CHECKPOINT_MARKERS = ("rllib_checkpoint.json", "class_and_ctor_args.pkl")
@@ -34,13 +35,9 @@ def cache_dir() -> pathlib.Path:
 
 
 def is_remote(location: str) -> bool:
-    """A URI of a filesystem that is not this machine's (file:// is local)."""
-    import pyarrow.fs
-
-    if "://" not in location:
-        return False
-    filesystem, _ = run_record.filesystem(location)
-    return not isinstance(filesystem, pyarrow.fs.LocalFileSystem)
+    """A URI of a filesystem that is not this machine's (file:// is local). By its scheme:
+    pyarrow's S3 filesystem asks the server for the bucket's region as it is made."""
+    return "://" in location and location.split("://", 1)[0] not in LOCAL_SCHEMES
 
 
 def check(location: str, argument: str) -> None:
@@ -49,12 +46,12 @@ def check(location: str, argument: str) -> None:
     Tune would find out only once the trials run, after retrying for minutes."""
     import pyarrow.fs
 
-    filesystem, path = run_record.filesystem(location, argument)
-    if filesystem.type_name not in BUCKET_FILESYSTEMS:
-        return
-    bucket = path.split("/", 1)[0]
     where = f"{argument} {location}" if argument else location
     try:
+        filesystem, path = run_record.filesystem(location, argument)
+        if filesystem.type_name not in BUCKET_FILESYSTEMS:
+            return
+        bucket = path.split("/", 1)[0]
         found = filesystem.get_file_info(bucket).type != pyarrow.fs.FileType.NotFound
     except OSError as error:
         raise ConfigError(f"{where}: cannot reach the object store ({_first_line(error)})") from None
