@@ -70,7 +70,7 @@ def local_path(location: str) -> pathlib.Path:
     if not is_remote(location):
         return pathlib.Path(path)
     endpoint = ""
-    if filesystem.type_name == "s3":
+    if filesystem.type_name == "s3":  # AWS_ENDPOINT_URL_S3 first, as the AWS SDK reads them
         endpoint = next((os.environ[v] for v in reversed(ENDPOINT_VARIABLES) if os.environ.get(v)), "")
     host = re.sub(r"[^A-Za-z0-9.-]+", "_", endpoint.split("://")[-1]).strip("_") or "default"
     return cache_dir() / "storage" / filesystem.type_name / host / path
@@ -138,6 +138,8 @@ def pull_checkpoint(location: str) -> pathlib.Path:
     """A checkpoint to read on this machine: a local one where it is; one at a URI
     downloaded into the mirror, with the run record of its run. ConfigError for a URI
     that holds no checkpoint, before anything is downloaded."""
+    import pyarrow.fs
+
     if not is_remote(location):
         return pathlib.Path(run_record.filesystem(location)[1])
     filesystem, path, mirror, files = _mirror(location, "")
@@ -147,8 +149,6 @@ def pull_checkpoint(location: str) -> pathlib.Path:
         raise ConfigError(f"{location}: not an RLlib checkpoint (no {' or '.join(CHECKPOINT_MARKERS)})")
     for name, info in files.items():
         _download(filesystem, info, mirror / name)
-    import pyarrow.fs
-
     parent, parent_mirror = path, mirror
     for _ in range(run_record.RECORD_SEARCH_DEPTH):
         parent, parent_mirror = parent.rsplit("/", 1)[0], parent_mirror.parent
