@@ -35,7 +35,7 @@ DRIVER = textwrap.dedent(
     except ModuleNotFoundError:
         pass
     for runtime_env in (None, json.loads(sys.argv[1])):
-        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
+        ray.init("local", num_cpus=1, include_dashboard=False, log_to_driver=False, runtime_env=runtime_env)
         try:
             print(json.dumps({"imported": ray.get(ray.remote(project).remote())}))
         except ray.exceptions.RayTaskError as error:

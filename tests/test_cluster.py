@@ -2,7 +2,11 @@
 second node, and the test stops only the processes it started."""
 
 import json
+import os
 import pathlib
+import subprocess
+import sys
+import tempfile
 
 import pytest
 import yaml
@@ -11,13 +15,23 @@ from tests.test_tune_e2e import NO_COMPILE, tiny_exp6
 from tuning.run_record import RUN_RECORD_FILE
 
 WORKER_RESOURCE = "rollout_node"  # a custom resource only the second node has
+# The nodes of the Ray that init_ray starts without an address.
+OWN_RAY = "import ray; from tuning.cluster import init_ray; init_ray(num_cpus=1); print(len(ray.nodes()))"
 
 
 @pytest.fixture
-def two_node_cluster():
+def two_node_cluster(monkeypatch):
     """A head node (1 CPU) and a worker node (1 CPU, 2 WORKER_RESOURCE), separate raylets:
-    the algorithm takes the head's CPU, the 2 env runners half a CPU each on the worker."""
+    the algorithm takes the head's CPU, the 2 env runners half a CPU each on the worker.
+    Not recorded as this machine's current Ray (/tmp/ray/ray_current_cluster, which
+    ray.cluster_utils writes and removes): every ray.init() without an address on the
+    machine, another test's or a user's, would join it while the test runs."""
+    import ray._common.utils
+    import ray._private.utils
     from ray.cluster_utils import Cluster
+
+    monkeypatch.setattr(ray._private.utils, "write_ray_address", lambda *args, **kwargs: None)
+    monkeypatch.setattr(ray._common.utils, "reset_ray_address", lambda *args, **kwargs: None)
 
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1}, enable_token_auth=False)
     worker = cluster.add_node(num_cpus=1, resources={WORKER_RESOURCE: 2})
@@ -63,6 +77,22 @@ def test_run_on_a_two_node_cluster_places_env_runners_on_the_worker(two_node_clu
     ).wait(300)  # fmt: skip
     assert status == 0, output
     assert len((evaluation / "episodes.csv").read_text().splitlines()) == 3  # header + 2 episodes
+
+    # Without --address or $RAY_ADDRESS, a Ray of its own, even where `ray start` recorded
+    # this cluster as the machine's current one (which ray.init() without an address joins).
+    with tempfile.TemporaryDirectory(prefix="ray") as temp:  # short: Ray's socket paths
+        (pathlib.Path(temp) / "ray").mkdir()
+        (pathlib.Path(temp) / "ray" / "ray_current_cluster").write_text(cluster.address)
+        environment = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+        own = subprocess.run(
+            [sys.executable, "-c", OWN_RAY],
+            env={**environment, "RAY_TMPDIR": temp},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert own.returncode == 0, own.stderr
+    assert own.stdout.split() == ["1"]  # one node: its own, not the cluster's two
 
     # The same through $RAY_ADDRESS, with the storage given as a URI.
     uri = f"file://{tmp_path / 'uri_runs'}"

@@ -188,6 +188,7 @@ def test_each_ray_worker_loads_the_policy_once_from_the_object_store(untrained_c
     cloudpickle.register_pickle_by_value(sys.modules[__name__])
     try:
         ray.init(
+            address="local",  # its own, whatever Ray this machine last recorded as current
             num_cpus=3,
             include_dashboard=False,
             runtime_env={

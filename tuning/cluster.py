@@ -66,8 +66,8 @@ def _ray_in_its_own_process_group():
 
 
 def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
-    """Connect to the Ray cluster at `address` (or $RAY_ADDRESS, which ray.init reads when
-    `address` is None), or start a local one with `num_cpus`."""
+    """Connect to the Ray cluster at `address` (or $RAY_ADDRESS), or start a local one with
+    `num_cpus`."""
     import ray
 
     if ray.is_initialized():
@@ -83,7 +83,10 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     try:
         with contextlib.nullcontext() if connecting else _ray_in_its_own_process_group():
             ray.init(
-                address=address,
+                # "local", not None: ray.init(None) joins the cluster a `ray start` (or a
+                # test's ray.cluster_utils.Cluster) on this machine last recorded in
+                # /tmp/ray/ray_current_cluster; without --address drs starts its own.
+                address=target or "local",
                 num_cpus=None if connecting else num_cpus,
                 runtime_env=runtime_env,
                 include_dashboard=None if connecting else False,
