@@ -33,9 +33,10 @@ COPY pyproject.toml README.md ./
 COPY envs ./envs
 COPY tuning ./tuning
 COPY analysis ./analysis
-# The project itself: every dependency is pinned in pyproject.toml.
+# The project itself: every dependency is pinned in pyproject.toml; `cluster` adds Ray's
+# dashboard, which serves Ray Jobs (ray job submit, KubeRay's RayJob) on a head node.
 # hadolint ignore=DL3013
-RUN pip install --no-cache-dir ".[train,jax]"
+RUN pip install --no-cache-dir ".[train,jax,cluster]"
 COPY experiments ./experiments
 
 RUN useradd --create-home --uid 1000 drs && mkdir /runs && chown 1000:1000 /runs
