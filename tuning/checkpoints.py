@@ -5,6 +5,7 @@ written every few seconds, may name an older checkpoint than the newest complete
 import json
 import pathlib
 import pickle
+from typing import Any
 
 # What every RLlib (new API stack) algorithm checkpoint of this project holds.
 REQUIRED_FILES = (
@@ -45,3 +46,13 @@ def newest_complete(trial_dir: pathlib.Path) -> tuple[pathlib.Path | None, list[
             return checkpoint, damaged
         damaged.append(checkpoint)
     return None, damaged
+
+
+def location_of(checkpoint: Any) -> str:
+    """Where a Tune Checkpoint is, as the user gives it: a path, or a URI (Tune keeps the
+    path on its filesystem without the scheme: bucket/runs/...)."""
+    import pyarrow.fs
+
+    if isinstance(checkpoint.filesystem, pyarrow.fs.LocalFileSystem):
+        return checkpoint.path
+    return f"{checkpoint.filesystem.type_name}://{checkpoint.path}"

@@ -633,7 +633,7 @@ def _terminated_status(status: int) -> int:
 def _report(name: str, results, run_dir: str) -> int:
     """The final line per trial; exit status 1 if a trial failed, 130 if the run was
     interrupted (a trial's last result is not its last: Tune returns normally on Ctrl-C)."""
-    from tuning import storage
+    from tuning import checkpoints
 
     errors = results.errors
     unfinished = [r for r in results if r.error is None and not (r.metrics or {}).get("done", False)]
@@ -645,7 +645,7 @@ def _report(name: str, results, run_dir: str) -> int:
             f"return {runners.get('episode_return_mean', float('nan')):.1f}, "
             f"success {runners.get('success_rate', float('nan')):.2f}, "
             f"distance {runners.get('distance', float('nan')):.1f} m, "
-            f"checkpoint {storage.location_of(result.checkpoint) if result.checkpoint else None}"
+            f"checkpoint {checkpoints.location_of(result.checkpoint) if result.checkpoint else None}"
         )
     if errors:
         for error in errors:

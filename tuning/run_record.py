@@ -22,6 +22,7 @@ from typing import Any
 
 import yaml
 
+from tuning import checkpoints
 from tuning.experiment import ConfigError, Experiment
 
 RUN_RECORD_FILE = "drs_run.yaml"
@@ -137,8 +138,6 @@ def record_outcome(run_dir: str, results: Any, started: str, command: list[str])
     """Add each trial's outcome (iterations reached, the first iteration algorithm 4 fired
     at, -1 for never, what ran the learner's update, the last checkpoint) and complete
     this session's line."""
-    from tuning import storage
-
     record = read(run_dir)
     if record is None:
         return
@@ -151,7 +150,7 @@ def record_outcome(run_dir: str, results: Any, started: str, command: list[str])
             "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
             # what ran the learner's update (tuning/learner.py): jax, torch-compiled, ...
             "learner_update": metrics.get("drs", {}).get("learner_update"),
-            "checkpoint": storage.location_of(result.checkpoint) if result.checkpoint else None,
+            "checkpoint": checkpoints.location_of(result.checkpoint) if result.checkpoint else None,
         }
     now = datetime.datetime.now().isoformat(timespec="seconds")
     record["outcome"] = {"recorded": now, "trials": trials}

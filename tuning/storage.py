@@ -83,16 +83,6 @@ def beside(location: str, name: str) -> str:
     return f"{location.rstrip('/').rsplit('/', 1)[0]}/{name}"
 
 
-def location_of(checkpoint: Any) -> str:
-    """Where a Tune Checkpoint is, as the user gives it: a path, or a URI (Tune keeps the
-    path on its filesystem without the scheme: bucket/runs/...)."""
-    import pyarrow.fs
-
-    if isinstance(checkpoint.filesystem, pyarrow.fs.LocalFileSystem):
-        return checkpoint.path
-    return f"{checkpoint.filesystem.type_name}://{checkpoint.path}"
-
-
 def _files(filesystem: Any, path: str) -> dict[str, Any]:
     """The files under `path`, by their path relative to it."""
     import pyarrow.fs
