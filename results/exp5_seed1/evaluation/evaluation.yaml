@@ -16,4 +16,4 @@ terrains:
 episodes_per_terrain: 100
 seeds: 1000..1099
 policy: deterministic (the Gaussian's mean)
-evaluated: '2026-12-15T18:03:13'
+evaluated: '2026-12-18T17:19:12'
