@@ -182,7 +182,8 @@ def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, drs):
         "rough_seed1000.mp4",
     ]
     assert sorted(p.name for p in (row / "figures").iterdir()) == [
-        f"{name}.png" for name in ("joints_25hz", "pd_error", "test", "torques_100hz", "training", "velocity")
+        f"{name}.png"
+        for name in ("gait", "joints_25hz", "pd_error", "test", "torques_100hz", "training", "velocity")
     ]
     evaluated = yaml.safe_load((row / "evaluation" / "evaluation.yaml").read_text())
     assert evaluated["checkpoint"] == "../checkpoint_000001" and evaluated["experiment"] == "exp6"
