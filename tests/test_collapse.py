@@ -24,7 +24,7 @@ def _collapsed_at(curve: pathlib.Path) -> int:
     return monitor.collapsed_at
 
 
-NEVER_LEARNED = {"exp5_seed2", "exp2_seed1", "exp2_seed2"}
+NEVER_LEARNED = {"exp5_seed2", "exp2_seed1", "exp2_seed2", "exp4_seed2"}
 
 
 def test_the_rule_flags_the_critics_that_never_learned_and_no_other_committed_curve():
