@@ -53,6 +53,7 @@ class Comparison:
 class Conclusion:
     title: str
     comparisons: tuple[Comparison, ...]
+    reports_ratio: bool = False  # how many times as often the other row falls
 
     def thesis(self) -> str:
         """The thesis's numbers behind it (table 4.3, analysis/thesis_tables.csv)."""
@@ -89,6 +90,7 @@ CONCLUSIONS = (
     Conclusion(
         "DRS cuts the falling rate of exp5 by about 3.5x",
         _on_both_terrains("exp6", ("exp5",), "falling"),
+        reports_ratio=True,
     ),
 )
 
@@ -226,7 +228,7 @@ def report(rows: Rows, per_seed: pd.DataFrame) -> list[str]:
         lines.append(f"**{conclusion.title}.** {summary[0].upper()}{summary[1:]}.")
         if missing:
             lines[-1] += f" Not evaluated yet: {', '.join(missing)}."
-        ratio = _falling_ratio(conclusion, rows, per_seed) if "3.5x" in conclusion.title else ""
+        ratio = _falling_ratio(conclusion, rows, per_seed) if conclusion.reports_ratio else ""
         lines[-1] += f"{ratio} ({conclusion.thesis()}.)"
         present = [(c, s, o) for c, s, o in tested if s is not None or o is not None]
         if present:
