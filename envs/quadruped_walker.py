@@ -165,7 +165,9 @@ class QuadrupedWalker(gym.Env):
         start_y = self.terrain.ground_height(self.start_x) + LEG_LENGTH + BODY_HALF_HEIGHT + 0.02
         if start.hold_body:
             start_y += LEG_LENGTH  # high enough for the legs to swing freely
-        self._robot = Robot(self._space, self.start_x, start_y, hold=start.hold_body)
+        self._robot = Robot(
+            self._space, self.start_x, start_y, hold=start.hold_body, pd_loop=self.config.pd_loop
+        )
         self._body = self._robot.body
         self._foot_contact_count = [0] * C.NUM_LEGS
         self._body_touched_ground = False

@@ -1,18 +1,28 @@
 """The robot of chapter 3 in a pymunk space: its links and joints, the joint reads, and the
 100 Hz PD control of algorithm 2. Every direct Chipmunk call of the env is here.
 
+A policy step's PD ticks run as one call into C (envs/pd_loop.c, built and loaded by
+envs/pd_loop.py) where it can be built, else as the Python loop below (env_config
+`pd_loop`): the same operations on the same doubles in the same order, so both give the
+same trajectories bit for bit. The C loop calls Chipmunk through the function pointers of
+pymunk's own cffi library, on the same cpSpace, cpBody and cpConstraint handles.
+
 Joint angles (figure 3.5): the hip angle alpha is the upper leg's angle to the body,
 positive when the foot swings forward (+x); the knee angle beta is the bend between the
 upper and lower leg, positive when the lower leg folds backward. Both are 0 with the leg
 straight down.
 """
 
+import functools
+
 import numpy as np
 import pymunk
 import pymunk.batch
+from pymunk._chipmunk_cffi import ffi as chipmunk_ffi
 from pymunk._chipmunk_cffi import lib as chipmunk
 
 from envs import constants as C
+from envs.pd_loop import PdLoopLibrary, pd_loop_library
 
 # Joint tables, joint index = 2 * leg + (0 hip, 1 knee). Bodies: 0 body, 1 + 2 * leg upper
 # leg, 2 + 2 * leg lower leg. JOINT_MATRIX @ body angles = joint angles: a hip is upper leg
@@ -43,12 +53,13 @@ MOTOR_RATE = {
 COLLISION_GROUND, COLLISION_BODY, COLLISION_UPPER_LEG, COLLISION_FOOT = 1, 2, 3, 10  # feet: 10 + leg
 ROBOT_GROUP = 1  # shapes in one group never collide: no self-collision
 NUM_LINKS = 1 + C.NUM_JOINTS
-# One batch read per PD tick gets every link's angle and angular velocity: reading the 18
-# values one property at a time cost twice as much. pymunk lists the dynamic bodies in the
-# order they were added (body, then upper and lower leg of legs 0..3), the static body last.
+# In the Python loop, one batch read per PD tick gets every link's angle and angular
+# velocity: reading the 18 values one property at a time cost twice as much. pymunk lists
+# the dynamic bodies in the order they were added (body, then upper and lower leg of legs
+# 0..3), the static body last.
 LINK_FIELDS = pymunk.batch.BodyFields.ANGLE | pymunk.batch.BodyFields.ANGULAR_VELOCITY
 assert pymunk.batch.get_body_layout(LINK_FIELDS).float_stride == 2
-# The PD ticks call Chipmunk (pymunk's C library) directly on the objects' handles, 8
+# Both loops call Chipmunk (pymunk's C library) directly on the objects' handles, 8
 # writes and 2 steps per tick: a pymunk property adds a Python call to each write, and
 # Space.step ~1.5 us to each ~16 us step for deferred add/remove and post-step callbacks
 # that this env does not use. pymunk is pinned in pyproject.toml.
@@ -56,6 +67,17 @@ SET_RATE = chipmunk.cpSimpleMotorSetRate
 SET_MAX_FORCE = chipmunk.cpConstraintSetMaxForce
 SET_ANGULAR_VELOCITY = chipmunk.cpBodySetAngularVelocity
 STEP_SPACE = chipmunk.cpSpaceStep
+# The compiled loop's Chipmunk functions, by the field of envs/pd_loop.h's drs_chipmunk
+# that holds each: the Python loop's calls, and each link's angle and angular velocity
+# read one at a time where the Python loop reads them in one batch.
+COMPILED_LOOP_FUNCTIONS = {
+    "space_step": "cpSpaceStep",
+    "motor_set_rate": "cpSimpleMotorSetRate",
+    "constraint_set_max_force": "cpConstraintSetMaxForce",
+    "body_get_angle": "cpBodyGetAngle",
+    "body_get_angular_velocity": "cpBodyGetAngularVelocity",
+    "body_set_angular_velocity": "cpBodySetAngularVelocity",
+}
 
 
 def px(x: float, y: float = 0.0) -> tuple[float, float]:
@@ -87,11 +109,79 @@ def targets_to_action(targets: np.ndarray) -> np.ndarray:
     return np.clip(2.0 * (np.asarray(targets) - JOINT_LOW) / JOINT_SPAN - 1.0, -1.0, 1.0)
 
 
+def _address(pointer: object) -> int:
+    """A pointer of pymunk's cffi as an integer, which the compiled loop's cffi casts."""
+    return int(chipmunk_ffi.cast("uintptr_t", pointer))
+
+
+def _signature(function_type: object) -> list[str]:
+    """A cffi function type's result and arguments: "pointer" for any pointer, else the
+    C type (pymunk's cpSpace * and the loop's void * are the same to the call)."""
+    return [t.kind if t.kind == "pointer" else t.cname for t in (function_type.result, *function_type.args)]
+
+
+@functools.cache
+def _compiled_loop_tables(library: PdLoopLibrary) -> tuple[object, object]:
+    """envs/pd_loop.c's Chipmunk functions (pointers into pymunk's library, their types
+    checked against the loop's) and the controller's constants, once per process."""
+    ffi = library.ffi
+    functions = ffi.new("drs_chipmunk *")
+    for field, declared in ffi.typeof("drs_chipmunk").fields:
+        pointer = chipmunk_ffi.addressof(chipmunk, COMPILED_LOOP_FUNCTIONS[field])
+        if _signature(chipmunk_ffi.typeof(pointer)) != _signature(declared.type):
+            raise TypeError(f"pymunk's {COMPILED_LOOP_FUNCTIONS[field]} is not envs/pd_loop.h's {field}")
+        setattr(functions, field, ffi.cast(declared.type, _address(pointer)))
+    params = ffi.new(
+        "drs_pd_params *",
+        {
+            "ticks": C.PD_TICKS,
+            "substeps": C.PHYSICS_SUBSTEPS,
+            "substep_dt": PHYSICS_DT,
+            "torque_limit": C.TORQUE_LIMIT,
+            "kp": KP.tolist(),
+            "kd": KD.tolist(),
+            "speed_limit": JOINT_SPEED_LIMIT.tolist(),
+            "motor_rate": [MOTOR_RATE[False], MOTOR_RATE[True]],
+        },
+    )
+    return functions, params
+
+
+class CompiledPdLoop:
+    """Robot.pd_control's Python loop as one call into envs/pd_loop.c, on one robot's
+    Chipmunk handles (which the Robot keeps alive)."""
+
+    def __init__(
+        self, library: PdLoopLibrary, space: object, link_handles: list, motor_handles: list
+    ) -> None:
+        ffi = library.ffi
+        self._from_buffer, self._run = ffi.from_buffer, library.lib.drs_pd_control
+        self._functions, self._params = _compiled_loop_tables(library)
+        self._robot = robot = ffi.new("drs_robot *")
+        robot.space = ffi.cast("void *", _address(space))
+        robot.links = [ffi.cast("void *", _address(handle)) for handle in link_handles]
+        robot.motors = [ffi.cast("void *", _address(handle)) for handle in motor_handles]
+        robot.torque_positive = [-1] * C.NUM_JOINTS  # every motor's rate gets set
+
+    def __call__(
+        self, targets: np.ndarray, q: np.ndarray, qd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        inputs = [np.ascontiguousarray(values, dtype=np.float64) for values in (targets, q, qd)]
+        if any(values.shape != (C.NUM_JOINTS,) for values in inputs):
+            raise ValueError(f"targets, q and qd must be {C.NUM_JOINTS} numbers each")
+        q, qd = np.empty(C.NUM_JOINTS), np.empty(C.NUM_JOINTS)
+        torques, errors = np.empty((C.PD_TICKS, C.NUM_JOINTS)), np.empty((C.PD_TICKS, C.NUM_JOINTS))
+        buffers = [self._from_buffer("double[]", values) for values in (*inputs, q, qd, torques, errors)]
+        self._run(self._functions, self._params, self._robot, *buffers)
+        return q, qd, torques, errors
+
+
 class Robot:
     """The body and four two-link legs, built into `space` with the body's centre at
-    (x, y); `hold` pins the body (kinematic) so that the legs swing in the air."""
+    (x, y); `hold` pins the body (kinematic) so that the legs swing in the air; `pd_loop`
+    is env_config's (envs/pd_loop.py): "auto", "compiled" or "python"."""
 
-    def __init__(self, space: pymunk.Space, x: float, y: float, hold: bool) -> None:
+    def __init__(self, space: pymunk.Space, x: float, y: float, hold: bool, pd_loop: str = "auto") -> None:
         self.space = space
         body = pymunk.Body(body_type=pymunk.Body.KINEMATIC if hold else pymunk.Body.DYNAMIC)
         body.position = (x, y)
@@ -127,7 +217,7 @@ class Robot:
             )
         self._links = links
         self._torque_positive: list[bool | None] = [None] * C.NUM_JOINTS  # every motor's rate gets set
-        self._bind_chipmunk()
+        self._bind_chipmunk(pd_loop_library(pd_loop))
 
     def _leg_segment(
         self, top: tuple[float, float], size: tuple[float, float], collision_type: int
@@ -143,12 +233,17 @@ class Robot:
         self.space.add(segment, shape)
         return segment, shape
 
-    def _bind_chipmunk(self) -> None:
-        """Chipmunk's cpBody and cpConstraint pointers for the PD ticks' direct calls, and
-        the buffer every tick's batch read fills."""
+    def _bind_chipmunk(self, library: PdLoopLibrary | None) -> None:
+        """Chipmunk's cpBody and cpConstraint pointers for the PD ticks' direct calls, the
+        buffer every batch read fills, and the compiled loop on them (None: the Python loop)."""
         self._link_handles = [link._body for link in self._links]
         self._motor_handles = [motor._constraint for motor in self._motors]
         self._link_buffer = pymunk.batch.Buffer()
+        self.compiled_loop = None
+        if library is not None:
+            self.compiled_loop = CompiledPdLoop(
+                library, self.space._space, self._link_handles, self._motor_handles
+            )
 
     def state(self) -> np.ndarray:
         """Every link's position, velocity, angle and angular velocity (NUM_LINKS, 6)."""
@@ -210,7 +305,10 @@ class Robot:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One policy step: PD_TICKS ticks of the PD controller (torques clipped to the
         limit), each followed by the physics substeps and a joint read. Returns the joint
-        angles and velocities after it, and each tick's torques and errors (PD_TICKS, 8)."""
+        angles and velocities after it, and each tick's torques and errors (PD_TICKS, 8).
+        The compiled loop runs it where it is bound; the loop below is what it computes."""
+        if self.compiled_loop is not None:
+            return self.compiled_loop(targets, q, qd)
         space = self.space._space  # Chipmunk's cpSpace pointer
         torques = np.empty((C.PD_TICKS, C.NUM_JOINTS))
         errors = np.empty((C.PD_TICKS, C.NUM_JOINTS))

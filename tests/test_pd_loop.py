@@ -1,0 +1,198 @@
+"""The compiled PD loop (envs/pd_loop.c) against the Python loop of envs/robot.py: the same
+episodes bit for bit, the default where it builds, the Python loop where it does not."""
+
+import logging
+import shutil
+import struct
+import threading
+
+import numpy as np
+import pytest
+
+from envs import pd_loop, robot
+from envs.config import EnvConfig
+from envs.open_loop import SinusoidalGait
+from envs.quadruped_walker import QuadrupedWalker
+
+STEPS = 400
+SHORT_EPISODE = 150  # max_episode_steps: every run has resets, falls or not
+
+
+def _assert_identical(ours, theirs, where: str = "") -> None:
+    """Equal to the bit: same types, same shapes, same bytes (a NaN equals a NaN)."""
+    assert type(ours) is type(theirs), where
+    if isinstance(ours, dict):
+        assert ours.keys() == theirs.keys(), where
+        for key in ours:
+            _assert_identical(ours[key], theirs[key], f"{where}.{key}")
+    elif isinstance(ours, tuple | list):
+        assert len(ours) == len(theirs), where
+        for index, (one, other) in enumerate(zip(ours, theirs)):
+            _assert_identical(one, other, f"{where}[{index}]")
+    elif isinstance(ours, np.ndarray):
+        assert ours.dtype == theirs.dtype and ours.shape == theirs.shape, where
+        assert ours.tobytes() == theirs.tobytes(), where
+    elif isinstance(ours, float):
+        assert struct.pack("<d", ours) == struct.pack("<d", theirs), where
+    else:
+        assert ours == theirs, where
+
+
+def _alternating_extreme(step: int, rng: np.random.Generator) -> np.ndarray:
+    """Every joint slammed from one end of its range to the other every 5 steps: collisions
+    and swinging legs that push joints past their speed limits."""
+    sign = 1.0 if (step // 5) % 2 == 0 else -1.0
+    return sign * np.array([1, -1, -1, 1, 1, -1, -1, 1], dtype=np.float32)
+
+
+def _random(step: int, rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(-1, 1, 8).astype(np.float32)
+
+
+def _trot(step: int, rng: np.random.Generator) -> np.ndarray:
+    return SinusoidalGait().action(step)
+
+
+@pytest.fixture
+def clip_calls(monkeypatch) -> list[int]:
+    """How often the Python loop's velocity clip set a link's velocity."""
+    calls = [0]
+    original = robot.Robot._clip_joint_velocities
+
+    def counted(self, qd, body_angular_velocity):
+        clipped = original(self, qd, body_angular_velocity)
+        calls[0] += int((clipped != qd).any())
+        return clipped
+
+    monkeypatch.setattr(robot.Robot, "_clip_joint_velocities", counted)
+    return calls
+
+
+def _lockstep(policy, seed: int, options: dict, steps: int = STEPS, **env_config) -> int:
+    """Both loops through the same episodes, every return of reset and step compared;
+    returns the number of resets after the first."""
+    envs = [
+        QuadrupedWalker(pd_loop=kind, max_episode_steps=SHORT_EPISODE, **env_config)
+        for kind in ("compiled", "python")
+    ]
+    compiled, python = envs
+    _assert_identical(*(env.reset(seed=seed, options=options) for env in envs), "reset")
+    assert compiled._robot.compiled_loop is not None and python._robot.compiled_loop is None
+    rng, resets, episode_step = np.random.default_rng(seed), 0, 0
+    for step in range(steps):
+        action = policy(episode_step, rng)
+        ours, theirs = compiled.step(action), python.step(action)
+        _assert_identical(ours, theirs, f"step {step}")
+        episode_step += 1
+        if ours[2] or ours[3]:
+            _assert_identical(*(env.reset(options=options) for env in envs), f"reset after {step}")
+            resets, episode_step = resets + 1, 0
+    np.testing.assert_array_equal(compiled._robot.state(), python._robot.state())
+    return resets
+
+
+@pytest.mark.parametrize(
+    ("seed", "terrain", "policy"),
+    [
+        (0, "rough", _random),
+        (1, "flat", _random),
+        (2, "rough", _alternating_extreme),
+        (3, "flat", _alternating_extreme),
+    ],
+)
+def test_both_loops_give_the_same_episodes_bit_for_bit(seed, terrain, policy, clip_calls):
+    resets = _lockstep(policy, seed, {}, terrain=terrain)
+    assert resets >= 2
+    assert clip_calls[0] > 0  # the velocity clip acted (in the Python loop; the C one matched it)
+
+
+def test_both_loops_give_the_same_open_loop_trot():
+    assert _lockstep(_trot, 5, {}, steps=300, terrain="flat") >= 1
+
+
+def test_both_loops_give_the_same_swings_with_the_body_held(clip_calls):
+    assert _lockstep(_alternating_extreme, 6, {"hold_body": True}) >= 2
+    assert clip_calls[0] > 0
+
+
+def test_the_compiled_loop_is_the_default_where_it_builds(monkeypatch):
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler: the Python loop is the default here")
+    assert not isinstance(pd_loop.load(), str), pd_loop.load()
+    env = QuadrupedWalker()
+    env.reset(seed=0)
+    assert isinstance(env._robot.compiled_loop, robot.CompiledPdLoop)
+
+    def python_loop_ran(*args):
+        raise AssertionError("the Python PD loop ran")
+
+    monkeypatch.setattr(robot.Robot, "apply_torques", python_loop_ran)
+    for _ in range(5):
+        env.step(np.zeros(8, np.float32))
+    python = QuadrupedWalker(pd_loop="python")  # where the patch does catch the Python loop
+    python.reset(seed=0)
+    with pytest.raises(AssertionError, match="the Python PD loop ran"):
+        python.step(np.zeros(8, np.float32))
+
+
+@pytest.fixture
+def fresh_load(monkeypatch, tmp_path):
+    """An empty cache directory and no library loaded yet in this process; afterwards the
+    process loads the user's library again."""
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    pd_loop.load.cache_clear()
+    pd_loop._warn_fallback.cache_clear()
+    yield tmp_path
+    pd_loop.load.cache_clear()
+    pd_loop._warn_fallback.cache_clear()
+
+
+@pytest.mark.parametrize(("compiler", "reason"), [("/nonexistent/cc", "no C compiler"), ("false", "failed")])
+def test_without_the_compiled_loop_auto_runs_python_and_compiled_refuses(
+    compiler, reason, fresh_load, monkeypatch, caplog
+):
+    monkeypatch.setenv("CC", compiler)
+    with caplog.at_level(logging.WARNING, logger="envs.pd_loop"):
+        env, python = QuadrupedWalker(), QuadrupedWalker(pd_loop="python")
+        _assert_identical(env.reset(seed=0), python.reset(seed=0))
+    assert env._robot.compiled_loop is None
+    assert "runs its Python PD loop" in caplog.text and reason in caplog.text
+    rng = np.random.default_rng(0)
+    for step in range(20):
+        action = _random(step, rng)
+        _assert_identical(env.step(action), python.step(action))
+    assert not list(fresh_load.rglob("*.so")) and not list(fresh_load.rglob("*.partial"))
+    with pytest.raises(pd_loop.PdLoopUnavailable, match=reason):
+        QuadrupedWalker(pd_loop="compiled").reset(seed=0)
+
+
+def test_processes_compiling_at_once_each_load_a_whole_library(fresh_load):
+    """Two builds at once (two env runners on a fresh machine): each renames its own file
+    into place, the library is whole, no partial file is left."""
+    if shutil.which("cc") is None:
+        pytest.skip("no C compiler")
+    path, start = pd_loop.library_path(), threading.Barrier(2)
+    errors = []
+
+    def build():
+        start.wait()
+        try:
+            pd_loop._build(path)
+        except Exception as error:  # reported below
+            errors.append(error)
+
+    threads = [threading.Thread(target=build) for _ in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors
+    assert [p.name for p in path.parent.iterdir()] == [path.name]
+    assert not isinstance(pd_loop.load(), str)
+    assert QuadrupedWalker(pd_loop="compiled").reset(seed=0)
+
+
+def test_pd_loop_is_validated():
+    assert EnvConfig().pd_loop == "auto"
+    with pytest.raises(ValueError, match="pd_loop must be one of"):
+        EnvConfig(pd_loop="c")
