@@ -2,8 +2,10 @@
 episodes bit for bit, the default where it builds, the Python loop where it does not."""
 
 import logging
+import shlex
 import shutil
 import struct
+import sys
 import threading
 
 import numpy as np
@@ -16,6 +18,8 @@ from envs.quadruped_walker import QuadrupedWalker
 
 STEPS = 400
 SHORT_EPISODE = 150  # max_episode_steps: every run has resets, falls or not
+# Where a C compiler is found, the compiled loop must build: these tests fail if it does not.
+needs_compiler = pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler: the Python loop runs")
 
 
 def _assert_identical(ours, theirs, where: str = "") -> None:
@@ -91,6 +95,7 @@ def _lockstep(policy, seed: int, options: dict, steps: int = STEPS, **env_config
     return resets
 
 
+@needs_compiler
 @pytest.mark.parametrize(
     ("seed", "terrain", "policy"),
     [
@@ -106,18 +111,20 @@ def test_both_loops_give_the_same_episodes_bit_for_bit(seed, terrain, policy, cl
     assert clip_calls[0] > 0  # the velocity clip acted (in the Python loop; the C one matched it)
 
 
+@needs_compiler
 def test_both_loops_give_the_same_open_loop_trot():
     assert _lockstep(_trot, 5, {}, steps=300, terrain="flat") >= 1
 
 
+@needs_compiler
 def test_both_loops_give_the_same_swings_with_the_body_held(clip_calls):
     assert _lockstep(_alternating_extreme, 6, {"hold_body": True}) >= 2
     assert clip_calls[0] > 0
 
 
+@pytest.mark.smoke
+@needs_compiler
 def test_the_compiled_loop_is_the_default_where_it_builds(monkeypatch):
-    if shutil.which("cc") is None:
-        pytest.skip("no C compiler: the Python loop is the default here")
     assert not isinstance(pd_loop.load(), str), pd_loop.load()
     env = QuadrupedWalker()
     env.reset(seed=0)
@@ -147,7 +154,15 @@ def fresh_load(monkeypatch, tmp_path):
     pd_loop._warn_fallback.cache_clear()
 
 
-@pytest.mark.parametrize(("compiler", "reason"), [("/nonexistent/cc", "no C compiler"), ("false", "failed")])
+# No compiler, and one that is there but fails (exit status 1, whatever its arguments).
+FAILING_COMPILER = f"{shlex.quote(sys.executable)} -c 'raise SystemExit(1)'"
+
+
+@pytest.mark.parametrize(
+    ("compiler", "reason"),
+    [("/nonexistent/cc", "no C compiler"), (FAILING_COMPILER, "failed")],
+    ids=["no-compiler", "compiler-fails"],
+)
 def test_without_the_compiled_loop_auto_runs_python_and_compiled_refuses(
     compiler, reason, fresh_load, monkeypatch, caplog
 ):
@@ -166,11 +181,10 @@ def test_without_the_compiled_loop_auto_runs_python_and_compiled_refuses(
         QuadrupedWalker(pd_loop="compiled").reset(seed=0)
 
 
+@needs_compiler
 def test_processes_compiling_at_once_each_load_a_whole_library(fresh_load):
     """Two builds at once (two env runners on a fresh machine): each renames its own file
     into place, the library is whole, no partial file is left."""
-    if shutil.which("cc") is None:
-        pytest.skip("no C compiler")
     path, start = pd_loop.library_path(), threading.Barrier(2)
     errors = []
 
