@@ -1,8 +1,10 @@
 """Runs in an object store, end to end, against a real S3-compatible server started here on
-loopback (moto's standalone server): `drs run`, `drs resume`, `drs evaluate`, `drs curve`
-and `drs publish` through `s3://` URIs, and bad storage as one line and exit 2."""
+loopback (moto's standalone server): `drs run` (also `--restore` from a checkpoint in the
+bucket, and side-by-side runs' logs), `drs resume`, `drs evaluate`, `drs curve` and `drs
+publish` through `s3://` URIs, and bad storage as one line and exit 2."""
 
 import json
+import math
 import os
 import pathlib
 import signal
@@ -14,8 +16,8 @@ import time
 import pytest
 import yaml
 
-from tests.test_tune_e2e import NO_COMPILE, TINY
-from tuning import cli
+from tests.test_tune_e2e import NO_COMPILE, TINY, TINY_BUDGET
+from tuning import checkpoints, cli
 from tuning.run_record import RUN_RECORD_FILE
 
 REPO = pathlib.Path(__file__).parent.parent
@@ -232,3 +234,110 @@ def test_a_mirrored_run_has_each_trials_newest_complete_checkpoint_and_nothing_s
     assert downloaded == ["checkpoint_000001", "checkpoint_000002"]  # the older one is not needed
     storage.pull_run(run_uri)  # again, for `drs curve`: the checkpoints mirrored stay
     assert sorted(p.name for p in (mirror / "PPO_0").glob("checkpoint_*")) == downloaded
+
+
+@pytest.fixture
+def bucket_checkpoint(s3_server, committed_checkpoint) -> str:
+    """The committed exp6 row in the bucket (checkpoint, run record, learning curve): the
+    checkpoint's URI."""
+    import pyarrow.fs
+
+    row = f"s3://{BUCKET}/results/exp6"
+    filesystem, path = pyarrow.fs.FileSystem.from_uri(row)
+    pyarrow.fs.copy_files(
+        str(committed_checkpoint), f"{path}/{committed_checkpoint.name}", destination_filesystem=filesystem
+    )
+    for name in (RUN_RECORD_FILE, "learning_curve.csv"):
+        pyarrow.fs.copy_files(
+            str(committed_checkpoint.parent / name), f"{path}/{name}", destination_filesystem=filesystem
+        )
+    return f"{row}/{committed_checkpoint.name}"
+
+
+def test_a_run_continues_from_a_checkpoint_in_the_bucket(
+    s3_server, bucket_checkpoint, committed_checkpoint, drs, tmp_path
+):
+    """`drs run --restore s3://...`: the trial restores the checkpoint from the bucket (its
+    weights, counters, and the entropy window from the row's curve there); nothing local
+    but caches."""
+    cwd, home = tmp_path / "cwd", tmp_path / "home"
+    cwd.mkdir()
+    home.mkdir()
+    env = {"HOME": str(home), "XDG_CACHE_HOME": str(home / ".cache")}
+    reached = checkpoints.training_iteration(committed_checkpoint)
+    process = drs(
+        "run", str(REPO / "experiments" / "thesis.yaml"), "--only", "exp6", "--stop-iters", str(reached + 1),
+        "--storage", f"s3://{BUCKET}/restored", "--restore", bucket_checkpoint, *TINY_BUDGET, *NO_COMPILE,
+        "--set", "entropy_convergence.window=3", env=env, cwd=cwd,
+    )  # fmt: skip
+    status, output = process.wait(300)
+    assert status == 0, output
+    files = _bucket_files("restored/exp6")
+    (trial,) = {key.split("/")[0] for key in files if key.startswith("PPO_")}
+    results = [json.loads(line) for line in _read(f"restored/exp6/{trial}/result.json").splitlines()]
+    assert [r["training_iteration"] for r in results] == [reached + 1]  # continues after it
+    assert results[0]["num_env_steps_sampled_lifetime"] >= reached * 4000  # counters carried on
+    assert math.isfinite(results[0]["drs"]["entropy_slope"])  # window from the bucket's curve
+    record = yaml.safe_load(_read(f"restored/exp6/{RUN_RECORD_FILE}"))
+    assert record["experiment"]["config"]["learner_config_dict"]["restore_from"] == bucket_checkpoint
+    assert _local_files(cwd) == []
+
+
+def test_a_restore_uri_is_checked_as_a_local_checkpoint_is(s3_server, bucket_checkpoint, capsys):
+    import pyarrow.fs
+    import ray
+
+    run = ["run", "experiments/thesis.yaml", "--only", "exp6", "--dry-run", "--restore"]
+    assert cli.main([*run, bucket_checkpoint]) == 0
+    capsys.readouterr()
+    missing = "s3://no-such-bucket/results/exp6/checkpoint_000099"
+    assert cli.main([*run, missing]) == 2
+    assert f"--restore {missing}: no bucket 'no-such-bucket'" in _one_error_line(capsys)
+    assert cli.main([*run, f"s3://{BUCKET}/nothing/checkpoint_000001"]) == 2
+    assert f"--restore s3://{BUCKET}/nothing/checkpoint_000001: no such checkpoint" in _one_error_line(capsys)
+    filesystem, path = pyarrow.fs.FileSystem.from_uri(f"s3://{BUCKET}/not-a-checkpoint/file.txt")
+    with filesystem.open_output_stream(path) as stream:
+        stream.write(b"not a checkpoint")
+    assert cli.main([*run, f"s3://{BUCKET}/not-a-checkpoint"]) == 2
+    assert "not an RLlib checkpoint" in _one_error_line(capsys)
+    narrow = ["--set", "_model_config.fcnet_hiddens=[32, 32]"]
+    assert cli.main([*run, bucket_checkpoint, *narrow]) == 2
+    expected = "its network has fcnet_hiddens [256, 256], exp6 builds [32, 32]"
+    assert f"--restore {bucket_checkpoint}: {expected}" in _one_error_line(capsys)
+    other_env = ["--set", "env=CartPole-v1", "--set", "env_config={}"]
+    assert cli.main([*run, bucket_checkpoint, *other_env]) == 2
+    assert "a checkpoint of 'QuadrupedWalker-v0'" in _one_error_line(capsys)
+    assert not ray.is_initialized()
+
+
+def test_side_by_side_runs_logs_go_beside_the_runs_in_the_bucket(s3_server, tmp_path, monkeypatch, capsys):
+    """Each run's log in --storage in the bucket, while it runs and at its end; none in the
+    working directory. Each run here is a script that looks for its own log in the bucket."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setattr(cli, "LOG_UPLOAD_SECONDS", 1)
+    storage = f"s3://{BUCKET}/side-by-side"
+    real_popen = cli.subprocess.Popen
+
+    def a_run_that_reads_its_log(command, **kwargs):
+        name = command[command.index("--only") + 1]
+        script = (
+            f"import time; print('drs: {name}: started', flush=True); time.sleep(4)\n"
+            "import pyarrow.fs\n"
+            f"filesystem, path = pyarrow.fs.FileSystem.from_uri('{storage}/{name}.log')\n"
+            "with filesystem.open_input_stream(path) as stream: seen = b'started' in stream.read()\n"
+            f"print('drs: {name}: 1 iterations, its log in the bucket as it ran:', seen)"
+        )
+        return real_popen([sys.executable, "-c", script], **kwargs)
+
+    monkeypatch.setattr(cli.subprocess, "Popen", a_run_that_reads_its_log)
+    args = cli.build_parser().parse_args(["run", "experiments/thesis.yaml", "--storage", storage])
+    jobs = {name: ["--only", name, "--storage", storage] for name in ("exp5", "exp6")}
+    assert cli._run_side_by_side(args, jobs, 2) == 0
+    output = capsys.readouterr().out
+    for name in jobs:
+        assert f"(in {storage}/{name}.log every 1 s and at its end)" in output
+        assert f"drs: {name}: 1 iterations, its log in the bucket as it ran: True" in output
+        log = _read(f"side-by-side/{name}.log").decode()
+        assert log.splitlines()[-1] == f"drs: {name}: 1 iterations, its log in the bucket as it ran: True"
+    assert [path for path in _local_files(tmp_path) if not path.startswith("cache/")] == []

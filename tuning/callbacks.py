@@ -5,9 +5,9 @@ Logged by the env runners as `env_runners/<name>`, averaged over the last
 100 by default); by the evaluation env runner as `evaluation/env_runners/<name>`, over one
 evaluation, and per terrain as `evaluation/env_runners/<terrain>/<name>`."""
 
+import io
 import json
 import math
-import pathlib
 from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
@@ -50,7 +50,7 @@ def _history(algorithm: Any, up_to_iteration: int, read: Any, column: str) -> li
     values: dict[int, float] = {}
     origin = algorithm.config.learner_config_dict.get(RESTORE_KEY)
     if origin:
-        values.update(_origin_values(pathlib.Path(origin).parent, read, column))
+        values.update(_origin_values(origin, read, column))
     storage = getattr(algorithm, "_storage", None)
     if storage is not None:
         try:
@@ -63,16 +63,33 @@ def _history(algorithm: Any, up_to_iteration: int, read: Any, column: str) -> li
     return sorted((i, v) for i, v in values.items() if i <= up_to_iteration)
 
 
-def _origin_values(directory: pathlib.Path, read: Any, column: str) -> dict[int, float]:
-    if (directory / "result.json").is_file():
-        return _result_values((directory / "result.json").read_text().splitlines(), read)
-    curve = directory / "learning_curve.csv"
-    if not curve.is_file():
+def _origin_values(origin: str, read: Any, column: str) -> dict[int, float]:
+    """The values beside the checkpoint `origin` (a path or an s3:// URI, read as RLlib
+    reads the checkpoint itself): its trial's result.json, else a row's learning_curve.csv."""
+    import pyarrow.fs
+
+    filesystem, checkpoint = pyarrow.fs.FileSystem.from_uri(origin)
+    directory = checkpoint.rstrip("/").rsplit("/", 1)[0]
+    results = _text(filesystem, f"{directory}/result.json")
+    if results is not None:
+        return _result_values(results.splitlines(), read)
+    curve = _text(filesystem, f"{directory}/learning_curve.csv")
+    if curve is None:
         return {}
     import pandas as pd
 
-    frame = pd.read_csv(curve, index_col="training_iteration")
+    frame = pd.read_csv(io.StringIO(curve), index_col="training_iteration")
     return {} if column not in frame else frame[column].dropna().to_dict()
+
+
+def _text(filesystem: Any, path: str) -> str | None:
+    """A file's text, None where there is no such file."""
+    import pyarrow.fs
+
+    if filesystem.get_file_info(path).type != pyarrow.fs.FileType.File:
+        return None
+    with filesystem.open_input_stream(path) as stream:
+        return stream.read().decode()
 
 
 def _result_values(lines: list[str], read: Any) -> dict[int, float]:

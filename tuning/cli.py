@@ -142,9 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--restore",
-        type=pathlib.Path,
         metavar="CHECKPOINT",
-        help="continue from a checkpoint of another run (e.g. committed under results/) in a new run",
+        help="continue from a checkpoint of another run (e.g. committed under results/, or its "
+        "s3://... URI) in a new run",
     )
     run.add_argument(
         "--verbose", action="store_true", help="Tune's own configuration dump and status tables too"
@@ -462,23 +462,27 @@ def _seed_storage(args: argparse.Namespace, seed: int) -> str:
     return f"{args.storage.rstrip('/')}/seed{seed}"
 
 
-def _with_restore(experiments: dict[str, "Experiment"], checkpoint: pathlib.Path) -> dict[str, "Experiment"]:
-    """The experiment, set to start from `checkpoint`, which must hold a policy for the
-    same env and network as the experiment builds."""
+def _with_restore(experiments: dict[str, "Experiment"], location: str) -> dict[str, "Experiment"]:
+    """The experiment, set to start from the checkpoint at `location` (a path or URI),
+    which must hold a policy for the same env and network as the experiment builds. A URI
+    is checked in the local mirror and restored from the object store by the trial,
+    wherever it runs."""
     from analysis.episode import checkpoint_config, validate_checkpoint
+    from tuning import storage
     from tuning.experiment import ConfigError
 
     if len(experiments) != 1:
         raise ConfigError(
             f"--restore continues one experiment; select it with --only ({len(experiments)} selected)"
         )
-    checkpoint = checkpoint.resolve()
+    local = storage.pull_checkpoint(location, "--restore").resolve()  # a URI's files into the mirror
+    checkpoint = location if storage.is_remote(location) else str(local)
     try:
-        validate_checkpoint(checkpoint)
+        validate_checkpoint(local)
     except FileNotFoundError as error:
         raise ConfigError(str(error)) from None
     ((name, selected),) = experiments.items()
-    saved = checkpoint_config(checkpoint)
+    saved = checkpoint_config(local)
     if saved.get("env") != selected.env:
         raise ConfigError(
             f"--restore {checkpoint}: a checkpoint of {saved.get('env')!r}, not of {name}'s env"
@@ -493,7 +497,7 @@ def _with_restore(experiments: dict[str, "Experiment"], checkpoint: pathlib.Path
             raise ConfigError(
                 f"--restore {checkpoint}: its network has {key} {found}, {name} builds {wanted}"
             )
-    return {name: selected.restoring(str(checkpoint))}
+    return {name: selected.restoring(checkpoint)}
 
 
 def _plain(value: Any) -> Any:
@@ -505,8 +509,11 @@ def _run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], conc
     """Each job (an experiment, or an experiment with one of --seeds) as its own `drs run`
     (its own Ray, its own trial; `jobs`: label -> its --only, --set seed and --storage),
     at most `concurrent` at a time: on 2 cores two appendix-A trials fill the core that
-    one trial's learner leaves idle (BENCHMARKS.md). Output per job in a log file."""
-    logs = pathlib.Path(args.storage if "://" not in args.storage else DEFAULT_STORAGE)
+    one trial's learner leaves idle (BENCHMARKS.md). Output per job in a log file in
+    --storage (a remote one's in its local mirror, uploaded beside the runs as they go)."""
+    from tuning import storage
+
+    logs = storage.local_path(args.storage)
     logs.mkdir(parents=True, exist_ok=True)
     shared = [str(args.file)]
     for override in args.set:
@@ -520,6 +527,7 @@ def _run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], conc
     names = list(jobs)
     waiting, running, status = list(names), {}, 0
     print(f"drs: {len(names)} runs, {concurrent} at a time", flush=True)
+    uploaded = time.monotonic()
     # A job started with `&` by a script inherits SIGINT ignored; this process stops its
     # runs on Ctrl-C, `kill -INT` and SIGTERM (raised as SIGINT), so it must hear it.
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -545,22 +553,51 @@ def _run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], conc
                         command, stdout=output, stderr=subprocess.STDOUT, start_new_session=True
                     )
                     running[name] = (child, log)
-                print(f"drs: {name}: started, output in {log}", flush=True)
+                print(f"drs: {name}: started, output in {_log_location(log, args.storage)}", flush=True)
             time.sleep(1)
+            if time.monotonic() - uploaded >= LOG_UPLOAD_SECONDS:
+                _upload_logs([log for _, log in running.values()], args.storage)
+                uploaded = time.monotonic()
             for name, (process, log) in list(running.items()):
                 if process.poll() is None:
                     continue
                 del running[name]
+                _upload_logs([log], args.storage)
                 status = max(status, _exit_status(process.returncode))  # 2 bad input, 130 interrupted
                 _print_outcome(name, process, log)
     except KeyboardInterrupt:  # Ctrl-C, `kill -INT` or SIGTERM of this process
         _stop_children([process for process, _ in running.values()])
+        _upload_logs([log for _, log in running.values()], args.storage)
         for name, (process, log) in running.items():
             _print_outcome(name, process, log)
         raise
     finally:
         signal.signal(signal.SIGINT, previous)
     return status
+
+
+LOG_UPLOAD_SECONDS = 30  # how often running side-by-side runs' logs go to a remote --storage
+
+
+def _log_location(log: pathlib.Path, location: str) -> str:
+    """Where a side-by-side run's log can be read: the file, and for a remote --storage
+    its copy there."""
+    from tuning import storage
+
+    if not storage.is_remote(location):
+        return str(log)
+    return f"{log} (in {location.rstrip('/')}/{log.name} every {LOG_UPLOAD_SECONDS} s and at its end)"
+
+
+def _upload_logs(logs: list[pathlib.Path], location: str) -> None:
+    """Side-by-side runs' logs into a remote --storage, beside the runs (nothing to do for a
+    local one, where they are written); an upload that fails is a warning, the runs go on."""
+    from tuning import storage
+
+    try:
+        storage.push(logs, location)
+    except OSError as error:
+        print(f"drs: warning: logs not uploaded to {location} ({error})", file=sys.stderr, flush=True)
 
 
 @contextlib.contextmanager

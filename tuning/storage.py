@@ -124,19 +124,21 @@ def _mirror(location: str, argument: str) -> tuple[Any, str, pathlib.Path, dict[
     return filesystem, path, mirror, files
 
 
-def pull_checkpoint(location: str) -> pathlib.Path:
+def pull_checkpoint(location: str, argument: str = "") -> pathlib.Path:
     """A checkpoint to read on this machine: a local one where it is; one at a URI
     downloaded into the mirror, with the run record of its run. ConfigError for a URI
-    that holds no checkpoint, before anything is downloaded."""
+    that holds no checkpoint, before anything is downloaded (`argument`: where the user
+    gave it, e.g. "--restore", in the error)."""
     import pyarrow.fs
 
     if not is_remote(location):
-        return pathlib.Path(run_record.filesystem(location)[1])
-    filesystem, path, mirror, files = _mirror(location, "")
+        return pathlib.Path(run_record.filesystem(location, argument)[1])
+    where = f"{argument} {location}" if argument else location
+    filesystem, path, mirror, files = _mirror(location, argument)
     if not files:
-        raise ConfigError(f"{location}: no such checkpoint")
+        raise ConfigError(f"{where}: no such checkpoint")
     if not all(marker in files for marker in CHECKPOINT_MARKERS):
-        raise ConfigError(f"{location}: not an RLlib checkpoint (no {' or '.join(CHECKPOINT_MARKERS)})")
+        raise ConfigError(f"{where}: not an RLlib checkpoint (no {' or '.join(CHECKPOINT_MARKERS)})")
     for name, info in files.items():
         _download(filesystem, info, mirror / name)
     parent, parent_mirror = path, mirror
