@@ -44,8 +44,8 @@ TABLES = {
 }
 DUPLICATE_POLICIES = ("error", "latest", "all")
 # Env parameters that do not make a different row: the terrain an evaluation chose, and
-# the per-step diagnostics.
-NOT_A_VARIANT = ("terrain",)
+# which implementation ran the PD loop (compiled or Python: the same results, bit for bit).
+NOT_A_VARIANT = ("terrain", "pd_loop")
 # A run's settings that make a variant where they differ from the entry's: what the update
 # computes (vf_clip's meaning, the initial weights; the lean learner and sampler compute
 # RLlib's) and every setting of config but these: the env (compared on its own), the
