@@ -161,7 +161,6 @@ def test_a_variant_is_labelled_with_what_differs_and_not_compared_with_the_thesi
     assert frame.loc["exp6 (fall_penalty=-100.0)", "rough_success"] == 0.4
 
 
-
 def test_which_pd_loop_ran_is_not_a_variant(tmp_path):
     """The compiled and the Python PD loop give the same results (tests/test_pd_loop.py):
     a run on either is the thesis row, while any other env parameter makes a variant."""
