@@ -16,4 +16,4 @@ terrains:
 episodes_per_terrain: 100
 seeds: 1000..1099
 policy: deterministic (the Gaussian's mean)
-evaluated: '2026-12-17T23:18:45'
+evaluated: '2026-12-23T20:46:17'
