@@ -29,6 +29,17 @@ SMALL = [
 LOSSES = ("policy_loss", "vf_loss", "entropy", "mean_kl_loss", "total_loss")
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_ray_session() -> Iterator[None]:
+    """The algorithms built here start Ray at their first use of it (none has a remote
+    actor: no env runners, a local learner); one session serves them all, where a
+    ray.shutdown after each cost a new start, seconds, at the next."""
+    yield
+    import ray
+
+    ray.shutdown()
+
+
 @contextlib.contextmanager
 def _minibatch_plans() -> Iterator[list]:
     """The minibatch plans (row indices) the lean learner's updates make meanwhile."""
@@ -48,8 +59,6 @@ def _first_iteration(
     extra: tuple[str, ...] = (),
     jax: bool = True,
 ) -> tuple[dict, dict, dict]:
-    import ray
-
     entry = experiment.apply_overrides(
         experiment.load_file("experiments/thesis.yaml")["exp6"],
         [
@@ -79,7 +88,6 @@ def _first_iteration(
         (optimizer,) = algorithm.learner_group._learner._named_optimizers.values()
         result["adam_steps"] = {float(state["step"]) for state in optimizer.state.values()}
     algorithm.stop()
-    ray.shutdown()
     return result, before, after
 
 
@@ -160,8 +168,6 @@ def test_fused_finite_check_finds_nan_and_inf_in_any_tensor():
 def test_nan_gradients_are_zeroed_as_rllib_does():
     """RLlib's rule (torch_skip_nan_gradients=False): non-finite gradients become zero and
     the step runs; the lean learner hands that case to RLlib's code."""
-    import ray
-
     entry = experiment.apply_overrides(experiment.load_file("experiments/thesis.yaml")["exp6"], SMALL)
     register_env()
     algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
@@ -174,7 +180,6 @@ def test_nan_gradients_are_zeroed_as_rllib_does():
     assert all(bool(torch.isfinite(param).all()) for param in learner._params.values())
     assert not np.isnan(learner._params[first].grad.numpy()).any()
     algorithm.stop()
-    ray.shutdown()
 
 
 # --- Value clipping --------------------------------------------------------------------
@@ -313,8 +318,6 @@ def test_without_a_working_compiler_the_update_runs_eagerly_with_the_same_result
 
 
 def test_a_checkpoint_restores_the_adapted_kl_coefficient(tmp_path):
-    import ray
-
     entry = experiment.apply_overrides(experiment.load_file("experiments/thesis.yaml")["exp6"], SMALL)
     register_env()
     algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
@@ -326,14 +329,11 @@ def test_a_checkpoint_restores_the_adapted_kl_coefficient(tmp_path):
     restored.restore_from_path(str(tmp_path / "checkpoint"))
     assert float(restored.learner_group._learner.curr_kl_coeffs_per_module["default_policy"]) == 3.375
     restored.stop()
-    ray.shutdown()
 
 
 def test_a_committed_checkpoint_continues_with_its_adam_state(committed_checkpoint):
     """A checkpoint saved by the earlier learner (torch's Adam stepping in place) goes on
     with its moments and step count: the own step reads and writes torch's Adam state."""
-    import ray
-
     entry = experiment.apply_overrides(
         experiment.load_file("experiments/thesis.yaml")["exp6"],
         [*SMALL[:-1], "learner_config_dict.compile_update=false"],  # appendix A's network
@@ -355,4 +355,3 @@ def test_a_committed_checkpoint_continues_with_its_adam_state(committed_checkpoi
     moment = next(iter(optimizer.state.values()))["exp_avg_sq"]
     assert float(moment.sum()) > 0.5 * float(saved_moment.sum())
     algorithm.stop()
-    ray.shutdown()
