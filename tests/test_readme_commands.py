@@ -1,6 +1,9 @@
 """Every `drs` line of README.md runs as written, from a directory laid out like the
-repository (experiments/ and the committed results/), through bash (globs and braces as
-a user's shell expands them), with relative paths.
+repository (experiments/ and the committed results/), with its words as bash expands them
+(globs and braces as a user's shell does), with relative paths. Each line runs in this
+process, through the function `drs` and `python -m tuning.cli` call (tuning.cli.main): a
+process of its own per line cost its imports (Ray, torch, RLlib) 25 times over. Ray is
+shut down and the environment put back after each line.
 
 A tiny exp6 run made by the test stands in for `runs/exp6`; the substitutions below are
 the only changes to the lines, each for a reason given beside it. `drs run` lines get
@@ -8,12 +11,16 @@ the only changes to the lines, each for a reason given beside it. `drs run` line
 --storage), since each would train for hours. A README line that is in none of the lists
 fails the test: a new command is covered when it is documented."""
 
+import contextlib
+import io
 import os
 import pathlib
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import traceback
 
 import pytest
 
@@ -66,9 +73,11 @@ def sandbox(tmp_path_factory) -> pathlib.Path:
             shutil.copytree(row, root / "results" / row.name)
         else:
             (root / "results" / row.name).symlink_to(row)
+    # No env runner actors (the trial samples itself): what the lines read of the run is its
+    # record, checkpoint and curve, and 2 more processes to start cost most of its time.
     settings = (
-        "train_batch_size=200 minibatch_size=100 num_epochs=1 num_envs_per_env_runner=1 "
-        "rollout_fragment_length=100 _model_config.fcnet_hiddens=[16,16] env_config.max_episode_steps=60"
+        "num_env_runners=0 train_batch_size=200 minibatch_size=100 num_epochs=1 num_envs_per_env_runner=1 "
+        "rollout_fragment_length=200 _model_config.fcnet_hiddens=[16,16] env_config.max_episode_steps=60"
     )
     tiny = [part for setting in settings.split() for part in ("--set", setting)]
     training = _drs(root, ["run", "experiments/thesis.yaml", "--only", "exp6", "--stop-iters", "1", *tiny])
@@ -94,23 +103,55 @@ def test_the_readme_commands_are_found_and_every_reason_not_to_run_one_is_curren
         assert any(c.startswith(prefix) for c in commands), f"no README line {prefix!r} any more"
 
 
-def test_the_readme_commands_run_as_written(sandbox):
-    drs = f"{sys.executable} -m tuning.cli"
+def _words(command: str, cwd: pathlib.Path) -> list[str]:
+    """The words bash makes of `command` in `cwd` (braces, globs, word splitting)."""
+    expanded = subprocess.run(
+        ["bash", "-c", f"printf '%s\\0' {command}"], cwd=cwd, capture_output=True, check=True
+    ).stdout
+    return expanded.decode().split("\0")[:-1]
+
+
+def _run_in_process(words: list[str]) -> tuple[int, str]:
+    """`drs WORDS` through tuning.cli.main here: its exit status and what it printed (a
+    traceback as a process would print it, exit 1). Afterwards no Ray, the environment and
+    signal handlers as they were."""
+    import ray
+
+    from tuning import cli, cluster  # noqa: F401 - as in a drs process, its thread variables set first
+
+    environment, handlers = (
+        dict(os.environ),
+        {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)},
+    )
+    printed = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(printed), contextlib.redirect_stderr(printed):
+            status = cli.main(words)
+    except SystemExit as error:  # argparse's usage errors
+        status = error.code if isinstance(error.code, int) else 1
+    except Exception:
+        status, printed = 1, io.StringIO(printed.getvalue() + traceback.format_exc())
+    finally:
+        ray.shutdown()
+        os.environ.clear()
+        os.environ.update(environment)
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
+    return status, printed.getvalue()
+
+
+def test_the_readme_commands_run_as_written(sandbox, monkeypatch):
+    monkeypatch.chdir(sandbox)
     failures = []
     for line in readme_commands():
         if line.startswith(tuple(NOT_RUN)):
             continue
         command = _as_run(line)
-        run = subprocess.run(
-            ["bash", "-c", command.replace("drs ", f"{drs} ", 1)],
-            cwd=sandbox,
-            env={**os.environ, "PYTHONPATH": str(REPO)},
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        if run.returncode != 0:
-            failures.append(f"{command}\n  exit {run.returncode}: {(run.stderr or run.stdout)[-600:]}")
+        words = _words(command, sandbox)
+        assert words[0] == "drs", words
+        status, printed = _run_in_process(words[1:])
+        if status != 0:
+            failures.append(f"{command}\n  exit {status}: {printed[-600:]}")
     assert not failures, "\n".join(failures)
     # What the lines wrote, where a user would look for it.
     assert (sandbox / "results" / "exp6" / "learning_curve.csv").is_file()
