@@ -61,6 +61,19 @@ class DrsProcess:
                 alive.append(int(stat.parent.name))
         return alive
 
+    def session_commands(self) -> list[str]:
+        """The command lines (Ray's workers name theirs by the task they run: `ray::PPO.train`)
+        of the processes in this run's session."""
+        commands = []
+        for pid in self.session_processes():
+            try:
+                commands.append(
+                    pathlib.Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+                )
+            except OSError:  # gone meanwhile
+                continue
+        return commands
+
     def wait(self, timeout: float) -> tuple[int, str]:
         """Exit status and everything the command printed."""
         status = self.process.wait(timeout=timeout)

@@ -1,7 +1,7 @@
 """Ctrl-C that loses no iteration (tuning/interrupt.py): the callback's decisions, and the
 handler's presses against a stand-in for Tune's stop handler. The whole path through `drs
-run` and `drs resume` is tests/test_tune_e2e.py::test_ctrl_c_checkpoints_the_iteration_and_
-resume_continues_from_it."""
+run` and `drs resume`, with SIGTERM and SIGKILL: tests/test_tune_e2e.py::test_a_run_stopped_
+seven_ways_resumes_in_place_each_time_and_has_every_iteration_once."""
 
 import contextlib
 import os

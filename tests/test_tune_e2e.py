@@ -47,6 +47,8 @@ def _trial_dir(run_dir: pathlib.Path) -> pathlib.Path:
 def _iterations(trial: pathlib.Path) -> list[int]:
     """The iterations in result.json; after a SIGKILL its last line may be cut short (drs
     resume drops it before Tune appends), and is not counted."""
+    if not (trial / "result.json").is_file():  # a kill before the first result
+        return []
     lines = (trial / "result.json").read_text().splitlines(keepends=True)
     return [json.loads(line)["training_iteration"] for line in lines if line.endswith("\n")]
 
@@ -151,11 +153,13 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tiny_run):
     assert "Configuration for experiment" not in output and "/tmp/ray" not in output  # Tune's box, its path
 
 
-def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, drs):
+def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, monkeypatch):
+    from tuning import cli
+
     run_dir, _ = tiny_run
+    monkeypatch.chdir(REPO)
     relative = os.path.relpath(run_dir, REPO)  # as a user types it (README): relative to the repository
-    status, curve_output = drs("curve", relative, "--out", str(tmp_path / "curve")).wait(120)
-    assert status == 0, curve_output
+    assert cli.main(["curve", relative, "--out", str(tmp_path / "curve")]) == 0
     rows = (tmp_path / "curve" / "learning_curve.csv").read_text().splitlines()
     assert rows[0].startswith("training_iteration,") and len(rows) == 3  # header + 2 iterations
     for column in (
@@ -170,8 +174,7 @@ def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, drs):
 
     # The row as it is committed, evaluated on one episode per terrain.
     row = tmp_path / "results" / "exp6"
-    status, publish_output = drs("publish", str(run_dir), "--out", str(row), "--episodes", "1").wait(300)
-    assert status == 0, publish_output
+    assert cli.main(["publish", str(run_dir), "--out", str(row), "--episodes", "1"]) == 0
     assert sorted(p.name for p in row.iterdir()) == [
         "checkpoint_000001",
         "drs_run.yaml",
@@ -194,6 +197,8 @@ def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, drs):
 def test_evaluation_during_training_runs_the_deterministic_policy_on_fixed_worlds_every_n_iterations(
     tmp_path, drs
 ):
+    from tuning import cli
+
     short = ["--set", "evaluation_interval=2", "--set", "env_config.max_episode_steps=40"]
     status, output = tiny_exp6(drs, tmp_path, 4, *short, *NO_COMPILE).wait(300)
     assert status == 0, output
@@ -215,58 +220,9 @@ def test_evaluation_during_training_runs_the_deterministic_policy_on_fixed_world
     assert "evaluation" not in next(
         line for line in output.splitlines() if line.startswith("drs: exp6 iter 3/4 ")
     )
-    status, curve_output = drs("curve", str(tmp_path / "exp6"), "--out", str(tmp_path / "curve")).wait(120)
-    assert status == 0, curve_output
+    assert cli.main(["curve", str(tmp_path / "exp6"), "--out", str(tmp_path / "curve")]) == 0
     curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv", index_col="training_iteration")
     assert curve["evaluation_success_rate_rough"].notna().tolist() == [False, True, False, True]
-
-
-def test_ctrl_c_checkpoints_the_iteration_and_resume_continues_from_it(tmp_path, drs, capsys, monkeypatch):
-    from ray import tune  # noqa: F401 - imported before the run starts: the refusal below costs only the lock
-
-    from tuning import cli, runner
-
-    stop = 60  # iterations, 0.2-0.7 s each: still going after the refusal check below (15 was not)
-    # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
-    # right after the resume, because the window is rebuilt from the trial's history.
-    # No periodic checkpoint within the run: the one there is, Ctrl-C made.
-    rarely = ["--set", "checkpoint_config.checkpoint_frequency=1000"]
-    process = tiny_exp6(drs, tmp_path, stop, "--set", "entropy_convergence.window=3", *rarely, *NO_COMPILE)
-    run_dir = tmp_path / "exp6"
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and process.running():
-        if list(run_dir.glob("PPO_*/result.json")) and _iterations(_trial_dir(run_dir)):
-            break
-        time.sleep(0.05)
-    assert process.running(), "the run ended before it could be interrupted"
-    monkeypatch.setattr(runner, "init_ray", lambda *_: pytest.fail("drs resume started Ray before the lock"))
-    assert cli.main(["resume", str(run_dir)]) == 2  # one writer per run directory, refused at once
-    assert "is being written by another drs process (pid" in capsys.readouterr().err
-    assert process.running()
-    process.send_signal(signal.SIGINT)  # as Ctrl-C would
-    status, output = process.wait(120)
-    assert status == 130, output  # not 0: `drs run ... && drs evaluate ...` must not go on
-    assert f"continue with: drs resume {run_dir}" in output and "Tuner.restore" not in output
-    assert "stopping after each running trial's current iteration, with a checkpoint" in output
-    trial = _trial_dir(run_dir)
-    before = _iterations(trial)
-    assert 2 <= before[-1] < stop
-    (newest,) = trial.glob("checkpoint_*")
-    newest_iteration = checkpoints.training_iteration(newest)
-    assert newest_iteration == before[-1], before  # the iteration Ctrl-C came in: nothing to redo
-
-    status, output = drs("resume", str(run_dir)).wait(300)
-    assert status == 0, output
-    assert "new API stack" not in output and "Restoring the run" not in output  # drs says it
-    # Tune's state, written after that checkpoint, names it: Tune continues the trial.
-    assert "continuing from it in a new run" not in output
-    after = _iterations(trial)[len(before) :]
-    assert after == list(range(newest_iteration + 1, stop + 1)), (before, after)  # nothing lost
-    first_resumed = json.loads((trial / "result.json").read_text().splitlines()[len(before)])
-    assert after[0] >= 3 and math.isfinite(first_resumed["drs"]["entropy_slope"])
-    sessions = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())["sessions"]
-    assert [s["iterations_reached"] for s in sessions] == [before[-1], stop]  # which session trained what
-    assert sessions[-1]["command"][-2:] == ["resume", str(run_dir)]
 
 
 def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
@@ -560,93 +516,201 @@ def test_two_runs_of_one_name_started_together_get_a_directory_each(tmp_path):
     assert len(names) == 2 and "exp6" in names
 
 
-def _wait_for(path_glob: str, directory: pathlib.Path, process, timeout: float = 240) -> None:
+STOPPED_RUN_ITERATIONS = 12
+EVERY_OTHER_ITERATION = ["--set", "checkpoint_config.checkpoint_frequency=2"]
+SHUTDOWN_SECONDS = 30  # Ray's processes after a drs that stopped (ray.shutdown)
+RAY_EXIT_SECONDS = 120  # ... and after a killed one: its raylet's agents see it within about a minute
+# How the run below is stopped, in this order, each time in the session the stop before
+# left to `drs resume`: a signal to drs alone or to its whole process group, at a point of
+# that session. SIGKILL of drs is the OOM killer's or `kill -9 PID`; SIGTERM or SIGKILL of
+# the group is how systemd, SLURM and `kill -- -PGID` stop a job; SIGINT is Ctrl-C.
+STOPS = (
+    (signal.SIGKILL, "drs", "first iteration"),
+    (signal.SIGKILL, "group", "first iteration"),
+    (signal.SIGTERM, "group", "first iteration"),
+    (signal.SIGKILL, "drs", "between checkpoints"),
+    (signal.SIGKILL, "group", "after a checkpoint"),
+    (signal.SIGTERM, "group", "after a checkpoint"),
+    (signal.SIGINT, "drs", "after a checkpoint"),
+)
+
+
+def _newest_complete_iteration(run_dir: pathlib.Path) -> int:
+    """The iteration a resume of a one-trial run continues after: its newest complete
+    checkpoint's, 0 if none (or no trial directory yet)."""
+    newest = [checkpoints.newest_complete(trial)[0] for trial in run_dir.glob("PPO_*")]
+    return max((checkpoints.training_iteration(path) for path in newest if path), default=0)
+
+
+def _checkpoint_names(run_dir: pathlib.Path, complete: bool = False) -> set[str]:
+    """The checkpoints of a one-trial run (only the complete ones: `complete`)."""
+    found = run_dir.glob("PPO_*/checkpoint_[0-9]*")
+    return {path.name for path in found if not complete or checkpoints.is_complete(path)}
+
+
+def _reported(run_dir: pathlib.Path) -> list[int]:
+    """The iterations in a one-trial run's result.json (none before its trial directory)."""
+    return [iteration for trial in run_dir.glob("PPO_*") for iteration in _iterations(trial)]
+
+
+def _wait_until(condition, process, timeout: float = 240) -> None:
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and process.running() and not list(directory.glob(path_glob)):
+    while time.monotonic() < deadline and process.running() and not condition():
         time.sleep(0.05)
     assert process.running(), "the run ended before it could be stopped"
 
 
-def test_sigterm_to_the_process_group_stops_like_ctrl_c_and_resume_loses_nothing(tmp_path, drs):
-    process = tiny_exp6(drs, tmp_path, 8, *NO_COMPILE)
-    _wait_for("PPO_*/checkpoint_000001", tmp_path / "exp6", process)
-    # How systemd, SLURM and `kill -- -PGID` stop a job: drs and everything in its group.
-    # Ray's processes have a group of their own, so the GCS outlives the signal and the
-    # running iteration is checkpointed.
-    process.signal_group(signal.SIGTERM)
-    status, output = process.wait(120)
-    assert status == 143, output  # not Ray's abort (134), not 0, not 1 after a dead GCS
-    assert "Failed to connect to GCS" not in output
-    assert f"continue with: drs resume {tmp_path / 'exp6'}" in output
-    deadline = time.monotonic() + 30
-    while process.session_processes() and time.monotonic() < deadline:  # ray.shutdown's
+def _wait_for(path_glob: str, directory: pathlib.Path, process, timeout: float = 240) -> None:
+    _wait_until(lambda: bool(list(directory.glob(path_glob))), process, timeout)
+
+
+def _wait_for_point(point: str, run_dir: pathlib.Path, process) -> None:
+    """Until the session is at `point`: its trial's first iteration running (Ray names the
+    trial's process by its task), just after its first checkpoint (Tune's state may not name
+    it yet), or between two (an odd iteration reported after a checkpoint of this session:
+    the next iteration, running, is lost and redone)."""
+    if point == "first iteration":
+        _wait_until(lambda: any(c.startswith("ray::PPO.train") for c in process.session_commands()), process)
+        return
+    saved = _checkpoint_names(run_dir)
+
+    def new_checkpoint() -> bool:
+        return bool(_checkpoint_names(run_dir, complete=True) - saved)
+
+    if point == "after a checkpoint":
+        _wait_until(new_checkpoint, process)
+    else:
+        _wait_until(lambda: new_checkpoint() and _reported(run_dir)[-1] % 2, process)
+
+
+def _wait_until_gone(stopped: list, timeout: float) -> None:
+    """Until no process is left in the sessions of the stopped drs processes."""
+    deadline = time.monotonic() + timeout
+    while any(process.session_processes() for process in stopped) and time.monotonic() < deadline:
         time.sleep(0.5)
-    assert not process.session_processes(), "Ray processes outlived drs"
-    status, output = drs("resume", str(tmp_path / "exp6")).wait(300)
-    assert status == 0, output
-    status, output = drs("curve", str(tmp_path / "exp6"), "--out", str(tmp_path / "curve")).wait(120)
-    assert status == 0, output
-    curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv")
-    assert curve["training_iteration"].tolist() == list(range(1, 9))  # each iteration once
-    # progress.csv under one header, though the resumed session's first result has more
-    # columns (the lr its restore applied): each row's values are result.json's.
-    trial = _trial_dir(tmp_path / "exp6")
-    progress = pd.read_csv(trial / "progress.csv")
+    assert not [p.session_processes() for p in stopped if p.session_processes()], "Ray outlived drs"
+
+
+def test_a_run_stopped_seven_ways_resumes_in_place_each_time_and_has_every_iteration_once(
+    tmp_path, drs, capsys, monkeypatch
+):
+    """Each of STOPS, then `drs resume`: it continues in the run's own directory from the
+    newest complete checkpoint (after SIGTERM or Ctrl-C: of the iteration it came in), and
+    the last resume runs to the stop; nothing reported before that checkpoint is lost, and
+    `drs curve` has every iteration once."""
+    from ray import tune  # noqa: F401 - imported before the run starts: the refusal below costs only the lock
+
+    from tuning import cli, runner
+
+    stop, run_dir = STOPPED_RUN_ITERATIONS, tmp_path / "exp6"
+    # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
+    # right after a resume, because the window is rebuilt from the trial's history.
+    window = ["--set", "entropy_convergence.window=3"]
+    process = tiny_exp6(drs, tmp_path, stop, *NO_COMPILE, *EVERY_OTHER_ITERATION, *window)
+    stopped, ends, starts = [], [0], [1]  # result.json's length at each stop; each session's first iteration
+    cut, damaged, every_damaged = False, [], []  # a half line the stop left; the checkpoint it damaged
+    before_resume: set[str] = set()  # the checkpoints there were when the session started
+    for signal_number, target, point in STOPS:
+        case = f"{signal.Signals(signal_number).name} of {target}, {point}"
+        _wait_for_point(point, run_dir, process)
+        session_checkpoints = _checkpoint_names(run_dir)
+        if signal_number == signal.SIGINT:  # one writer per run directory, refused at once
+            monkeypatch.setattr(
+                runner, "init_ray", lambda *_: pytest.fail("drs resume started Ray before the lock")
+            )
+            assert cli.main(["resume", str(run_dir)]) == 2
+            assert "is being written by another drs process (pid" in capsys.readouterr().err
+            assert process.running()
+        if target == "group":
+            process.signal_group(signal_number)
+        else:
+            process.send_signal(signal_number)
+        status, printed = process.wait(120)
+        stopped.append(process)
+        if len(stopped) > 1:  # what the resume said before this stop
+            assert "new API stack" not in printed and "Restoring the run" not in printed, case  # drs says it
+            assert ("dropped a line cut short" in printed) == cut, case
+            assert all(f"{path}: incomplete or damaged" in printed for path in damaged), case
+            made = sorted(_checkpoint_names(run_dir) - before_resume)
+            assert not (made and before_resume) or made[0] > max(before_resume), case  # past every old one
+        reached = _reported(run_dir)
+        if signal_number == signal.SIGKILL:
+            if point == "first iteration":
+                assert _checkpoint_names(run_dir) == session_checkpoints, f"{case}: stopped too late"
+            # Written through: result.json has every iteration the session printed (but
+            # perhaps the last, if the kill fell between the progress line and the copy).
+            reported = sum(line.startswith("drs: exp6 iter ") for line in printed.splitlines())
+            assert len(reached) - ends[-1] >= reported - 1, (case, reached, reported)
+        else:
+            # Not 0: `drs run ... && drs evaluate ...` must not go on; not Ray's abort (134),
+            # not 1 after a dead GCS: Ray's processes have a group of their own.
+            assert status == (143 if signal_number == signal.SIGTERM else 130), (case, printed)
+            assert "stopping after each running trial's current iteration, with a checkpoint" in printed, case
+            assert f"continue with: drs resume {run_dir}" in printed and "Tuner.restore" not in printed, case
+            assert "Failed to connect to GCS" not in printed, case
+            # The iteration it came in was checkpointed: nothing to redo (at 1, an odd
+            # iteration, the checkpoint is the stop's own, not a periodic one).
+            assert _newest_complete_iteration(run_dir) == reached[-1], (case, reached)
+            assert point != "first iteration" or reached[-1] == 1, (case, reached)
+            _wait_until_gone([process], SHUTDOWN_SECONDS)  # ray.shutdown's
+        ends.append(len(reached))
+        damaged = []
+        if signal_number == signal.SIGKILL and point == "after a checkpoint":
+            # The newest checkpoint damaged, as a kill during its write leaves it.
+            newest, _ = checkpoints.newest_complete(_trial_dir(run_dir))
+            state = newest / "learner_group" / "learner" / "state.pkl"
+            state.write_bytes(state.read_bytes()[:100])
+            damaged = [newest]
+            every_damaged.append(newest)
+        starts.append(_newest_complete_iteration(run_dir) + 1)
+        written = b"".join(path.read_bytes() for path in run_dir.glob("PPO_*/result.json"))
+        cut = bool(written) and not written.endswith(b"\n")
+        before_resume = _checkpoint_names(run_dir)
+        process = drs("resume", str(run_dir))
+    status, output = process.wait(300)
+    assert status == 0, output  # a killed process's lock died with it
+    assert ("dropped a line cut short" in output) == cut
+    assert "continuing from it in a new run" not in output  # in place: Tune continues the trial
+
+    # In place, each session from the newest complete checkpoint on: nothing lost.
+    assert not [path for path in tmp_path.iterdir() if path.name.startswith("exp6_")]
+    left_as_they_were = [path.is_dir() and not checkpoints.is_complete(path) for path in every_damaged]
+    assert left_as_they_were and all(left_as_they_were)
+    trial = _trial_dir(run_dir)
+    iterations = _iterations(trial)
+    ends.append(len(iterations))
+    for first, begin, end in zip(starts, ends, ends[1:]):
+        assert iterations[begin:end] == list(range(first, first + end - begin)), (starts, ends, iterations)
+    assert iterations[-1] == stop
     results = [json.loads(line) for line in (trial / "result.json").read_text().splitlines()]
-    assert progress["training_iteration"].tolist() == [r["training_iteration"] for r in results]
-    assert progress["training_iteration"].tolist() == list(range(1, 9))
+    for first, begin, end in zip(starts, ends, ends[1:]):
+        if first >= 3 and end > begin:  # a session that reported
+            assert math.isfinite(results[begin]["drs"]["entropy_slope"]), (first, begin)
+    assert cli.main(["curve", str(run_dir), "--out", str(tmp_path / "curve")]) == 0
+    curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv")
+    assert curve["training_iteration"].tolist() == list(range(1, stop + 1))  # each iteration once
+    # progress.csv under one header, though a restored session's first result has more
+    # columns (the lr its restore applied): each row's values are result.json's.
+    progress = pd.read_csv(trial / "progress.csv")
+    assert progress["training_iteration"].tolist() == iterations
     for column, key in (
         ("num_env_steps_sampled_lifetime", None),
         ("env_runners/episode_return_mean", "env_runners"),
     ):
         expected = [r[column] if key is None else r[key][column.split("/")[1]] for r in results]
         assert progress[column].tolist() == pytest.approx(expected, nan_ok=True)
-    assert progress["drs/lr_applied"].notna().sum() == 1  # the first iteration after the restore
-
-
-def test_resume_after_sigkill_continues_from_the_newest_complete_checkpoint(tmp_path, drs):
-
-    process = tiny_exp6(drs, tmp_path, 12, *NO_COMPILE)
-    _wait_for("PPO_*/checkpoint_000005", tmp_path / "exp6", process)
-    process.signal_group(signal.SIGKILL)  # just after a checkpoint: Tune's state may lag behind
-    _, printed = process.wait(30)
-    # Ray's processes, in a group of their own, die with drs: the GCS and raylet at once
-    # (fate sharing), the raylet's agents when they see it gone (within about a minute).
-    deadline = time.monotonic() + 120
-    while process.session_processes() and time.monotonic() < deadline:
-        time.sleep(0.5)
-    assert not process.session_processes(), "Ray processes outlived a killed drs"
-    trial = _trial_dir(tmp_path / "exp6")
-    before = len(_iterations(trial))
-    # Written through: the run directory's result.json has every iteration the run printed
-    # (but perhaps the last, if the kill fell between the progress line and the copy).
-    reported = sum(line.startswith("drs: exp6 iter ") for line in printed.splitlines())
-    assert before >= reported - 1 and before >= 6, (before, reported)
-    saved = sorted(trial.glob("checkpoint_*"))
-    newest = saved[-1] if checkpoints.is_complete(saved[-1]) else saved[-2]  # the kill may cut one short
-    state = newest / "learner_group" / "learner" / "state.pkl"
-    state.write_bytes(state.read_bytes()[:100])  # damaged, as a kill during its write would leave it
-    assert not checkpoints.is_complete(newest)
-    intact = max(c for c in saved if c < newest and checkpoints.is_complete(c))
-    first = checkpoints.training_iteration(intact) + 1
-
-    cut = not (trial / "result.json").read_bytes().endswith(b"\n")
-    status, output = drs("resume", str(tmp_path / "exp6")).wait(300)
-    assert status == 0, output  # the lock died with the killed process
-    assert ("dropped a line cut short" in output) == cut
-    assert f"{newest}: incomplete or damaged" in output
-    # In place, whatever checkpoint Tune's state named: nothing lost, nothing from the damaged one.
-    assert not [path for path in tmp_path.iterdir() if path.name.startswith("exp6_")]
-    continued = _iterations(trial)[before:]
-    assert continued == list(range(first, 13)), continued
-    # The damaged checkpoint stays as it was; the new ones are numbered past every old one.
-    assert newest.is_dir() and not checkpoints.is_complete(newest)
-    new = [path.name for path in trial.glob("checkpoint_*") if path.name not in {c.name for c in saved}]
-    assert new and min(new) > saved[-1].name, (new, saved[-1].name)
-    status, output = drs("curve", str(tmp_path / "exp6"), "--out", str(tmp_path / "curve")).wait(120)
-    assert status == 0, output
-    curve = pd.read_csv(tmp_path / "curve" / "learning_curve.csv")
-    assert curve["training_iteration"].tolist() == list(range(1, 13))  # each iteration once
+    assert progress["drs/lr_applied"].notna().sum() == sum(first > 1 for first in starts)
+    # Which session trained what: a session that stopped, not killed, says how far it got.
+    sessions = yaml.safe_load((run_dir / RUN_RECORD_FILE).read_text())["sessions"]
+    assert len(sessions) == len(STOPS) + 1 and sessions[-1]["iterations_reached"] == stop
+    for session, (signal_number, _, _), end in zip(sessions, STOPS, ends[1:]):
+        if signal_number != signal.SIGKILL:
+            assert session["iterations_reached"] == iterations[end - 1], (session, iterations)
+    assert sessions[-1]["command"][-2:] == ["resume", str(run_dir)]
+    # After a SIGKILL Ray's processes go too, of drs alone as of the group: the GCS and
+    # raylet at once (fate sharing), their agents when they see it (checked last: the
+    # resumes ran meanwhile).
+    _wait_until_gone(stopped, RAY_EXIT_SECONDS)
 
 
 def _tune_state(run_dir: pathlib.Path, known: int | None) -> pathlib.Path:
