@@ -6,43 +6,78 @@
 # working directory). The env runners are pinned to the second node; the check passes when
 # the job succeeds and result.json says they ran there. Two minutes or so; run from the
 # repository root with the project's virtual environment (make test installs it):
-#   bash docker/cluster-check.sh [.venv]
+#   bash docker/cluster-check.sh [--pip] [.venv]
+# --pip: the nodes' environment has Ray (ray[default], as a stock Ray node) and nothing
+# else, and the job's runtime env keeps docker/runtime_env.yaml's pip list, which each node
+# installs into a virtualenv of its own (minutes and gigabytes; docker/README.md).
 # Its own Ray lives in a temporary RAY_TMPDIR, so it neither joins nor is joined by another
 # Ray on the machine, and it stops only what it started.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+mode=shipped-code
+if [ "${1:-}" = "--pip" ]; then mode=pip; shift; fi
 venv=${1:-.venv}
 work=$(mktemp -d /tmp/drs-cluster-check.XXXX)  # short: Ray's socket paths live under it
 trap 'rm -rf "$work"' EXIT
 
-# The bare environment: the project's packages as a plain path entry (its .pth files, the
-# project's editable install among them, are not run), Ray's dashboard packages beside them.
-"$venv/bin/python" -m venv --without-pip "$work/bare"
-site=$("$work/bare/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
-"$venv/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])" >"$site/project-dependencies.pth"
-dashboard=$("$venv/bin/python" -c "
+if [ "$mode" = pip ]; then
+    # Ray alone, at the project's version, from the package index.
+    ray_version=$("$venv/bin/python" -c "import ray; print(ray.__version__)")
+    "$venv/bin/python" -m venv "$work/bare"
+    "$work/bare/bin/python" -m pip install --quiet "ray[default]==$ray_version"
+else
+    # The project's packages as a plain path entry (its .pth files, the project's editable
+    # install among them, are not run), Ray's dashboard packages beside them.
+    "$venv/bin/python" -m venv --without-pip "$work/bare"
+    site=$("$work/bare/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])")
+    "$venv/bin/python" -c "import sysconfig; print(sysconfig.get_paths()['purelib'])" >"$site/project-dependencies.pth"
+    dashboard=$("$venv/bin/python" -c "
 from importlib.metadata import requires
 print(' '.join(r.split(';')[0].replace(' ', '') for r in requires('ray') if 'extra == \"default\"' in r))")
-# shellcheck disable=SC2086  # one argument per requirement
-"$venv/bin/python" -m pip install --quiet --target "$work/ray-default" $dashboard
-echo "$work/ray-default" >"$site/zz-ray-default.pth"  # after the project's: its versions win
+    # shellcheck disable=SC2086  # one argument per requirement
+    "$venv/bin/python" -m pip install --quiet --target "$work/ray-default" $dashboard
+    echo "$work/ray-default" >"$site/zz-ray-default.pth"  # after the project's: its versions win
+fi
 
 mkdir "$work/ray" "$work/elsewhere"
 cd "$work/elsewhere"  # not the repository: the driver and the nodes cannot import it from here
 PATH="$work/bare/bin:$PATH" RAY_TMPDIR="$work" env -u PYTHONPATH -u RAY_ADDRESS \
-  "$work/bare/bin/python" - "$OLDPWD" "$work/runs" <<'EOF'
-import json, pathlib, socket, sys, time
+  "$work/bare/bin/python" - "$OLDPWD" "$work/runs" "$mode" <<'EOF'
+import json, os, pathlib, socket, sys, time, urllib.request
 
 import yaml
 from ray.cluster_utils import Cluster
 from ray.job_submission import JobStatus, JobSubmissionClient
 
-repo, storage = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2])
-try:
-    import envs
-    sys.exit(f"not a bare environment: it imports envs from {envs.__file__}")
-except ModuleNotFoundError:
-    print("drs cluster check: this environment cannot import envs; Ray", __import__("ray").__version__)
+repo, storage, mode = pathlib.Path(sys.argv[1]), pathlib.Path(sys.argv[2]), sys.argv[3]
+lacking = ["envs"] + (["torch", "pymunk", "gymnasium", "jax"] if mode == "pip" else [])
+for module in lacking:
+    try:
+        __import__(module)
+        sys.exit(f"not a bare environment: it imports {module}")
+    except ModuleNotFoundError:
+        pass
+print(f"drs cluster check ({mode}): this environment cannot import {', '.join(lacking)}; Ray", __import__("ray").__version__)
+
+
+def pip_index_answers(options: list[str]) -> bool:
+    """Whether the extra index the runtime env names answers (pip retries one that does not
+    for every package it looks up, 13 s each here)."""
+    url = options[options.index("--extra-index-url") + 1]
+    try:
+        urllib.request.urlopen(url, timeout=10).close()
+        return True
+    except OSError:
+        return False
+
+
+def pip_disk() -> dict[str, int]:
+    """Bytes in each node's pip runtime env (a virtualenv with the packages it installed)."""
+    sizes = {}
+    for directory in pathlib.Path(os.environ["RAY_TMPDIR"]).glob("**/runtime_resources*/pip"):
+        files = (pathlib.Path(root) / name for root, _, names in os.walk(directory) for name in names)
+        sizes[directory.parent.name] = sum(f.lstat().st_size for f in files)
+    return sizes
 with socket.socket() as probe:
     probe.bind(("127.0.0.1", 0))
     port = probe.getsockname()[1]
@@ -54,7 +89,10 @@ worker = cluster.add_node(num_cpus=1, resources={"rollout_node": 2}, runtime_env
 cluster.wait_for_nodes()
 try:
     runtime_env = yaml.safe_load((repo / "docker" / "runtime_env.yaml").read_text())
-    runtime_env.pop("pip")  # this environment has the packages; installing them is minutes and GBs
+    if mode != "pip":
+        runtime_env.pop("pip")  # this environment has the packages; installing them is minutes and GBs
+    elif not pip_index_answers(runtime_env["pip"]["pip_install_options"]):
+        print(f"drs cluster check: {runtime_env['pip'].pop('pip_install_options')} left out: it does not answer here")
     runtime_env["working_dir"] = str(repo)  # `.` in the file: ray job submit runs in the repository
     settings = [
         "train_batch_size=200", "minibatch_size=100", "num_epochs=1", "num_envs_per_env_runner=1",
@@ -68,12 +106,17 @@ try:
     )
     client = JobSubmissionClient(f"http://127.0.0.1:{port}")
     job = client.submit_job(entrypoint=entrypoint, runtime_env=runtime_env)
+    submitted = time.monotonic()
     print(f"drs cluster check: submitted {job}: {entrypoint}")
     while (status := client.get_job_status(job)) not in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.STOPPED):
         time.sleep(2)
     print(client.get_job_logs(job))
+    print(f"drs cluster check: the job ended {status} {time.monotonic() - submitted:.0f} s after its submission")
+    if mode == "pip":
+        sizes = ", ".join(f"{node} {size / 2**30:.2f} GiB" for node, size in pip_disk().items())
+        print(f"drs cluster check: pip runtime envs: {sizes}")
     if status != JobStatus.SUCCEEDED:
-        sys.exit(f"drs cluster check: the job ended {status}")
+        sys.exit(f"drs cluster check: the job ended {status}: {client.get_job_info(job).message}")
     (result,) = storage.glob("exp6/PPO_*/result.json")
     placement = json.loads(result.read_text().splitlines()[-1])["drs"]
     if placement["env_runner_nodes"] != worker.node_id:

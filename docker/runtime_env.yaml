@@ -6,6 +6,11 @@
 #     -- python -m tuning.cli run experiments/pbt.yaml --storage s3://your-bucket/runs
 # (`drs` is the same command; it is on PATH only where the project is installed.)
 working_dir: .
+# Ray gives a runtime env 10 minutes to be set up, then tries again from the start; where a
+# node lacks the packages, installing the pip list took longer than that here (2 shared
+# cores; docker/README.md).
+config:
+  setup_timeout_seconds: 1800
 excludes: [runs/, .venv/, .git/, docker/wheels/, "*.mp4"]
 pip:
   packages:
