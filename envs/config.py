@@ -38,7 +38,7 @@ class EnvConfig:
     velocity_dims: str = RewardConfig.velocity_dims
     penalty: str = RewardConfig.penalty
     drs_coefficients: str = RewardConfig.drs_coefficients
-    joint_acceleration_unit: str = RewardConfig.acceleration_unit
+    joint_acceleration_unit: str = RewardConfig.joint_acceleration_unit
     lidar: str = "new"
     terrain: str = "rough"
     fall_penalty: float = RewardConfig.fall_penalty
@@ -86,7 +86,7 @@ class EnvConfig:
             velocity_dims=self.velocity_dims,
             penalty=self.penalty,
             drs_coefficients=self.drs_coefficients,
-            acceleration_unit=self.joint_acceleration_unit,
+            joint_acceleration_unit=self.joint_acceleration_unit,
             fall_penalty=float(self.fall_penalty),
             scale=float(self.reward_scale),
         )

@@ -42,7 +42,7 @@ class RewardConfig:
     velocity_dims: str = "x"
     penalty: str = "drs"
     drs_coefficients: str = "text"
-    acceleration_unit: str = "per_step"
+    joint_acceleration_unit: str = "per_step"
     fall_penalty: float = C.FALL_PENALTY
     scale: float = 1.0  # multiplies the whole reward (section 4.4 tuned with 5)
 
@@ -52,7 +52,7 @@ class RewardConfig:
             ("velocity_dims", self.velocity_dims, VELOCITY_DIMS),
             ("penalty", self.penalty, PENALTY_KINDS),
             ("drs_coefficients", self.drs_coefficients, DRS_COEFFICIENT_ORDERS),
-            ("joint_acceleration_unit", self.acceleration_unit, ACCELERATION_UNITS),
+            ("joint_acceleration_unit", self.joint_acceleration_unit, ACCELERATION_UNITS),
         ):
             if value not in valid:
                 raise ValueError(f"{name} must be one of {valid}, got {value!r}")
@@ -129,7 +129,7 @@ REWARD_TERMS: dict[str, tuple[tuple[str, TermFunction], ...]] = {
         ("torque", lambda c, m, previous, k: torque_penalty(m, k[0])),
         (
             "joint_acceleration",
-            lambda c, m, previous, k: joint_acceleration_penalty(m, k[1], c.acceleration_unit),
+            lambda c, m, previous, k: joint_acceleration_penalty(m, k[1], c.joint_acceleration_unit),
         ),
     ),
 }

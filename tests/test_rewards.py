@@ -1,9 +1,12 @@
 """Reward terms: eq. 4.1-4.2, eq. 4.5, DRS eq. 4.9-4.10."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from envs import constants as C
+from envs.config import EnvConfig
 from envs.quadruped_walker import QuadrupedWalker
 from envs.rewards import RewardConfig, StepMeasurements, reward_terms, velocity_reward
 
@@ -59,7 +62,7 @@ def test_drs_penalty_is_lower_in_contact_and_static_ignores_contact():
 
 
 def test_new_reward_terms_by_hand():
-    config = RewardConfig(penalty="static", velocity_dims="xy", acceleration_unit="per_second")
+    config = RewardConfig(penalty="static", velocity_dims="xy", joint_acceleration_unit="per_second")
     terms = reward_terms(config, _measurements([True] * 4), 0.0)
     assert terms["velocity"] == pytest.approx(1.0 - 0.5 * (1.0**2 + 0.5**2))
     assert terms["torque"] == pytest.approx(-C.STATIC_K1 * 8 * 10.0)
@@ -69,11 +72,11 @@ def test_new_reward_terms_by_hand():
 def test_joint_acceleration_per_step_is_the_change_of_joint_velocity_per_policy_step():
     measurements = _measurements([True] * 4)  # qddot = 50 rad/s^2 = 2 rad/s per 40 ms step
     per_second = reward_terms(
-        RewardConfig(penalty="static", acceleration_unit="per_second"), measurements, 0.0
+        RewardConfig(penalty="static", joint_acceleration_unit="per_second"), measurements, 0.0
     )["joint_acceleration"]
-    per_step = reward_terms(RewardConfig(penalty="static", acceleration_unit="per_step"), measurements, 0.0)[
-        "joint_acceleration"
-    ]
+    per_step = reward_terms(
+        RewardConfig(penalty="static", joint_acceleration_unit="per_step"), measurements, 0.0
+    )["joint_acceleration"]
     assert per_step == pytest.approx(-8 * (C.STATIC_K2 * 50.0 * C.POLICY_DT) ** 2)
     assert per_second / per_step == pytest.approx(C.POLICY_HZ**2)  # 625
 
@@ -115,9 +118,17 @@ def test_baseline_progress_sums_to_the_distance_travelled():
 
 
 def test_the_default_reading_of_q_ddot_is_per_step_and_thesis_yaml_says_so():
-    from tuning import experiment
+    from tuning import experiment_file
 
-    assert RewardConfig().acceleration_unit == "per_step"
-    assert QuadrupedWalker().reward_config.acceleration_unit == "per_step"
-    for name, entry in experiment.load_file("experiments/thesis.yaml").items():
+    assert RewardConfig().joint_acceleration_unit == "per_step"
+    assert QuadrupedWalker().reward_config.joint_acceleration_unit == "per_step"
+    for name, entry in experiment_file.load_file("experiments/thesis.yaml").items():
         assert entry["config"]["env_config"]["joint_acceleration_unit"] == "per_step", name
+
+
+def test_the_reward_takes_its_parameters_under_the_env_configs_names():
+    """Each RewardConfig parameter is the EnvConfig parameter of the same name, but the
+    reward's own kind and scale, which the env's config calls reward and reward_scale."""
+    the_rewards_own = {"kind": "reward", "scale": "reward_scale"}
+    names = {the_rewards_own.get(field.name, field.name) for field in dataclasses.fields(RewardConfig)}
+    assert names <= set(EnvConfig.parameters())
