@@ -10,8 +10,9 @@ import pathlib
 
 import numpy as np
 
-from analysis.episode import checkpoint_env_config, checkpoint_policy, module_path
+from analysis.episode import checkpoint_policy
 from envs.quadruped_walker import QuadrupedWalker
+from tuning.checkpoints import checkpoint_env_config, module_path
 
 SATURATED = 0.99  # |tanh| above this: the unit's gradient is below 2 % of its maximum
 

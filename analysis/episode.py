@@ -8,7 +8,6 @@ drives the joints with (a sinusoid sampled at 25 Hz).
 
 import functools
 import pathlib
-import pickle
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -18,50 +17,11 @@ import numpy as np
 from envs.config import EnvConfig
 from envs.open_loop import SinusoidalGait
 from envs.quadruped_walker import QuadrupedWalker
-from tuning import checkpoints, run_record
+from tuning.checkpoints import checkpoint_env_config, module_path, validate_checkpoint
 
 OPEN_LOOP = "open-loop"  # the policy name that means "no checkpoint: the open-loop trot"
 
 Policy = Callable[[np.ndarray, int], np.ndarray]  # (observation, step) -> action
-
-
-def module_path(checkpoint: pathlib.Path) -> pathlib.Path:
-    return checkpoint / "learner_group" / "learner" / "rl_module" / "default_policy"
-
-
-def validate_checkpoint(checkpoint: pathlib.Path) -> None:
-    """One line for what is not a checkpoint, or one that a kill or a copy cut short."""
-    if not (checkpoint / "class_and_ctor_args.pkl").is_file() or not module_path(checkpoint).is_dir():
-        raise FileNotFoundError(
-            f"{checkpoint}: not an RLlib checkpoint (no learner_group/.../default_policy)"
-        )
-    if not checkpoints.is_complete(checkpoint):
-        raise FileNotFoundError(f"{checkpoint}: a damaged checkpoint (files missing or cut short)")
-
-
-def checkpoint_config(checkpoint: pathlib.Path) -> dict[str, Any]:
-    """The algorithm config (RLlib's config-dict names) the checkpoint was built with."""
-    with open(checkpoint / "class_and_ctor_args.pkl", "rb") as handle:
-        args, kwargs = pickle.load(handle)["ctor_args_and_kwargs"]
-    config = args[0] if args else kwargs["config"]
-    return dict(config) if isinstance(config, dict) else config.to_dict()
-
-
-# Env parameters whose default changed after checkpoints were committed, with the value
-# those checkpoints were trained under: a checkpoint whose env_config does not name the
-# parameter is evaluated, rendered and continued as it was trained.
-DEFAULTS_OF_OLDER_CHECKPOINTS = {"joint_acceleration_unit": "per_second"}
-
-
-def checkpoint_env_config(checkpoint: pathlib.Path) -> dict[str, Any]:
-    """The env_config the checkpoint was trained with: from its run record, or for a
-    checkpoint without one from the algorithm config RLlib pickled into it."""
-    record = run_record.of_checkpoint(checkpoint)
-    if record is not None:
-        trained = run_record.experiment(record).env_config
-    else:
-        trained = checkpoint_config(checkpoint)["env_config"]
-    return {**DEFAULTS_OF_OLDER_CHECKPOINTS, **trained}
 
 
 def load_module(directory: pathlib.Path):

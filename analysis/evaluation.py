@@ -17,55 +17,28 @@ import pathlib
 import sys
 import tempfile
 import time
-from typing import Any
+from dataclasses import asdict, dataclass, fields
+from typing import Any, ClassVar
 
 import numpy as np
 import pandas as pd
 import yaml
 
-from analysis.episode import (
-    Policy,
-    checkpoint_env_config,
-    checkpoint_policy,
-    load_module,
-    module_path,
-    module_policy,
-    run_episode,
-    validate_checkpoint,
-)
+from analysis.episode import Policy, checkpoint_policy, load_module, module_policy, run_episode
+from analysis.gait import gait_label, gait_measures
+from analysis.protocol import EPISODES_PER_TERRAIN, EVALUATION_SEED
 from envs import constants as C
 from envs.config import EnvConfig
-from envs.constants import LEG_NAMES
 from envs.terrain import TERRAIN_KINDS
-from tuning import checkpoints, run_record
+from tuning import checkpoints
+from tuning.checkpoints import checkpoint_env_config, module_path, validate_checkpoint
+from tuning.errors import ConfigError
+from tuning.run_record import RunRecord, record_path_of
 
-CRAWLING_SPEED = 0.5  # m/s: figure 4.5b, "the crawling agent (at < 0.5 m/s)"
-# Gaits (gait_measures, gait_label). Legs: 0 front-left, 1 front-right, 2 rear-left, 3
-# rear-right. Each gait: the pairs that move together, the pairs that move against each other.
-LEG_PAIRS = {
-    "diagonal_a": (0, 3),
-    "diagonal_b": (1, 2),
-    "lateral_left": (0, 2),
-    "lateral_right": (1, 3),
-    "front": (0, 1),
-    "rear": (2, 3),
-}
-GAITS = {
-    "trotting": (("diagonal_a", "diagonal_b"), ("front", "rear", "lateral_left", "lateral_right")),
-    "pacing": (("lateral_left", "lateral_right"), ("front", "rear", "diagonal_a", "diagonal_b")),
-    "bounding": (("front", "rear"), ("lateral_left", "lateral_right", "diagonal_a", "diagonal_b")),
-}
-GAIT_IN_PHASE = 0.5  # |correlation| of two hips' commanded angles that counts as (anti-)phase
-GAIT_SETTLE_STEPS = C.POLICY_HZ  # the first second, the start from rest, is left out
-DRAG_DUTY = 0.95  # a foot on the ground this share of the time is dragged
-DRAG_SWING = 0.05  # rad: a hip that swings less than this does not step
 Z_95 = 1.959963984540054
 # Return thresholds of summary.csv's success_at_<T> columns: what the policy does, beside
 # the thesis's one threshold (300, the success column).
 SUCCESS_THRESHOLDS = (0, 100, 200, 300)
-# First terrain seed of the test protocol (seeds 1000-1099), for the library and `drs
-# evaluate` alike: training draws its terrains from the trial's seed (0) onwards.
-EVALUATION_SEED = 1000
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
@@ -76,55 +49,6 @@ def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float
     centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
     half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
     return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def gait_measures(joint_targets: np.ndarray, foot_contacts: np.ndarray) -> dict[str, float]:
-    """The numbers a gait is read from, after the first second (the start from rest):
-    the correlation of the commanded hip angles of each pair of legs (+1: in phase, -1:
-    in anti-phase), each foot's duty factor (share of steps in contact), each hip's swing
-    (standard deviation, rad) and the stride frequency (the hips' dominant frequency, Hz).
-    The commanded angles, not the reached ones: the PD controller's lag and velocity clip
-    blur the reached angles and the contacts of even the open-loop trot beyond reading."""
-    hips = np.asarray(joint_targets, dtype=float)[GAIT_SETTLE_STEPS:, 0::2]
-    contacts = np.asarray(foot_contacts, dtype=float)[GAIT_SETTLE_STEPS:]
-    measures: dict[str, float] = {}
-    swings = hips.std(axis=0) if len(hips) > 1 else np.zeros(C.NUM_LEGS)
-    for name, (a, b) in LEG_PAIRS.items():
-        moving = len(hips) > 2 and min(swings[a], swings[b]) > 1e-9
-        measures[f"sync/{name}"] = (
-            float(np.corrcoef(hips[:, a], hips[:, b])[0, 1]) if moving else float("nan")
-        )
-    for leg in range(C.NUM_LEGS):
-        measures[f"duty/{LEG_NAMES[leg]}"] = float(contacts[:, leg].mean()) if len(contacts) else float("nan")
-        measures[f"swing/{LEG_NAMES[leg]}"] = float(swings[leg])
-    if len(hips) > 2:
-        spectrum = np.abs(np.fft.rfft(hips - hips.mean(axis=0), axis=0)).sum(axis=1)
-        frequencies = np.fft.rfftfreq(len(hips), 1 / C.POLICY_HZ)
-        measures["stride_hz"] = float(frequencies[1 + np.argmax(spectrum[1:])])
-    else:
-        measures["stride_hz"] = float("nan")
-    return measures
-
-
-def gait_label(measures: dict[str, float], mean_x_velocity: float) -> str:
-    """The thesis's gait column: "crawling" below 0.5 m/s (figure 4.5b); "dragging" when a
-    foot barely leaves the ground or a hip barely swings; "trotting", "pacing" or
-    "bounding" when the pairs of legs that gait moves together correlate by at least
-    GAIT_IN_PHASE and the pairs it moves against each other by at most -GAIT_IN_PHASE
-    (GAITS); otherwise "skipping", the thesis's word for an irregular gait."""
-    if mean_x_velocity < CRAWLING_SPEED:
-        return "crawling"
-    legs = range(C.NUM_LEGS)
-    if any(measures[f"duty/{LEG_NAMES[leg]}"] >= DRAG_DUTY for leg in legs) or any(
-        measures[f"swing/{LEG_NAMES[leg]}"] < DRAG_SWING for leg in legs
-    ):
-        return "dragging"
-    for gait, (together, against) in GAITS.items():
-        if all(measures[f"sync/{pair}"] >= GAIT_IN_PHASE for pair in together) and all(
-            measures[f"sync/{pair}"] <= -GAIT_IN_PHASE for pair in against
-        ):
-            return gait
-    return "skipping"
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -193,7 +117,7 @@ def evaluate(checkpoint: pathlib.Path, **options: Any) -> pd.DataFrame:
 def run_evaluation(
     checkpoint: pathlib.Path,
     env_config: dict[str, Any],
-    episodes: int = 100,
+    episodes: int = EPISODES_PER_TERRAIN,
     terrains: tuple[str, ...] = TERRAIN_KINDS,
     seed: int = EVALUATION_SEED,
     workers: int = 1,
@@ -248,10 +172,11 @@ def finished_without_falling(episodes: pd.DataFrame) -> pd.Series:
     return (episodes["distance"] >= C.COURSE_LENGTH - 1e-6) & ~episodes["fallen"].astype(bool)
 
 
-def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
+def summarize(episodes: pd.DataFrame, reward_scale: float = 1.0) -> pd.DataFrame:
     """Per terrain: success, failure (= 1 - success), falling (part of failure) and
     finished-without-falling rates with 95 % Wilson intervals, success at the return
-    thresholds of SUCCESS_THRESHOLDS, and the most common gait."""
+    thresholds of SUCCESS_THRESHOLDS (unscaled returns: episodes.csv's are scaled by the
+    env's `reward_scale`), and the most common gait."""
     rows = []
     for terrain, group in episodes.groupby("terrain", sort=False, observed=True):
         n, successes, falls = len(group), int(group["success"].sum()), int(group["fallen"].sum())
@@ -267,7 +192,8 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
             low, high = wilson_interval(count, n)
             row.update({f"{name}_rate": count / n, f"{name}_low": low, f"{name}_high": high})
         for threshold in SUCCESS_THRESHOLDS:
-            row[f"success_at_{threshold}"] = float((finished & (group["return"] > threshold)).mean())
+            beats = group["return"] > threshold * reward_scale
+            row[f"success_at_{threshold}"] = float((finished & beats).mean())
         row.update(
             mean_return=float(group["return"].mean()),
             mean_distance=float(group["distance"].mean()),
@@ -278,88 +204,91 @@ def summarize(episodes: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def evaluated_run(checkpoint: pathlib.Path) -> dict[str, Any]:
-    """What evaluation.yaml says of the run a checkpoint belongs to, from its run record:
-    the experiment's name, its training seed, the record's path; empty without a record."""
-    path = run_record.record_path_of(checkpoint)
-    if path is None:
-        return {}
-    record = yaml.safe_load(path.read_text())
-    return {
-        "experiment": run_record.experiment_name(record),
-        "training_seed": record.get("seed"),
-        "run_record": path,
-    }
+@dataclass(frozen=True)
+class EvaluationRecord:
+    """An evaluation directory's evaluation.yaml: what was evaluated (the run's experiment
+    and training seed, from its run record; the checkpoint and its training iteration),
+    in which env, on which episodes, and when. Paths are relative to the directory, so
+    that a results directory can move."""
 
+    experiment: str | None  # None: the checkpoint had no run record
+    training_seed: int | None
+    run_record: str | None
+    checkpoint: str
+    iteration: int  # the checkpoint's training iteration
+    env_config: dict
+    terrains: tuple[str, ...]
+    episodes_per_terrain: int
+    seeds: str
+    policy: str
+    evaluated: str  # ISO time
 
-def evaluated_record(evaluation_dir: pathlib.Path) -> dict[str, Any] | None:
-    """The run record of an evaluation directory's checkpoint, else of the results
-    directory it lies in (results/<row>/evaluation); None where there is neither."""
-    checkpoint = evaluated_checkpoint(evaluation_dir)
-    record = run_record.of_checkpoint(checkpoint) if checkpoint else None
-    beside = evaluation_dir.parent / run_record.RUN_RECORD_FILE
-    if record is None and beside.is_file():
-        record = yaml.safe_load(beside.read_text())
-    return record
+    FILE: ClassVar[str] = "evaluation.yaml"
+    SUMMARY: ClassVar[str] = "summary.csv"
 
+    @classmethod
+    def is_evaluation_dir(cls, directory: pathlib.Path) -> bool:
+        """Whether `drs evaluate` wrote the directory (its record and summary are there)."""
+        return (directory / cls.FILE).is_file() and (directory / cls.SUMMARY).is_file()
 
-def recorded_run(evaluation_dir: pathlib.Path) -> dict[str, Any]:
-    """The experiment, training seed and iteration of an evaluation directory's checkpoint: as its
-    evaluation.yaml says, else from the run record (evaluated_record; evaluations written
-    before evaluation.yaml named them). A key nothing names is None."""
-    info = yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())
-    checkpoint = evaluated_checkpoint(evaluation_dir)
-    record = evaluated_record(evaluation_dir)
-    return {
-        "experiment": info.get("experiment") or (run_record.experiment_name(record) if record else None),
-        "training_seed": info["training_seed"]
-        if info.get("training_seed") is not None
-        else (record or {}).get("seed"),
-        "iteration": checkpoints.training_iteration(checkpoint) if checkpoint else None,
-    }
+    @classmethod
+    def read(cls, directory: pathlib.Path) -> "EvaluationRecord":
+        """The record of an evaluation directory; ConfigError for one that is damaged or
+        of an older format."""
+        path = pathlib.Path(directory) / cls.FILE
+        try:
+            info = yaml.safe_load(path.read_text())
+        except (yaml.YAMLError, UnicodeDecodeError) as error:
+            raise ConfigError(f"{directory}: damaged evaluation ({str(error).splitlines()[0]})") from None
+        names = [field.name for field in fields(cls)]
+        if not isinstance(info, dict) or set(info) != set(names):
+            raise ConfigError(
+                f"{path}: damaged evaluation, or one of an older drs (it holds {', '.join(names)}): "
+                "evaluate the checkpoint again with drs evaluate"
+            )
+        return cls(**{**info, "terrains": tuple(info["terrains"])})
+
+    def write(self, directory: pathlib.Path) -> pathlib.Path:
+        path = pathlib.Path(directory) / self.FILE
+        record = {**asdict(self), "terrains": list(self.terrains)}
+        path.write_text(yaml.safe_dump(record, sort_keys=False))
+        return path
+
+    def checkpoint_path(self, directory: pathlib.Path) -> pathlib.Path | None:
+        """The evaluated checkpoint, where it still is (None where it was not committed)."""
+        candidate = pathlib.Path(directory) / self.checkpoint
+        return candidate if (candidate / "algorithm_state.pkl").is_file() else None
+
+    def run(self, directory: pathlib.Path) -> RunRecord | None:
+        """The run record of the evaluated checkpoint's run (None for a checkpoint without one)."""
+        if self.run_record is None:
+            return None
+        return RunRecord.read(str((pathlib.Path(directory) / self.run_record).parent))
+
+    @property
+    def env(self) -> EnvConfig:
+        return EnvConfig(**self.env_config)
+
+    @property
+    def threshold(self) -> float:
+        """The success threshold in the units of episodes.csv's returns (of the scaled reward)."""
+        return self.env.scaled_success_threshold
 
 
 def evaluation_title(evaluation_dir: pathlib.Path) -> str:
     """A figure's title for an evaluation: the row, its training seed and iteration (as
     recorded), never a path: "exp6, seed 1, iteration 1000"; a results row named for a
     variant keeps its name in front: "exp6_lean: exp6, seed 0, iteration 250"."""
-    run = recorded_run(evaluation_dir)
+    record = EvaluationRecord.read(evaluation_dir)
     row = evaluation_dir.resolve().parent.name
-    parts = [run["experiment"] or row]
-    if run["training_seed"] is not None:
-        parts.append(f"seed {run['training_seed']}")
-    if run["iteration"] is not None:
-        parts.append(f"iteration {run['iteration']}")
+    parts = [record.experiment or row]
+    if record.training_seed is not None:
+        parts.append(f"seed {record.training_seed}")
+    parts.append(f"iteration {record.iteration}")
     title = ", ".join(parts)
-    plain = (run["experiment"], f"{run['experiment']}_seed{run['training_seed']}")
-    return (
-        f"{row}: {title}"
-        if run["experiment"] and row.startswith(run["experiment"]) and row not in plain
-        else title
-    )
-
-
-def evaluated_checkpoint(evaluation_dir: pathlib.Path) -> pathlib.Path | None:
-    """The checkpoint evaluation.yaml names: relative to the evaluation directory or, where
-    the two were moved, beside it (results/<row>/checkpoint_N); None where it is neither."""
-    info = yaml.safe_load((evaluation_dir / "evaluation.yaml").read_text())
-    named = pathlib.Path(str(info.get("checkpoint", "")))
-    for candidate in (evaluation_dir / named, evaluation_dir.parent / named.name):
-        if (candidate / "algorithm_state.pkl").is_file():
-            return candidate
-    return None
-
-
-def evaluated_env_config(evaluation_dir: pathlib.Path) -> EnvConfig:
-    """The env_config evaluation.yaml names; the default where there is none."""
-    info_path = evaluation_dir / "evaluation.yaml"
-    info = yaml.safe_load(info_path.read_text()) if info_path.is_file() else {}
-    return EnvConfig(**info.get("env_config", {}))
-
-
-def evaluated_threshold(evaluation_dir: pathlib.Path) -> float:
-    """The success threshold in the units of episodes.csv's returns (of the scaled reward)."""
-    return evaluated_env_config(evaluation_dir).scaled_success_threshold
+    plain = (record.experiment, f"{record.experiment}_seed{record.training_seed}")
+    named_for_a_variant = record.experiment and row.startswith(record.experiment) and row not in plain
+    return f"{row}: {title}" if named_for_a_variant else title
 
 
 def writable_directory(out_dir: pathlib.Path) -> None:
@@ -378,24 +307,33 @@ def write(checkpoint: pathlib.Path, out_dir: pathlib.Path, **options: Any) -> li
     evaluation.yaml are relative to it, so that a results directory can move."""
     checkpoint, out_dir = pathlib.Path(checkpoint).resolve(), pathlib.Path(out_dir)
     validate_checkpoint(checkpoint)
+    """episodes.csv, summary.csv and evaluation.yaml (EvaluationRecord: the experiment and
+    its training seed from the run record, the checkpoint and its iteration, env_config,
+    terrain seeds)."""
+    checkpoint, out_dir = pathlib.Path(checkpoint).resolve(), pathlib.Path(out_dir)
+    validate_checkpoint(checkpoint)
     writable_directory(out_dir)
     env_config = checkpoint_env_config(checkpoint)
     episodes = run_evaluation(checkpoint, env_config, **options)
     seed = options.get("seed", EVALUATION_SEED)
-    paths = [out_dir / "episodes.csv", out_dir / "summary.csv", out_dir / "evaluation.yaml"]
+    count = options.get("episodes", EPISODES_PER_TERRAIN)
+    paths = [out_dir / "episodes.csv", out_dir / EvaluationRecord.SUMMARY]
     episodes.to_csv(paths[0], index=False)
-    summarize(episodes).to_csv(paths[1], index=False)
-    run = evaluated_run(checkpoint)
+    summarize(episodes, EnvConfig(**env_config).reward_scale).to_csv(paths[1], index=False)
+    run_record_path = record_path_of(checkpoint)
+    run = RunRecord.read(str(run_record_path.parent)) if run_record_path else None
     relative = functools.partial(os.path.relpath, start=out_dir.resolve())
-    info = {
-        **{key: relative(value) if key == "run_record" else value for key, value in run.items()},
-        "checkpoint": relative(checkpoint),
-        "env_config": env_config,
-        "terrains": list(options.get("terrains", TERRAIN_KINDS)),
-        "episodes_per_terrain": options.get("episodes", 100),
-        "seeds": f"{seed}..{seed + options.get('episodes', 100) - 1}",
-        "policy": "deterministic (the Gaussian's mean)",
-        "evaluated": datetime.datetime.now().isoformat(timespec="seconds"),
-    }
-    paths[2].write_text(yaml.safe_dump(info, sort_keys=False))
-    return paths
+    record = EvaluationRecord(
+        experiment=run.experiment_name if run else None,
+        training_seed=run.seed if run else None,
+        iteration=checkpoints.training_iteration(checkpoint),
+        checkpoint=relative(checkpoint),
+        run_record=relative(run_record_path) if run_record_path else None,
+        env_config=env_config,
+        terrains=tuple(options.get("terrains", TERRAIN_KINDS)),
+        episodes_per_terrain=count,
+        seeds=f"{seed}..{seed + count - 1}",
+        policy="deterministic (the Gaussian's mean)",
+        evaluated=datetime.datetime.now().isoformat(timespec="seconds"),
+    )
+    return [*paths, record.write(out_dir)]

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from analysis.episode import Episode
+from analysis.protocol import EPISODES_PER_TERRAIN
 from envs import constants as C
 from envs.rewards import velocity_reward
 
@@ -339,7 +340,7 @@ def thesis_comparison_figure(table: pd.DataFrame, per_seed: pd.DataFrame | None 
                     label=f"seeds 1, 2, {terrain}" if len(others) else None,
                 )
         axis.set_xticks(x, rows)
-        axis.set(title=f"{outcome} rate, 100 episodes per terrain", ylim=(-0.04, 1.04))
+        axis.set(title=f"{outcome} rate, {EPISODES_PER_TERRAIN} episodes per terrain", ylim=(-0.04, 1.04))
         axis.grid(alpha=0.3, axis="y")
     axes[0].set_ylabel("share of episodes")
     handles, labels = axes[0].get_legend_handles_labels()
@@ -457,7 +458,7 @@ def gait_figure(episode: Episode, title: str) -> plt.Figure:
     """One episode's gait, to check its label by eye: frames over one stride, the
     footfall diagram (a bar where a foot is on the ground) and the commanded hip angles
     over GAIT_WINDOW_S, and the numbers the label is read from (analysis/evaluation.py)."""
-    from analysis.evaluation import gait_label, gait_measures
+    from analysis.gait import gait_label, gait_measures
     from envs.rendering import CAMERA_LEAD, VIEWPORT_W
 
     contacts, targets = episode.stacked("foot_contacts"), episode.stacked("joint_targets")

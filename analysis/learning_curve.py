@@ -4,7 +4,6 @@ drs curve RUN_DIR [--out DIR]
 """
 
 import pathlib
-from typing import Any
 
 import pandas as pd
 
@@ -93,10 +92,10 @@ def read_training_curves(source: pathlib.Path) -> pd.DataFrame:
     return frame
 
 
-def recorded_threshold(record: dict[str, Any] | None) -> float:
+def recorded_threshold(record: run_record.RunRecord | None) -> float:
     """The success threshold in the units of the returns a run logs (of the scaled reward),
     from the env_config of its run record; the default for a run without one."""
-    env_config = run_record.experiment(record).env_config if record else {}
+    env_config = record.experiment().env_config if record else {}
     return EnvConfig(**env_config).scaled_success_threshold
 
 
@@ -116,5 +115,5 @@ def export(
     run_dir: pathlib.Path, out_dir: pathlib.Path, title: str | None = None
 ) -> tuple[pathlib.Path, pathlib.Path]:
     """`drs curve`: the run's learning curve, from its TensorBoard data."""
-    threshold = recorded_threshold(run_record.read(str(run_dir)))
+    threshold = recorded_threshold(run_record.RunRecord.read(str(run_dir)))
     return write_curve(read_curves(run_dir), out_dir, title or pathlib.Path(run_dir).name, threshold)

@@ -95,13 +95,13 @@ def read_exploits(run_dir: pathlib.Path) -> list[Exploit]:
 
 def _scheduler(run_dir: pathlib.Path) -> tuple[dict, dict]:
     """The sweep's scheduler block and its experiment entry, from the run record."""
-    record = run_record.read(str(run_dir.resolve()))
+    record = run_record.RunRecord.read(str(run_dir.resolve()))
     if record is None:
         raise FileNotFoundError(f"{run_dir}: no {run_record.RUN_RECORD_FILE} (not a drs run directory)")
-    scheduler = record.get("experiment", {}).get("scheduler")
+    scheduler = record.entry.get("scheduler")
     if not scheduler:
-        raise ValueError(f"{run_dir}: not a PBT run (experiment {record.get('name')!r} has no scheduler)")
-    return scheduler, record["experiment"]
+        raise ValueError(f"{run_dir}: not a PBT run (experiment {record.name!r} has no scheduler)")
+    return scheduler, record.entry
 
 
 def mutated_keys(run_dir: pathlib.Path) -> list[str]:

@@ -21,18 +21,18 @@ iterations and sessions: those of the runs it continues are kept before them.
 import pathlib
 import shutil
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import pandas as pd
-import yaml
 
 from analysis import evaluation, figures
 from analysis.learning_curve import read_curves, recorded_threshold, write_curve
+from analysis.protocol import EPISODES_PER_TERRAIN, EVALUATION_SEED
 from analysis.video import render
 from tuning import checkpoints, run_record
-from tuning.experiment import RESTORE_KEY
+from tuning.run_record import RunRecord
 
-EPISODE_TERRAIN, EPISODE_SEED = "rough", evaluation.EVALUATION_SEED  # the figures' and video's episode
+EPISODE_TERRAIN, EPISODE_SEED = "rough", EVALUATION_SEED  # the figures' and video's episode
 EVALUATION_DIR, FIGURES_DIR, CURVE_FILE = "evaluation", "figures", "learning_curve.csv"
 VIDEO = f"{EPISODE_TERRAIN}_seed{EPISODE_SEED}.mp4"
 PARTIAL = ".partial"  # suffix of what is being copied into place
@@ -57,15 +57,15 @@ def trial_of(run_dir: pathlib.Path) -> pathlib.Path:
     return trials[0]
 
 
-def _identity(record: dict) -> tuple[str, object]:
-    return run_record.experiment_name(record), record.get("seed")
+def _identity(record: RunRecord) -> tuple[str, object]:
+    return record.experiment_name, record.seed
 
 
-def check_destination(record: dict, run_dir: pathlib.Path, out: pathlib.Path) -> None:
+def check_destination(record: RunRecord, run_dir: pathlib.Path, out: pathlib.Path) -> None:
     """Refuse to mix two runs' results in one directory, or to write into the run."""
     if out == run_dir or run_dir in out.parents or out in run_dir.parents:
         raise ValueError(f"--out {out}: inside the run directory or around it; choose results/<row>")
-    existing = run_record.read(str(out))
+    existing = RunRecord.read(str(out))
     if existing and _identity(existing) != _identity(record):
         (name, seed), (old_name, old_seed) = _identity(record), _identity(existing)
         raise ValueError(
@@ -78,31 +78,27 @@ def same_checkpoint(a: pathlib.Path, b: pathlib.Path) -> bool:
     return all((a / name).read_bytes() == (b / name).read_bytes() for name in checkpoints.REQUIRED_FILES)
 
 
-def _restored_from(record: dict) -> str | None:
-    return record["experiment"].get("config", {}).get("learner_config_dict", {}).get(RESTORE_KEY)
-
-
-def history(record: dict, out: pathlib.Path, depth: int = 0) -> History:
+def history(record: RunRecord, out: pathlib.Path, depth: int = 0) -> History:
     """The sessions and curve of what this run continues, followed back through restores:
     a checkpoint of `out` (its record and curve hold everything before), or of another run
     or results directory (its own record and curve, and what it continued in turn)."""
-    restored = _restored_from(record)
+    restored = record.restored_from
     if restored is None or depth > MAX_LINEAGE:
         return History()
     origin = pathlib.Path(restored)
     if out in origin.parents or (not origin.exists() and origin.parent.name == out.name):
         # The row itself (here, or a clone of it elsewhere: results/<row>/checkpoint_*).
-        earlier = run_record.read(str(out))
+        earlier = RunRecord.read(str(out))
         curve = out / CURVE_FILE
         return History(
-            (earlier or {}).get("sessions", []),
+            list(earlier.sessions) if earlier else [],
             pd.read_csv(curve, index_col="training_iteration") if curve.is_file() else None,
         )
     record_path = run_record.record_path_of(origin) if origin.is_dir() else None
     if record_path is None:
         return History(missing=restored)
-    origin_record = yaml.safe_load(record_path.read_text())
     directory = record_path.parent
+    origin_record = RunRecord.read(str(directory))
     own_curve = (
         pd.read_csv(directory / CURVE_FILE, index_col="training_iteration")
         if (directory / CURVE_FILE).is_file()
@@ -110,7 +106,7 @@ def history(record: dict, out: pathlib.Path, depth: int = 0) -> History:
     )
     before = history(origin_record, out, depth + 1)
     return History(
-        [*before.sessions, *origin_record.get("sessions", [])],
+        [*before.sessions, *origin_record.sessions],
         _joined(before.curve, own_curve.loc[: checkpoints.training_iteration(origin)]),
         before.missing,
     )
@@ -123,18 +119,16 @@ def _joined(earlier: pd.DataFrame | None, later: pd.DataFrame) -> pd.DataFrame:
     return pd.concat([earlier[earlier.index < later.index.min()], later])
 
 
-def published_record(record: dict, earlier: list[dict], iteration: int) -> dict:
+def published_record(record: RunRecord, earlier: list[dict], iteration: int) -> RunRecord:
     """The run's record with the sessions it continues before its own (by start time, each
     once, so that publishing again changes nothing). A session still open (the run is
     training) is marked as reaching the published checkpoint's iteration so far."""
-    by_start = {
-        session.get("started", ""): dict(session) for session in [*earlier, *record.get("sessions", [])]
-    }
+    by_start = {session.get("started", ""): dict(session) for session in [*earlier, *record.sessions]}
     sessions = [by_start[started] for started in sorted(by_start)]
     if sessions and sessions[-1].get("ended") is None:
         sessions[-1]["iterations_reached"] = iteration
         sessions[-1]["in_progress_when_published"] = True
-    return {**record, "sessions": sessions}
+    return replace(record, sessions=tuple(sessions))
 
 
 def put_checkpoint(checkpoint: pathlib.Path, out: pathlib.Path) -> tuple[pathlib.Path, list[pathlib.Path]]:
@@ -155,13 +149,13 @@ def publish(
     run_dir: pathlib.Path,
     out: pathlib.Path,
     checkpoint_only: bool = False,
-    episodes: int = 100,
+    episodes: int = EPISODES_PER_TERRAIN,
     workers: int = 1,
     say: Callable[[str], None] = print,
 ) -> list[pathlib.Path]:
     """Lay out `run_dir`'s results in `out` (see the module docstring); the paths written."""
     run_dir, out = run_dir.resolve(), out.resolve()
-    record = run_record.read(str(run_dir))
+    record = RunRecord.read(str(run_dir))
     if record is None:
         raise FileNotFoundError(f"{run_dir}: no {run_record.RUN_RECORD_FILE}; not a drs run directory")
     trial = trial_of(run_dir)
@@ -187,7 +181,7 @@ def publish(
         shutil.rmtree(leftover)
     copied, superseded = put_checkpoint(checkpoint, out)
     published = published_record(record, earlier.sessions, iteration)
-    run_record.write(str(out), published)
+    published.write(str(out))
     threshold = recorded_threshold(record)
     paths = [copied, out / run_record.RUN_RECORD_FILE, *write_curve(curve, out, out.name, threshold)]
     if changed:  # what the old checkpoint made goes with it
@@ -197,7 +191,7 @@ def publish(
             shutil.rmtree(path)
         else:
             path.unlink(missing_ok=True)
-    sessions = len(published["sessions"])
+    sessions = len(published.sessions)
     say(
         f"drs: {out}: {copied.name} (iteration {iteration}), record of {sessions} "
         f"session{'s' if sessions != 1 else ''}, learning curve of {len(curve)} iterations"
@@ -217,7 +211,9 @@ def publish(
     training = figures.training_figure(curve, out.name, threshold)
     paths += figures.save(training, figure_dir, "training", (".png",))
     episode_table = pd.read_csv(out / EVALUATION_DIR / "episodes.csv")
-    evaluated = evaluation.evaluated_threshold(out / EVALUATION_DIR)  # as `drs plot test` reads it
+    evaluated = evaluation.EvaluationRecord.read(
+        out / EVALUATION_DIR
+    ).threshold  # as `drs plot test` reads it
     test_figure = figures.evaluation_figure(
         episode_table, evaluation.evaluation_title(out / EVALUATION_DIR), evaluated
     )

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from analysis import tables
-from analysis.evaluation import recorded_run
+from analysis.evaluation import EvaluationRecord
 from envs.terrain import TERRAIN_KINDS
 
 RATES = tables.RATE_COLUMNS
@@ -28,29 +28,27 @@ EPISODE_COLUMNS = tuple(f"{terrain}_episodes" for terrain in TERRAIN_KINDS)  # w
 BOOTSTRAP_SEED = 0  # the resampling is itself seeded: the same intervals every time
 
 
-def training_seed(results_dir: pathlib.Path, run: dict | None = None) -> int:
-    """The seed the evaluated checkpoint was trained with (`evaluation.recorded_run`, or
-    `run` where the caller has read it already)."""
-    seed = (run or recorded_run(results_dir))["training_seed"]
+def training_seed(results_dir: pathlib.Path) -> int:
+    """The seed the evaluated checkpoint was trained with, as its evaluation recorded it."""
+    seed = EvaluationRecord.read(results_dir).training_seed
     if seed is None:
-        raise ValueError(f"{results_dir}: names no training seed (evaluated before drs recorded it?)")
+        raise ValueError(f"{results_dir}: names no training seed (its checkpoint had no run record)")
     return int(seed)
 
 
 def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:
     """One row per evaluation: experiment (label), seed, the training iteration of the
-    evaluated checkpoint ("-" where it is not there to read), the rates and the episodes per
-    terrain they are out of; a seed evaluated twice for one experiment is an error."""
+    evaluated checkpoint, the rates and the episodes per terrain they are out of; a seed
+    evaluated twice for one experiment is an error."""
     entries = tables.thesis_entries()
     rows = []
     for directory in map(pathlib.Path, results_dirs):
-        measured, run = tables.measured_row(directory, entries), recorded_run(directory)
-        iteration = run["iteration"]
+        measured = tables.measured_row(directory, entries)
         rows.append(
             {
                 "Exp.": measured.label,
-                "seed": training_seed(directory, run),
-                "iteration": "-" if iteration is None else str(iteration),
+                "seed": training_seed(directory),
+                "iteration": str(EvaluationRecord.read(directory).iteration),
                 **{rate: measured.values.get(rate) for rate in RATES},
                 **{column: measured.values.get(column) for column in EPISODE_COLUMNS},
             }

@@ -9,8 +9,8 @@ evaluate` from drs_run.yaml). An evaluation whose env or PPO settings (its run r
 differ from that experiment's entry in experiments/thesis.yaml is a variant, labelled with
 what differs; so is, in a table, one whose budget differs (the evaluated checkpoint's
 iteration against the entry's stop.training_iteration).
-Evaluations written before the record was read fall back on the record beside them, and
-then on matching their env_config against thesis.yaml.
+experiments/thesis.yaml is looked for beside the code, then in the working directory;
+without it no row can be placed, and the table is refused in one line.
 """
 
 import pathlib
@@ -19,19 +19,21 @@ from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
-import yaml
 
-from analysis.episode import DEFAULTS_OF_OLDER_CHECKPOINTS
-from analysis.evaluation import evaluated_record, recorded_run
+from analysis.evaluation import EvaluationRecord
+from analysis.protocol import EPISODES_PER_TERRAIN, seed_range
 from envs.config import EnvConfig
 from envs.terrain import TERRAIN_KINDS
-from tuning import run_record
-from tuning.experiment import Experiment, load_file
+from tuning.checkpoints import DEFAULTS_OF_OLDER_CHECKPOINTS
+from tuning.errors import ConfigError
+from tuning.experiment import Experiment
+from tuning.experiment_file import load_file
+from tuning.run_record import RunRecord
 
 PAPER_TABLES = pathlib.Path(__file__).parent / "thesis_tables.csv"
 THESIS_FILE = pathlib.Path("experiments") / "thesis.yaml"
-# Where thesis.yaml is: beside the code in a checkout, in the working directory of an
-# installed copy (the docker image's /opt/drs).
+# Where thesis.yaml is: beside the code (a checkout, or a package that ships it), else in
+# the working directory (the repository of an installed copy: the docker image's /opt/drs).
 THESIS_LOCATIONS = (pathlib.Path(__file__).parent.parent / THESIS_FILE, THESIS_FILE)
 RATE_COLUMNS = ("rough_success", "rough_falling", "flat_success", "flat_falling")
 # Measured beside the thesis's columns (the thesis does not report it): reached the end
@@ -92,12 +94,14 @@ def paper_table(table: str) -> pd.DataFrame:
     return paper[paper["table"] == table].drop(columns="table").set_index("exp")
 
 
-def thesis_entries() -> dict[str, dict] | None:
-    """experiments/thesis.yaml's entries, None where it is not to be found."""
+def thesis_entries() -> dict[str, dict]:
+    """experiments/thesis.yaml's entries; ConfigError where it is not to be found (without
+    it no row could say whether it is the thesis's settings or a variant)."""
     for path in THESIS_LOCATIONS:
         if path.is_file():
             return load_file(path)
-    return None
+    places = " nor ".join(str(path.resolve()) for path in THESIS_LOCATIONS)
+    raise ConfigError(f"{THESIS_FILE} is neither {places}: the rows are labelled against it")
 
 
 def full_env_config(env_config: dict) -> dict:
@@ -127,12 +131,12 @@ def _flat(config: dict, prefix: str = "") -> dict:
     return flat
 
 
-def training_differences(record: dict | None, entry: dict) -> dict:
+def training_differences(record: RunRecord | None, entry: dict) -> dict:
     """The PPO settings in which a run (its record) differs from a thesis.yaml entry; a
     setting the run left to RLlib's default shows as None."""
     if record is None:
         return {}
-    run, thesis = run_record.experiment(record), Experiment(name="thesis", **entry)
+    run, thesis = record.experiment(), Experiment(name="thesis", **entry)
     changed = {
         key: getattr(run, key) for key in VARIANT_ENTRY_KEYS if getattr(run, key) != getattr(thesis, key)
     }
@@ -146,29 +150,22 @@ def training_differences(record: dict | None, entry: dict) -> dict:
     return changed
 
 
-def budget_difference(entry: dict, iteration: int | None) -> str:
+def budget_difference(entry: dict, iteration: int) -> str:
     """The label "iterations=N" where the evaluated checkpoint's iteration is not the entry's budget."""
     budget = entry.get("stop", {}).get("training_iteration")
-    return "" if iteration is None or budget is None or iteration == budget else f"iterations={iteration}"
+    return "" if budget is None or iteration == budget else f"iterations={iteration}"
 
 
-def matching_experiment(env_config: dict, entries: dict[str, dict] | None) -> str:
-    """The thesis.yaml entry whose whole env (terrain aside) this is: the fallback for
-    evaluations that name no experiment."""
-    if entries is None:
-        raise ValueError(
-            f"the evaluation names no experiment and {THESIS_FILE} is not here to match it against"
-        )
-    for name, entry in entries.items():
-        if not differences(env_config, entry["config"]["env_config"]):
-            return name
-    raise ValueError(f"env_config {env_config} matches no experiment of {THESIS_FILE}")
-
-
-def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = None) -> Measured:
+def measured_row(results_dir: pathlib.Path, entries: dict[str, dict]) -> Measured:
+    """An evaluation directory's row: its rates, labelled with the experiment its record
+    names and with what differs from that experiment's entry in `entries` (thesis.yaml's)."""
     results_dir = pathlib.Path(results_dir)
-    info = yaml.safe_load((results_dir / "evaluation.yaml").read_text())
-    summary = pd.read_csv(results_dir / "summary.csv").set_index("terrain")
+    record = EvaluationRecord.read(results_dir)
+    if record.experiment is None:
+        raise ConfigError(
+            f"{results_dir}: the evaluated checkpoint had no run record, so no experiment to make a row of"
+        )
+    summary = pd.read_csv(results_dir / EvaluationRecord.SUMMARY).set_index("terrain")
     values: dict[str, Any] = {}
     for terrain in TERRAIN_KINDS:
         if terrain not in summary.index:
@@ -183,21 +180,16 @@ def measured_row(results_dir: pathlib.Path, entries: dict[str, dict] | None = No
         values[f"{terrain}_episodes"] = int(summary.loc[terrain, "episodes"])
     gaits = [summary.loc[t, "gait"] for t in TERRAIN_KINDS if t in summary.index]
     values["gait"] = gaits[0] if gaits else None
-    run = recorded_run(results_dir)
-    name = run["experiment"] or matching_experiment(info["env_config"], entries)
-    variant = budget = ""
-    if entries is not None and name in entries:
+    name, variant, budget = record.experiment, "", ""
+    if name in entries:
         entry = entries[name]
         changed = {
-            **differences(info["env_config"], entry["config"]["env_config"]),
-            **training_differences(evaluated_record(results_dir), entry),
+            **differences(record.env_config, entry["config"]["env_config"]),
+            **training_differences(record.run(results_dir), entry),
         }
         variant = ", ".join(f"{key}={value}" for key, value in changed.items())
-        budget = budget_difference(entry, run["iteration"])
-    evaluated = str(
-        info.get("evaluated") or pd.Timestamp((results_dir / "summary.csv").stat().st_mtime, unit="s")
-    )
-    return Measured(results_dir, name, variant, evaluated, values, budget)
+        budget = budget_difference(entry, record.iteration)
+    return Measured(results_dir, name, variant, record.evaluated, values, budget)
 
 
 def choose(measured: list[Measured], duplicates: str) -> list[Measured]:
@@ -354,7 +346,8 @@ def render(frame: pd.DataFrame, fmt: str, table: str = "4.3") -> str:
     if fmt == "latex":
         caption = (
             f"Success and falling rates (the thesis's table {table}) of the deterministic policy, "
-            "100 episodes per terrain (terrain seeds 1000-1099), with 95 \\% Wilson intervals."
+            f"{EPISODES_PER_TERRAIN} episodes per terrain (terrain seeds {seed_range()}), with 95 \\% Wilson "
+            "intervals."
         )
         return render_latex(frame, caption, f"tab:table-{table.replace('.', '-')}")
     raise ValueError(f"format must be markdown, latex or csv, got {fmt!r}")

@@ -34,7 +34,7 @@ import platform
 import statistics
 import time
 
-from tuning import experiment
+from tuning import experiment, experiment_file
 from tuning.runner import build_ppo_config, register_env  # pins OMP/MKL threads to 1
 
 # Sampling layouts: appendix A's single stream, and experiments/thesis.yaml's default.
@@ -66,9 +66,9 @@ OBS_SIZE, ACTION_SIZE, HIDDEN, MINIBATCH, UPDATES = 44, 8, 256, 20, 4000
 
 
 def build(variant: dict):
-    entry = experiment.load_file("experiments/thesis.yaml")["exp6"]
+    entry = experiment_file.load_file("experiments/thesis.yaml")["exp6"]
     vf_clip = "ppo2" if variant["learner"] == "lean" else "ray"  # RLlib's learner only clamps
-    entry = experiment.apply_overrides(
+    entry = experiment_file.apply_overrides(
         entry, [f"learner={variant['learner']}", f"vf_clip={vf_clip}", *variant["overrides"]]
     )
     if "env" not in variant:

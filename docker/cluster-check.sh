@@ -101,7 +101,7 @@ try:
         "'custom_resources_per_env_runner={rollout_node: 1}'",
     ]
     entrypoint = (
-        f"python -m tuning.cli run experiments/thesis.yaml --only exp6 --stop-iters 1 --storage {storage} "
+        f"python -m analysis.cli run experiments/thesis.yaml --only exp6 --stop-iters 1 --storage {storage} "
         + " ".join(f"--set {setting}" for setting in settings)
     )
     client = JobSubmissionClient(f"http://127.0.0.1:{port}")

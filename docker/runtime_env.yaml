@@ -3,7 +3,7 @@
 # pyproject.toml (tests/test_cluster_files.py keeps the two lists equal), torch from its
 # CPU index. From the repository root:
 #   ray job submit --address http://HEAD:8265 --runtime-env docker/runtime_env.yaml \
-#     -- python -m tuning.cli run experiments/pbt.yaml --storage s3://your-bucket/runs
+#     -- python -m analysis.cli run experiments/pbt.yaml --storage s3://your-bucket/runs
 # (`drs` is the same command; it is on PATH only where the project is installed.)
 working_dir: .
 # Ray gives a runtime env 10 minutes to be set up, then tries again from the start; where a

@@ -13,7 +13,7 @@ REPO = pathlib.Path(__file__).parent.parent
 
 
 class DrsProcess:
-    """`python -m tuning.cli ARGS` with its output going to a file: a pipe that nobody reads
+    """`python -m analysis.cli ARGS` with its output going to a file: a pipe that nobody reads
     while the run goes on fills up, and Tune's progress printing then blocks the run."""
 
     def __init__(
@@ -29,7 +29,7 @@ class DrsProcess:
         self.log = log
         self._output = log.open("w")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "tuning.cli", *args],
+            [sys.executable, "-m", "analysis.cli", *args],
             cwd=cwd,
             stdout=self._output,
             stderr=subprocess.STDOUT,

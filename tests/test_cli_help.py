@@ -4,7 +4,7 @@ default is shown one way, "(default: X)", once."""
 import argparse
 import re
 
-from tuning.cli import build_parser
+from analysis.cli import build_parser
 
 
 def _parsers(parser: argparse.ArgumentParser, name: str = "drs"):

@@ -15,7 +15,7 @@ import pytest
 import ray
 import yaml
 
-from tuning import cli
+from analysis import cli
 from tuning.cluster import THREAD_VARIABLES, _variables_for_workers
 from tuning.storage import ENDPOINT_VARIABLES
 

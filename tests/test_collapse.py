@@ -8,7 +8,7 @@ import pathlib
 import pandas as pd
 import pytest
 
-from tuning import experiment
+from tuning import experiment, experiment_file
 from tuning.collapse import NOT_COLLAPSED, CriticCollapse
 from tuning.progress import progress_line
 from tuning.runner import build_stopper
@@ -65,11 +65,11 @@ def test_the_progress_line_and_the_opt_in_stopper():
     assert "COLLAPSED" not in progress_line("exp5", {"training_iteration": 3, "drs": {}}, 1000, 9)
     stopper = build_stopper({"training_iteration": 1000, "critic_collapsed": True})
     assert stopper("trial", result) and not stopper("trial", {"training_iteration": 150, "drs": {}})
-    entry = experiment.load_file("experiments/thesis.yaml")["exp5"]
+    entry = experiment_file.load_file("experiments/thesis.yaml")["exp5"]
     experiment.Experiment.from_entry(
-        "exp5", experiment.apply_overrides(entry, ["stop.critic_collapsed=true"])
+        "exp5", experiment_file.apply_overrides(entry, ["stop.critic_collapsed=true"])
     )
     with pytest.raises(experiment.ConfigError, match="critic_collapsed"):
         experiment.Experiment.from_entry(
-            "exp5", experiment.apply_overrides(entry, ["stop.critic_collapsed=3"])
+            "exp5", experiment_file.apply_overrides(entry, ["stop.critic_collapsed=3"])
         )

@@ -3,8 +3,8 @@ torch's default initial weights, and RLlib 2021's normc, both with PPO2 clipping
 
 import pathlib
 
+from analysis import cli
 from analysis.critic import critic_statistics
-from tuning import cli
 
 RESULTS = pathlib.Path(__file__).parent.parent / "results"
 

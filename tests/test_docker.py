@@ -133,7 +133,7 @@ def test_compose_shares_the_runs_volume_and_tensorboard_reads_it():
 @pytest.mark.parametrize("source", [COMPOSE, REPO / "docker" / "README.md"])
 def test_documented_cluster_commands_parse(source):
     """Every `drs ...` line the compose file and docker/README.md show is a valid command."""
-    from tuning.cli import build_parser
+    from analysis.cli import build_parser
 
     text = re.sub(r"\\\n\s*#?\s*", " ", source.read_text())
     commands = re.findall(r"\bdrs ((?:run|resume|evaluate|validate) [^`\n\"]+)", text)

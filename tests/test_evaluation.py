@@ -10,9 +10,10 @@ import pandas as pd
 import pytest
 import yaml
 
-from analysis.evaluation import evaluate, gait_label, summarize, wilson_interval
+from analysis.evaluation import evaluate, summarize, wilson_interval
+from analysis.gait import gait_label
 from envs import constants as C
-from tuning import experiment
+from tuning import experiment, experiment_file
 from tuning.runner import build_ppo_config, register_env
 
 
@@ -36,7 +37,7 @@ def _synthetic(phases: tuple[float, ...], duty: float = 0.6, steps: int = 300, s
 
 def test_gait_labels_on_synthetic_patterns_and_the_open_loop_trot():
     from analysis.episode import OPEN_LOOP, load_policy, run_episode
-    from analysis.evaluation import gait_measures
+    from analysis.gait import gait_measures
 
     pi = np.pi
     patterns = {
@@ -71,8 +72,8 @@ def untrained_checkpoint(tmp_path_factory):
     """A PPO algorithm built from exp6's entry (small network), saved without training."""
     import ray
 
-    entry = experiment.apply_overrides(
-        experiment.load_file("experiments/thesis.yaml")["exp6"],
+    entry = experiment_file.apply_overrides(
+        experiment_file.load_file("experiments/thesis.yaml")["exp6"],
         ["num_env_runners=0", "_model_config.fcnet_hiddens=[16, 16]"],
     )
     register_env()
@@ -176,8 +177,8 @@ def test_each_ray_worker_loads_the_policy_once_from_the_object_store(untrained_c
     import ray
     from ray import cloudpickle
 
-    from analysis.episode import checkpoint_env_config
     from analysis.evaluation import run_evaluation
+    from tuning.checkpoints import checkpoint_env_config
 
     options = {"episodes": 2, "terrains": ("rough", "flat"), "seed": 11}
     env_config = {**checkpoint_env_config(untrained_checkpoint), "max_episode_steps": 25}  # 1 s each
@@ -209,7 +210,7 @@ def test_each_ray_worker_loads_the_policy_once_from_the_object_store(untrained_c
 
 
 def test_evaluate_rejects_what_is_not_a_checkpoint(tmp_path, capsys, committed_checkpoint):
-    from tuning import cli
+    from analysis import cli
 
     assert cli.main(["evaluate", str(tmp_path)]) == 2
     assert "not an RLlib checkpoint" in capsys.readouterr().err
@@ -256,7 +257,7 @@ def test_thesis_table_transcription_is_consistent_across_tables():
 
 
 def test_checkpoints_from_before_the_per_step_default_keep_their_reward():
-    from analysis.episode import checkpoint_env_config
+    from tuning.checkpoints import checkpoint_env_config
 
     # results/exp6_lean was trained when q-double-dot was in rad/s^2 and its env_config does
     # not name the unit: it is evaluated under the reward it was trained with.
@@ -293,22 +294,24 @@ def test_evaluation_reads_the_run_record_and_writes_what_it_evaluated(tmp_path, 
 
 
 def test_a_checkpoint_is_evaluated_with_the_env_its_record_names(untrained_checkpoint, tmp_path):
-    from analysis.episode import checkpoint_env_config
-    from tuning import run_record
+    from tuning.checkpoints import checkpoint_env_config
+    from tuning.run_record import RunRecord
 
     run_dir = tmp_path / "run"
     shutil.copytree(untrained_checkpoint, run_dir / "trial" / "checkpoint_000000")
-    assert run_record.of_checkpoint(run_dir / "trial" / "checkpoint_000000") is None
+    assert RunRecord.of_checkpoint(run_dir / "trial" / "checkpoint_000000") is None
     pickled = checkpoint_env_config(run_dir / "trial" / "checkpoint_000000")
     recorded = {**pickled, "fall_penalty": -123.0}
     record = {"name": "x_2026-01-02_03-04-05", "seed": 4, "experiment": {"config": {"env_config": recorded}}}
     (run_dir / "drs_run.yaml").write_text(yaml.safe_dump(record))
     assert checkpoint_env_config(run_dir / "trial" / "checkpoint_000000")["fall_penalty"] == -123.0
-    assert run_record.experiment_name(record) == "x"  # older records: the run name without its timestamp
+    assert (
+        RunRecord.from_dict(record).experiment_name == "x"
+    )  # older records: the run name without its timestamp
 
 
 def test_a_damaged_checkpoint_is_one_line_for_every_command(tmp_path, capsys, committed_checkpoint):
-    from tuning import cli
+    from analysis import cli
 
     damaged = tmp_path / committed_checkpoint.name
     shutil.copytree(committed_checkpoint, damaged)

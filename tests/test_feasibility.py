@@ -4,10 +4,10 @@ q-double-dot, with penalties measured on a real gait."""
 import numpy as np
 import pytest
 
+from analysis import cli
 from analysis.episode import open_loop_policy
 from analysis.feasibility import Penalties, ideal_return, measure_penalties
 from envs import constants as C
-from tuning import cli
 
 
 def _penalties(torque: float, acceleration_per_second: float, vertical_velocity: float = 0.0) -> Penalties:

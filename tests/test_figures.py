@@ -11,10 +11,10 @@ import pytest
 import yaml
 
 from analysis import figures, learning_curve
+from analysis.cli import main
 from analysis.episode import OPEN_LOOP, load_policy, run_episode
 from envs import constants as C
 from envs.rewards import velocity_reward
-from tuning.cli import main
 
 REPO = pathlib.Path(__file__).parent.parent
 EXP6 = REPO / "results" / "exp6_ray_clamp"

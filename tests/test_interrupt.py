@@ -115,10 +115,11 @@ def test_a_ctrl_c_before_tunes_loop_is_a_keyboard_interrupt():
 
 
 def test_a_ctrl_c_while_a_side_by_side_run_starts_is_passed_on_to_it(tmp_path, monkeypatch):
-    from tuning import cli
+    from analysis import cli
+    from tuning import side_by_side
 
     started = []
-    real_popen = cli.subprocess.Popen
+    real_popen = side_by_side.subprocess.Popen
 
     def popen_then_ctrl_c(command, **kwargs):
         child = real_popen(["sleep", "60"], **kwargs)
@@ -127,14 +128,14 @@ def test_a_ctrl_c_while_a_side_by_side_run_starts_is_passed_on_to_it(tmp_path, m
         time.sleep(0.1)  # the handler runs here, between Popen and the registration
         return child
 
-    monkeypatch.setattr(cli.subprocess, "Popen", popen_then_ctrl_c)
+    monkeypatch.setattr(side_by_side.subprocess, "Popen", popen_then_ctrl_c)
     args = cli.build_parser().parse_args(
         ["run", "experiments/thesis.yaml", "--only", "exp5", "--only", "exp6", "--storage", str(tmp_path)]
     )
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # as `drs run ... &` in a script starts it
     try:
         with pytest.raises(KeyboardInterrupt):
-            cli._run_side_by_side(args, {name: ["--only", name] for name in ("exp5", "exp6")}, 2)
+            side_by_side.run_side_by_side(args, {name: ["--only", name] for name in ("exp5", "exp6")}, 2)
         assert len(started) == 1  # the second run was never started
         assert started[0].wait(10) == -signal.SIGINT
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # put back

@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from tuning import jax_update
-from tuning.learner import ActorCritic, cyclic_minibatch_indices, minibatch_step
+from tuning.learner import ActorCritic
+from tuning.ppo_update import cyclic_minibatch_indices, minibatch_step
 
 ROWS, STEPS, MINIBATCH, OBS, ACTIONS, HIDDEN = 200, 30, 20, 6, 2, 16
 ADAM = (0.9, 0.999, 1e-8)
@@ -164,10 +165,10 @@ def test_a_nan_gradient_is_zeroed_as_the_torch_step_zeroes_it():
 
 def test_rllibs_default_module_is_read_with_its_log_std_clip():
     from envs import QuadrupedWalker
-    from tuning import experiment
+    from tuning import experiment, experiment_file
     from tuning.runner import build_ppo_config
 
-    entry = experiment.load_file("experiments/thesis.yaml")["exp6"]
+    entry = experiment_file.load_file("experiments/thesis.yaml")["exp6"]
     module = (
         build_ppo_config(experiment.Experiment.from_entry("exp6", entry))
         .get_multi_rl_module_spec(env=QuadrupedWalker())

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 import torch
 
-from tuning import experiment
+from tuning import experiment, experiment_file
 from tuning import learner as learner_module
-from tuning.learner import LeanPPOTorchLearner, _all_finite, value_loss
+from tuning.learner import LeanPPOTorchLearner, _all_finite
 from tuning.model import normc_
+from tuning.ppo_update import value_loss
 from tuning.runner import build_ppo_config, register_env
 
 SMALL = [
@@ -59,8 +60,8 @@ def _first_iteration(
     extra: tuple[str, ...] = (),
     jax: bool = True,
 ) -> tuple[dict, dict, dict]:
-    entry = experiment.apply_overrides(
-        experiment.load_file("experiments/thesis.yaml")["exp6"],
+    entry = experiment_file.apply_overrides(
+        experiment_file.load_file("experiments/thesis.yaml")["exp6"],
         [
             *SMALL,
             f"learner={learner}",
@@ -121,7 +122,7 @@ def test_first_iteration_losses_and_updated_weights_agree(both_learners):
 
 
 def test_adam_update_is_torchs_adam_up_to_rounding():
-    from tuning.learner import adam_update
+    from tuning.ppo_update import adam_update
 
     generator = torch.Generator().manual_seed(0)
     params = {"w": torch.randn(16, 8, generator=generator), "b": torch.randn(8, generator=generator)}
@@ -168,7 +169,9 @@ def test_fused_finite_check_finds_nan_and_inf_in_any_tensor():
 def test_nan_gradients_are_zeroed_as_rllib_does():
     """RLlib's rule (torch_skip_nan_gradients=False): non-finite gradients become zero and
     the step runs; the lean learner hands that case to RLlib's code."""
-    entry = experiment.apply_overrides(experiment.load_file("experiments/thesis.yaml")["exp6"], SMALL)
+    entry = experiment_file.apply_overrides(
+        experiment_file.load_file("experiments/thesis.yaml")["exp6"], SMALL
+    )
     register_env()
     algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     learner = algorithm.learner_group._learner
@@ -238,8 +241,8 @@ def test_normc_rows_have_the_requested_norm():
 def test_model_init_selects_rllib_2021_or_torch_weights(model_init):
     from envs import QuadrupedWalker
 
-    entry = experiment.apply_overrides(
-        experiment.load_file("experiments/thesis.yaml")["exp6"], [f"model_init={model_init}"]
+    entry = experiment_file.apply_overrides(
+        experiment_file.load_file("experiments/thesis.yaml")["exp6"], [f"model_init={model_init}"]
     )
     module = (
         build_ppo_config(experiment.Experiment.from_entry("exp6", entry))
@@ -318,7 +321,9 @@ def test_without_a_working_compiler_the_update_runs_eagerly_with_the_same_result
 
 
 def test_a_checkpoint_restores_the_adapted_kl_coefficient(tmp_path):
-    entry = experiment.apply_overrides(experiment.load_file("experiments/thesis.yaml")["exp6"], SMALL)
+    entry = experiment_file.apply_overrides(
+        experiment_file.load_file("experiments/thesis.yaml")["exp6"], SMALL
+    )
     register_env()
     algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
     algorithm.learner_group._learner.curr_kl_coeffs_per_module["default_policy"].data.fill_(3.375)
@@ -334,8 +339,8 @@ def test_a_checkpoint_restores_the_adapted_kl_coefficient(tmp_path):
 def test_a_committed_checkpoint_continues_with_its_adam_state(committed_checkpoint):
     """A checkpoint saved by the earlier learner (torch's Adam stepping in place) goes on
     with its moments and step count: the own step reads and writes torch's Adam state."""
-    entry = experiment.apply_overrides(
-        experiment.load_file("experiments/thesis.yaml")["exp6"],
+    entry = experiment_file.apply_overrides(
+        experiment_file.load_file("experiments/thesis.yaml")["exp6"],
         [*SMALL[:-1], "learner_config_dict.compile_update=false"],  # appendix A's network
     )
     register_env()
@@ -355,3 +360,26 @@ def test_a_committed_checkpoint_continues_with_its_adam_state(committed_checkpoi
     moment = next(iter(optimizer.state.values()))["exp_avg_sq"]
     assert float(moment.sum()) > 0.5 * float(saved_moment.sum())
     algorithm.stop()
+
+
+def test_the_update_reports_its_statistics_under_rllibs_names():
+    """tuning/ppo_update.py names its statistics without importing RLlib; RLlib's learner
+    logs and the KL coefficient's adaptation read them by RLlib's constants."""
+    from ray.rllib.algorithms.ppo.ppo import LEARNER_RESULTS_KL_KEY, LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY
+    from ray.rllib.core.learner.learner import ENTROPY_KEY, POLICY_LOSS_KEY, VF_LOSS_KEY
+
+    from tuning import ppo_update
+
+    assert (
+        ppo_update.POLICY_LOSS_KEY,
+        ppo_update.VF_LOSS_KEY,
+        ppo_update.VF_LOSS_UNCLIPPED_KEY,
+        ppo_update.ENTROPY_KEY,
+        ppo_update.KL_KEY,
+    ) == (
+        POLICY_LOSS_KEY,
+        VF_LOSS_KEY,
+        LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY,
+        ENTROPY_KEY,
+        LEARNER_RESULTS_KL_KEY,
+    )

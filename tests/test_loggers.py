@@ -154,7 +154,7 @@ def test_the_dashboard_logger_writes_the_layout_and_the_curves_over_env_steps(tm
 
 
 def test_drs_tensorboard_turns_committed_curves_into_runs_with_the_same_tags(tmp_path, capsys):
-    from tuning import cli
+    from analysis import cli
 
     results = tmp_path / "results"
     for row in ("exp6", "exp6_seed1"):

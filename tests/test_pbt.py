@@ -10,8 +10,9 @@ import types
 import pytest
 import yaml
 
+from analysis import cli
 from analysis.pbt_report import first_result_after, mutated_keys, read_exploits, read_trials, trial_index
-from tuning import cli, experiment
+from tuning import experiment, experiment_file
 from tuning.pbt import KeepInsideSpaces, build_scheduler
 from tuning.synchronous_pbt import SynchronousPBT
 
@@ -60,7 +61,7 @@ TINY_SWEEP = [
 
 
 def test_pbt_file_is_the_drs_task_unscaled_and_fits_two_cores():
-    entry = experiment.load_file(PBT)["pbt"]
+    entry = experiment_file.load_file(PBT)["pbt"]
     experiment.validate("pbt", entry)
     env_config = entry["config"]["env_config"]
     assert (
@@ -250,7 +251,7 @@ def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values
     fragment = yaml.safe_load((out / "pbt_best_config.yaml").read_text())
     assert set(fragment) == set(yaml.safe_load(PBT.read_text())["pbt"]["scheduler"]["hyperparam_mutations"])
     # The fragment drops into an experiment: exp6 with it validates.
-    entry = experiment.load_file(REPO / "experiments" / "thesis.yaml")["exp6"]
+    entry = experiment_file.load_file(REPO / "experiments" / "thesis.yaml")["exp6"]
     entry["config"].update(fragment)
     experiment.validate("exp6", entry)
     assert fragment["lr"] in {row["lr"] for row in read_trials(run_dir)["config"]}
@@ -370,7 +371,7 @@ def test_a_trial_exploited_while_it_saves_still_runs_to_the_stop(tmp_path):
 def test_pbt_report_of_a_run_that_is_not_pbt_is_one_line(tmp_path, capsys):
     import yaml
 
-    from tuning import cli
+    from analysis import cli
 
     record = {"name": "exp6", "experiment": {"config": {}, "stop": {"training_iteration": 2}}}
     (tmp_path / "drs_run.yaml").write_text(yaml.safe_dump(record))

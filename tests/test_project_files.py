@@ -34,7 +34,7 @@ def test_citation_cff_has_what_the_format_requires_and_cites_the_thesis():
 
 def test_drs_version_names_the_package_version_and_commit():
     output = subprocess.run(
-        [sys.executable, "-m", "tuning.cli", "--version"],
+        [sys.executable, "-m", "analysis.cli", "--version"],
         capture_output=True,
         text=True,
         check=True,

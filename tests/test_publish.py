@@ -9,9 +9,10 @@ import pandas as pd
 import pytest
 from tensorboardX import SummaryWriter
 
-from analysis import publish
-from tuning import checkpoints, cli, run_record
+from analysis import cli, publish
+from tuning import checkpoints, run_record
 from tuning.experiment import RESTORE_KEY
+from tuning.run_record import RunRecord
 
 TRIAL = "PPO_QuadrupedWalker-v0_00000"
 DAY1, DAY2, DAY3 = "2026-12-01T10:00:00", "2026-12-02T09:00:00", "2026-12-03T09:00:00"  # session starts
@@ -58,7 +59,7 @@ def _fake_run(
         "experiment": {"config": config},
         "sessions": sessions,
     }
-    run_record.write(str(run_dir), record)
+    RunRecord.from_dict(record).write(str(run_dir))
     return run_dir
 
 
@@ -93,7 +94,7 @@ def test_checkpoint_only_copies_the_newest_checkpoint_record_and_curve(tmp_path,
     assert checkpoints.training_iteration(row / "checkpoint_000000") == 5
     # Iterations 6 and 7 are not in the checkpoint: a restore from it trains them again.
     assert _curve(row).index.tolist() == [1, 2, 3, 4, 5]
-    assert run_record.read(str(row))["sessions"] == [_session(DAY1, 7)]
+    assert list(RunRecord.read(str(row)).sessions) == [_session(DAY1, 7)]
     assert said[0].endswith(
         "checkpoint_000000 (iteration 5), record of 1 session, learning curve of 5 iterations"
     )
@@ -103,11 +104,11 @@ def test_a_session_still_training_is_published_as_in_progress(tmp_path, row, com
     sessions = [_session(DAY1, 10), _session(DAY2, None)]  # the second one is running now
     run = _fake_run(tmp_path / "runs" / "exp6", committed_checkpoint, 20, range(1, 24), sessions)
     _publish(run, row)
-    published = run_record.read(str(row))["sessions"]
+    published = list(RunRecord.read(str(row)).sessions)
     assert published[0] == _session(DAY1, 10)
     assert published[1]["iterations_reached"] == 20 and published[1]["in_progress_when_published"]
     assert (
-        run_record.read(str(run))["sessions"][1]["iterations_reached"] is None
+        list(RunRecord.read(str(run)).sessions)[1]["iterations_reached"] is None
     )  # the run's own is untouched
 
 
@@ -176,7 +177,7 @@ def test_a_run_restored_from_the_row_keeps_its_earlier_curve_and_sessions_once(
     for _ in range(2):  # publishing the same run twice changes nothing
         _publish(restored, row)
         assert _curve(row).to_dict() == {i: float(i) for i in range(1, 16)}
-        assert run_record.read(str(row))["sessions"] == [_session(DAY1, 10), _session(DAY2, 15)]
+        assert list(RunRecord.read(str(row)).sessions) == [_session(DAY1, 10), _session(DAY2, 15)]
 
 
 def test_a_resume_that_continued_as_a_new_run_keeps_the_old_runs_curve_to_its_checkpoint(
@@ -199,7 +200,7 @@ def test_a_resume_that_continued_as_a_new_run_keeps_the_old_runs_curve_to_its_ch
     curve = _curve(row)
     assert curve.index.tolist() == list(range(1, 21))
     assert curve[10] == 10.0 and curve[12] == 112.0  # the old run's up to its checkpoint, then the new one's
-    assert [s["started"] for s in run_record.read(str(row))["sessions"]] == [DAY1, DAY2]
+    assert [s["started"] for s in RunRecord.read(str(row)).sessions] == [DAY1, DAY2]
     assert not any("warning" in line for line in said)
 
 
@@ -226,7 +227,7 @@ def test_a_new_run_of_the_row_replaces_its_curve_and_sessions(tmp_path, row, com
     )
     _publish(new, row)
     assert _curve(row).index.tolist() == list(range(1, 31))
-    assert [s["started"] for s in run_record.read(str(row))["sessions"]] == [DAY3]
+    assert [s["started"] for s in RunRecord.read(str(row)).sessions] == [DAY3]
 
 
 def test_publish_refuses_what_is_not_one_run_of_this_row(tmp_path, row, committed_checkpoint, capsys):

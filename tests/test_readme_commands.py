@@ -1,7 +1,7 @@
 """Every `drs` line of README.md runs as written, from a directory laid out like the
 repository (experiments/ and the committed results/), with its words as bash expands them
 (globs and braces as a user's shell does), with relative paths. Each line runs in this
-process, through the function `drs` and `python -m tuning.cli` call (tuning.cli.main): a
+process, through the function `drs` and `python -m analysis.cli` call (analysis.cli.main): a
 process of its own per line cost its imports (Ray, torch, RLlib) 25 times over. Ray is
 shut down and the environment put back after each line.
 
@@ -87,7 +87,7 @@ def sandbox(tmp_path_factory) -> pathlib.Path:
 
 def _drs(cwd: pathlib.Path, arguments: list[str]) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "tuning.cli", *arguments],
+        [sys.executable, "-m", "analysis.cli", *arguments],
         cwd=cwd,
         env={**os.environ, "PYTHONPATH": str(REPO)},
         capture_output=True,
@@ -112,12 +112,13 @@ def _words(command: str, cwd: pathlib.Path) -> list[str]:
 
 
 def _run_in_process(words: list[str]) -> tuple[int, str]:
-    """`drs WORDS` through tuning.cli.main here: its exit status and what it printed (a
+    """`drs WORDS` through analysis.cli.main here: its exit status and what it printed (a
     traceback as a process would print it, exit 1). Afterwards no Ray, the environment and
     signal handlers as they were."""
     import ray
 
-    from tuning import cli, cluster  # noqa: F401 - as in a drs process, its thread variables set first
+    from analysis import cli
+    from tuning import cluster  # noqa: F401 - as in a drs process, its thread variables set first
 
     environment, handlers = (
         dict(os.environ),

@@ -4,9 +4,9 @@ measured rates and their intervals."""
 import pandas as pd
 import yaml
 
-from analysis import results
+from analysis import cli, results
 from analysis.evaluation import wilson_interval
-from tuning import cli, experiment
+from tests.test_tables import evaluation_record
 
 
 def _row(
@@ -15,14 +15,7 @@ def _row(
     """results/<name>/evaluation with (successes, falls) out of 100 episodes per terrain."""
     directory = results_dir / (directory_name or name) / "evaluation"
     directory.mkdir(parents=True)
-    env_config = experiment.load_file("experiments/thesis.yaml")[name]["config"]["env_config"]
-    info = {
-        "experiment": name,
-        "training_seed": seed,
-        "env_config": env_config,
-        "checkpoint": "../checkpoint_000099",
-    }
-    (directory / "evaluation.yaml").write_text(yaml.safe_dump(info))
+    evaluation_record(name, training_seed=seed).write(directory)
     rows = []
     for terrain, (successes, falls) in (("rough", rough), ("flat", flat)):
         row = {"terrain": terrain, "episodes": 100, "gait": "trotting"}
@@ -192,7 +185,7 @@ def test_a_row_in_training_says_how_far_it_is(tmp_path):
     budget = "630 iterations, 2.53M env steps, 2.0 h training"
     assert f"| exp5 | in training: {budget} | 0.40 | not yet |" in trained
     assert "| exp4 | not trained yet | - | - |" in trained
-    assert "| exp6 | no learning curve committed | - | checkpoint_000099 |" in trained
+    assert "| exp6 | no learning curve committed | - | checkpoint_000099 (iteration 1000) |" in trained
     assert f"| exp6_seed1 | in training: {budget} | 0.00: collapsed, one value for every state |" in trained
     assert trained.index("| exp6 |") < trained.index("| exp6_seed1 | in training: 630 iterations")
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
-from tuning import experiment
+from tuning import experiment, experiment_file
 from tuning.runner import build_ppo_config, register_env
 from tuning.sampler import LeanEnvRunner, _ListInfoSyncVectorEnv
 
@@ -18,8 +18,8 @@ SAMPLES = (250, 170)  # two sample() calls: episodes continue across the cut
 
 def _config(extra: tuple[str, ...] = ()):
     register_env()
-    entry = experiment.apply_overrides(
-        experiment.load_file("experiments/thesis.yaml")["exp6"], [*OVERRIDES, *extra]
+    entry = experiment_file.apply_overrides(
+        experiment_file.load_file("experiments/thesis.yaml")["exp6"], [*OVERRIDES, *extra]
     )
     return build_ppo_config(experiment.Experiment.from_entry("exp6", entry))
 

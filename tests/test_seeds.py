@@ -1,15 +1,16 @@
 """`drs seeds`: several training seeds of one experiment, per seed and aggregated (mean and
 interquartile mean with a bootstrap interval over the seeds)."""
 
-import pickle
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import yaml
 
-from analysis import seeds
+from analysis import cli, seeds
+from analysis.evaluation import EvaluationRecord
 from tests.test_tables import _results
-from tuning import cli
+from tuning.errors import ConfigError
 
 
 def _seed_results(tmp_path, name: str, seed: int, rough_success: float, flat_success: float):
@@ -84,32 +85,25 @@ def test_an_evaluation_without_a_training_seed_is_named(tmp_path, capsys):
     assert "names no training seed" in capsys.readouterr().err
 
 
-def test_the_training_seed_of_an_older_evaluation_comes_from_the_record_beside_it(tmp_path):
-    # results/<row>/evaluation written before evaluation.yaml named the seed: the row's
-    # drs_run.yaml does, as it names the experiment for the tables.
+def test_an_evaluation_of_an_older_format_is_one_line(tmp_path):
+    """Evaluations written before evaluation.yaml named the seed and the iteration were
+    migrated (results/): what is left of that format is refused, not guessed at."""
     row = tmp_path / "exp6_seed2"
     row.mkdir()
     evaluation = _results(row, "exp6", (0.7, 0.05), (0.8, 0.02), directory_name="evaluation")
     info = yaml.safe_load((evaluation / "evaluation.yaml").read_text())
-    info.pop("training_seed", None)
-    info["checkpoint"] = "../checkpoint_000099"  # committed elsewhere, or pruned: not here
+    info.pop("training_seed")
     (evaluation / "evaluation.yaml").write_text(yaml.safe_dump(info))
-    with pytest.raises(ValueError, match="names no training seed"):
+    with pytest.raises(ConfigError, match="damaged evaluation, or one of an older drs"):
         seeds.training_seed(evaluation)
-    (row / "drs_run.yaml").write_text(yaml.safe_dump({"name": "exp6", "seed": 2, "experiment": {}}))
-    assert seeds.training_seed(evaluation) == 2
 
 
 def test_each_seed_says_which_iteration_was_evaluated(tmp_path):
-    # A seed stopped early is evaluated at a checkpoint of its own: the per-seed table shows it.
+    # A seed stopped early is evaluated at a checkpoint of its own: the per-seed table shows
+    # the iteration its evaluation recorded (its checkpoint need not be there).
     directories = [_seed_results(tmp_path, "exp5", seed, 0.4, 0.5) for seed in (0, 1, 2)]
-    for directory, iteration, layout in ((directories[0], 1000, "inside"), (directories[1], 136, "beside")):
-        checkpoint = (directory if layout == "inside" else directory.parent) / f"checkpoint_{iteration:06d}"
-        checkpoint.mkdir()
-        (checkpoint / "algorithm_state.pkl").write_bytes(pickle.dumps({"training_iteration": iteration}))
-        info = yaml.safe_load((directory / "evaluation.yaml").read_text())
-        named = checkpoint.name if layout == "inside" else f"../elsewhere/{checkpoint.name}"  # moved
-        (directory / "evaluation.yaml").write_text(yaml.safe_dump({**info, "checkpoint": named}))
+    for directory, iteration in zip(directories, (1000, 136, 500)):
+        replace(EvaluationRecord.read(directory), iteration=iteration).write(directory)
     frame = seeds.per_seed(directories)
-    assert frame["iteration"].tolist() == ["1000", "136", "-"]  # seed 2's checkpoint is not there
+    assert frame["iteration"].tolist() == ["1000", "136", "500"]
     assert "| exp5 | 1 | 136 | 40%" in seeds.render(frame, seeds.aggregate(frame, resamples=10), "markdown")

@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from tests.test_tune_e2e import NO_COMPILE, TINY, TINY_BUDGET
-from tuning import checkpoints, cli
+from tuning import checkpoints, cli, side_by_side
 from tuning.run_record import RUN_RECORD_FILE
 
 REPO = pathlib.Path(__file__).parent.parent
@@ -315,9 +315,9 @@ def test_side_by_side_runs_logs_go_beside_the_runs_in_the_bucket(s3_server, tmp_
     working directory. Each run here is a script that looks for its own log in the bucket."""
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
-    monkeypatch.setattr(cli, "LOG_UPLOAD_SECONDS", 1)
+    monkeypatch.setattr(side_by_side, "LOG_UPLOAD_SECONDS", 1)
     storage = f"s3://{BUCKET}/side-by-side"
-    real_popen = cli.subprocess.Popen
+    real_popen = side_by_side.subprocess.Popen
 
     def a_run_that_reads_its_log(command, **kwargs):
         name = command[command.index("--only") + 1]
@@ -330,10 +330,10 @@ def test_side_by_side_runs_logs_go_beside_the_runs_in_the_bucket(s3_server, tmp_
         )
         return real_popen([sys.executable, "-c", script], **kwargs)
 
-    monkeypatch.setattr(cli.subprocess, "Popen", a_run_that_reads_its_log)
+    monkeypatch.setattr(side_by_side.subprocess, "Popen", a_run_that_reads_its_log)
     args = cli.build_parser().parse_args(["run", "experiments/thesis.yaml", "--storage", storage])
     jobs = {name: ["--only", name, "--storage", storage] for name in ("exp5", "exp6")}
-    assert cli._run_side_by_side(args, jobs, 2) == 0
+    assert side_by_side.run_side_by_side(args, jobs, 2) == 0
     output = capsys.readouterr().out
     for name in jobs:
         assert f"(in {storage}/{name}.log every 1 s and at its end)" in output

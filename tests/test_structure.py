@@ -1,7 +1,8 @@
-"""Imports run one way: the env at the bottom; experiment config, cluster helpers, the run
-record and checkpoint checks above it; training and evaluation as siblings above those;
-reports above evaluation; the command line on top. Every import counts, also the ones
-inside functions."""
+"""Imports run one way: the env at the bottom; errors, the experiment's schema and file
+format, cluster helpers, the run record and checkpoint facts above it; training and
+evaluation as siblings above those; the training commands and the reports above them;
+the command line (analysis/cli.py, the front door) on top. Every import counts, also the
+ones inside functions."""
 
 import ast
 import pathlib
@@ -11,15 +12,21 @@ PACKAGES = ("envs", "tuning", "analysis")
 # layer, group: a module may import modules of lower layers and of its own group.
 LAYERS = {
     "envs": (0, "env"),
+    "tuning.errors": (1, "config"),
+    "tuning.checks": (1, "config"),
     "tuning.entropy": (1, "config"),
     "tuning.collapse": (1, "config"),
     "tuning.experiment": (1, "config"),
+    "tuning.experiment_file": (1, "config"),
+    "tuning.pbt_block": (1, "config"),
     "tuning.cluster": (1, "config"),
     "tuning.run_record": (1, "config"),
     "tuning.checkpoints": (1, "config"),
     "tuning.storage": (1, "config"),
     "tuning.runner": (2, "training"),
     "tuning.learner": (2, "training"),
+    "tuning.ppo_update": (2, "training"),
+    "tuning.update_steps": (2, "training"),
     "tuning.jax_update": (2, "training"),
     "tuning.sampler": (2, "training"),
     "tuning.model": (2, "training"),
@@ -31,7 +38,9 @@ LAYERS = {
     "tuning.retries": (2, "training"),
     "tuning.pbt": (2, "training"),
     "tuning.synchronous_pbt": (2, "training"),
+    "analysis.protocol": (1, "config"),
     "analysis.episode": (2, "evaluation"),
+    "analysis.gait": (2, "evaluation"),
     "analysis.evaluation": (2, "evaluation"),
     "analysis.critic": (2, "evaluation"),
     "analysis.feasibility": (2, "evaluation"),
@@ -46,7 +55,10 @@ LAYERS = {
     "analysis.conclusions": (3, "reports"),
     "analysis.publish": (3, "reports"),
     "analysis.dashboard": (3, "reports"),
-    "tuning.cli": (4, "cli"),
+    "tuning.commands": (3, "training"),
+    "tuning.side_by_side": (3, "training"),
+    "analysis.commands": (4, "cli"),
+    "analysis.cli": (4, "cli"),
 }
 
 

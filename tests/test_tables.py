@@ -5,14 +5,37 @@ import pathlib
 import pickle
 import shutil
 import subprocess
+from dataclasses import replace
 
 import pandas as pd
 import pytest
 import yaml
 
-from analysis import tables
-from analysis.tables import build_table, matching_experiment, paper_table, render
-from tuning import cli, experiment
+from analysis import cli, tables
+from analysis.evaluation import EvaluationRecord
+from analysis.tables import build_table, paper_table, render
+from tuning import experiment_file
+
+
+def evaluation_record(name: str, **changes) -> EvaluationRecord:
+    """What `drs evaluate` records of a checkpoint of thesis.yaml's entry `name` at its
+    budget, with `changes` to the record's fields or, for other keys, to its env_config."""
+    entry = experiment_file.load_file("experiments/thesis.yaml")[name]
+    fields = {key: changes.pop(key) for key in list(changes) if key in EvaluationRecord.__dataclass_fields__}
+    record = EvaluationRecord(
+        experiment=name,
+        training_seed=None,
+        run_record=None,
+        checkpoint="../checkpoint_000099",
+        iteration=entry["stop"]["training_iteration"],
+        env_config={**entry["config"]["env_config"], **changes},
+        terrains=("rough", "flat"),
+        episodes_per_terrain=100,
+        seeds="1000..1099",
+        policy="deterministic (the Gaussian's mean)",
+        evaluated="2026-12-01T10:00:00",
+    )
+    return replace(record, **fields)
 
 
 def _results(
@@ -22,25 +45,16 @@ def _results(
     flat: tuple[float, float],
     finished: float | None = None,
     recorded: str | None = None,
-    evaluated: str | None = None,
+    evaluated: str = "2026-12-01T10:00:00",
     directory_name: str | None = None,
     **env_changes,
 ):
     """A fixture evaluation directory for thesis.yaml's entry `name` (with a finished rate,
-    or without, as evaluations made before it existed); `recorded` is the experiment its
-    evaluation.yaml names (none: an evaluation from before the run record was read)."""
+    or without, as evaluations made before it existed) at the entry's budget; `recorded` is
+    the experiment its evaluation.yaml names (default: `name`)."""
     directory = tmp_path / (directory_name or name)
     directory.mkdir()
-    env_config = {
-        **experiment.load_file("experiments/thesis.yaml")[name]["config"]["env_config"],
-        **env_changes,
-    }
-    info = {"env_config": env_config}
-    if recorded:
-        info["experiment"] = recorded
-    if evaluated:
-        info["evaluated"] = evaluated
-    (directory / "evaluation.yaml").write_text(yaml.safe_dump(info))
+    evaluation_record(name, experiment=recorded or name, evaluated=evaluated, **env_changes).write(directory)
     summary = pd.DataFrame(
         [
             {
@@ -63,11 +77,6 @@ def _results(
         summary["finished_rate"] = finished
     summary.to_csv(directory / "summary.csv", index=False)
     return directory
-
-
-def test_every_thesis_entry_is_recognised_from_its_env_config():
-    for name, entry in experiment.load_file("experiments/thesis.yaml").items():
-        assert matching_experiment(entry["config"]["env_config"], tables.thesis_entries()) == name
 
 
 def test_table_4_2_layout_and_paper_numbers(tmp_path):
@@ -174,22 +183,19 @@ def test_which_pd_loop_ran_is_not_a_variant(tmp_path):
 
 def _trained_row(tmp_path, row: str, iteration: int, stop: int, **config) -> pathlib.Path:
     """A results row of exp6 as `drs publish` lays it out: its run record (thesis.yaml's
-    entry with `config` changed and stopped at `stop`), a checkpoint at `iteration`, and
-    the evaluation of that checkpoint."""
-    entry = experiment.load_file("experiments/thesis.yaml")["exp6"]
+    entry with `config` changed and stopped at `stop`) and the evaluation of its checkpoint
+    at `iteration` (the checkpoint itself is not needed: the evaluation records both)."""
+    entry = experiment_file.load_file("experiments/thesis.yaml")["exp6"]
     entry = {**entry, "config": {**entry["config"], **config}, "stop": {"training_iteration": stop}}
     record = {"name": row, "experiment_name": "exp6", "seed": entry["config"]["seed"], "experiment": entry}
     (tmp_path / row).mkdir()
     (tmp_path / row / "drs_run.yaml").write_text(yaml.safe_dump(record))
-    checkpoint = tmp_path / row / "checkpoint_000001"
-    checkpoint.mkdir()
-    with (checkpoint / "algorithm_state.pkl").open("wb") as handle:
-        pickle.dump({"training_iteration": iteration}, handle)
     evaluation = _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), directory_name=f"{row}/evaluation")
-    info = yaml.safe_load((evaluation / "evaluation.yaml").read_text())
-    (evaluation / "evaluation.yaml").write_text(
-        yaml.safe_dump({**info, "checkpoint": "../checkpoint_000001"})
+    recorded = EvaluationRecord.read(evaluation)
+    evaluated = replace(
+        recorded, iteration=iteration, checkpoint="../checkpoint_000001", run_record="../drs_run.yaml"
     )
+    evaluated.write(evaluation)
     return evaluation
 
 
@@ -220,16 +226,6 @@ def test_a_run_with_other_ppo_settings_or_budget_is_a_variant_not_the_thesis_row
     assert list(frame["Exp."]) == ["exp6"] and frame.loc[0, "rough_success (thesis)"] == 0.91
     assert cli.main(["table", "--paper", str(smoke)]) == 0
     assert f"| {label} |" in capsys.readouterr().out
-
-
-def test_matching_an_env_without_a_record_uses_every_env_setting(tmp_path):
-    entries = tables.thesis_entries()
-    baseline_v4 = {**entries["baseline"]["config"]["env_config"], "target_velocity": 4.0}
-    with pytest.raises(ValueError, match="matches no experiment"):
-        matching_experiment(baseline_v4, entries)  # not the thesis's baseline (v* = 2)
-    table_coefficients = {**entries["exp6"]["config"]["env_config"], "drs_coefficients": "table"}
-    with pytest.raises(ValueError, match="matches no experiment"):
-        matching_experiment(table_coefficients, entries)
 
 
 def test_two_evaluations_of_one_experiment_are_refused_unless_asked_for(tmp_path, capsys):
@@ -268,22 +264,34 @@ def test_an_evaluation_outside_the_table_is_reported_and_left_out(tmp_path, caps
     assert "my_sweep is not a row of table 4.3; left out" in capsys.readouterr().err
 
 
-def test_a_recorded_experiment_needs_no_experiments_directory(tmp_path, monkeypatch):
-    # An installed copy (the docker image) may run where experiments/ is not.
-    results = _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), recorded="exp6")
-    monkeypatch.setattr(tables, "THESIS_LOCATIONS", (tmp_path / "nowhere.yaml",))
-    assert list(build_table([results], "4.3")["Exp."]) == ["exp6"]
-    unrecorded = _results(tmp_path, "exp5", (0.5, 0.2), (0.6, 0.1))
-    with pytest.raises(ValueError, match="names no experiment"):
-        build_table([unrecorded], "4.3")
-
-
 @pytest.mark.smoke
-def test_committed_evaluations_find_their_run_records():
-    # Written before evaluation.yaml named the experiment: the record beside them does.
+def test_committed_evaluations_name_their_experiments_and_iterations():
     frame = build_table(["results/exp6/evaluation"], "4.3", paper=True)
     assert list(frame["Exp."]) == ["exp6"]
     per_second = build_table(["results/qddot_per_second/evaluation"], "4.3")
     assert list(per_second["Exp."]) == ["exp6 (joint_acceleration_unit=per_second, iterations=250)"]
     cells = render(frame, "markdown").splitlines()[2]
     assert "% (" in cells  # a rate with its Wilson interval
+
+
+def test_without_thesis_yaml_the_table_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
+    """Before: rows were made without it, and a variant lost its label without a word."""
+    variant = _results(tmp_path, "exp6", (0.4, 0.5), (0.5, 0.4), fall_penalty=-100.0)
+    assert list(build_table([variant], "4.3")["Exp."]) == ["exp6 (fall_penalty=-100.0)"]
+    monkeypatch.setattr(tables, "THESIS_LOCATIONS", (tmp_path / "nowhere.yaml", tmp_path / "neither.yaml"))
+    assert cli.main(["table", str(variant)]) == 2
+    error = capsys.readouterr().err
+    assert (
+        error.count("\n") == 1 and "experiments/thesis.yaml is neither" in error and "nowhere.yaml" in error
+    )
+
+
+def test_a_table_unpickles_no_checkpoint(monkeypatch):
+    """The evaluated iteration is in evaluation.yaml: before, each row unpickled its checkpoint."""
+
+    def refused(*args, **kwargs):
+        raise AssertionError("a table unpickled a checkpoint")
+
+    monkeypatch.setattr(pickle, "load", refused)
+    frame = build_table(["results/exp6/evaluation", "results/qddot_per_second/evaluation"], "4.3")
+    assert list(frame["Exp."]) == ["exp6", "exp6 (joint_acceleration_unit=per_second, iterations=250)"]

@@ -1,5 +1,6 @@
 """A real `drs run` through Ray Tune on a tiny budget, and `drs resume` after a kill."""
 
+import dataclasses
 import datetime
 import json
 import math
@@ -16,7 +17,7 @@ import pytest
 import yaml
 
 from tuning import checkpoints
-from tuning.run_record import RUN_RECORD_FILE
+from tuning.run_record import RUN_RECORD_FILE, RunRecord
 
 REPO = pathlib.Path(__file__).parent.parent
 TINY_BUDGET = [
@@ -154,7 +155,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tiny_run):
 
 
 def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, monkeypatch):
-    from tuning import cli
+    from analysis import cli
 
     run_dir, _ = tiny_run
     monkeypatch.chdir(REPO)
@@ -197,7 +198,7 @@ def test_a_run_becomes_a_curve_and_a_committed_row(tiny_run, tmp_path, monkeypat
 def test_evaluation_during_training_runs_the_deterministic_policy_on_fixed_worlds_every_n_iterations(
     tmp_path, drs
 ):
-    from tuning import cli
+    from analysis import cli
 
     short = ["--set", "evaluation_interval=2", "--set", "env_config.max_episode_steps=40"]
     status, output = tiny_exp6(drs, tmp_path, 4, *short, *NO_COMPILE).wait(300)
@@ -226,7 +227,7 @@ def test_evaluation_during_training_runs_the_deterministic_policy_on_fixed_world
 
 
 def test_resume_rejects_a_directory_that_is_not_a_run(tmp_path, capsys):
-    from tuning import cli
+    from analysis import cli
 
     assert cli.main(["resume", str(tmp_path)]) == 2
     assert "not a Tune run directory" in capsys.readouterr().err
@@ -271,9 +272,10 @@ def test_side_by_side_runs_train_their_own_entries_at_once_and_sigterm_checkpoin
 
 
 def test_side_by_side_runs_start_as_others_end_and_drs_exits_with_the_worst(tmp_path, monkeypatch, capsys):
-    from tuning import cli
+    from analysis import cli
+    from tuning import side_by_side
 
-    real_popen = cli.subprocess.Popen
+    real_popen = side_by_side.subprocess.Popen
     started: list[tuple[str, list[str], int]] = []  # name, command, runs going beside it at its start
     children: list[subprocess.Popen] = []
     statuses = {"baseline": 1, "exp5": 2, "exp6": 1}  # the worst is neither the first nor the last
@@ -288,12 +290,12 @@ def test_side_by_side_runs_start_as_others_end_and_drs_exits_with_the_worst(tmp_
         children.append(real_popen([sys.executable, "-c", script], **kwargs))
         return children[-1]
 
-    monkeypatch.setattr(cli.subprocess, "Popen", a_run_that_ends)
+    monkeypatch.setattr(side_by_side.subprocess, "Popen", a_run_that_ends)
     args = cli.build_parser().parse_args(
         ["run", "experiments/thesis.yaml", "--storage", str(tmp_path), "--stop-iters", "2", "--set", "seed=3"]
     )
     jobs = {name: ["--only", name, "--storage", str(tmp_path)] for name in statuses}
-    assert cli._run_side_by_side(args, jobs, 2) == 2
+    assert side_by_side.run_side_by_side(args, jobs, 2) == 2
     assert [(name, beside) for name, _, beside in started] == [("baseline", 0), ("exp5", 1), ("exp6", 1)]
     output = capsys.readouterr().out
     for name, command, _ in started:
@@ -307,16 +309,17 @@ def test_side_by_side_runs_start_as_others_end_and_drs_exits_with_the_worst(tmp_
 def test_seeds_run_each_experiment_once_per_seed_each_in_its_own_storage(tmp_path, monkeypatch, capsys):
     from ray.rllib.algorithms.ppo import PPOConfig  # noqa: F401  (Ray subclasses Popen as it loads)
 
-    from tuning import cli
+    from analysis import cli
+    from tuning import side_by_side
 
-    real_popen = cli.subprocess.Popen
+    real_popen = side_by_side.subprocess.Popen
     commands: list[list[str]] = []
 
     def a_run(command, **kwargs):
         commands.append(command)
         return real_popen([sys.executable, "-c", "print('drs: done')"], **kwargs)
 
-    monkeypatch.setattr(cli.subprocess, "Popen", a_run)
+    monkeypatch.setattr(side_by_side.subprocess, "Popen", a_run)
     argv = ["run", "experiments/thesis.yaml", "--only", "exp2", "--only", "exp4", "--seeds", "1", "2"]
     assert cli.main([*argv, "--storage", str(tmp_path), "--stop-iters", "2"]) == 0
     runs = {
@@ -343,7 +346,7 @@ def test_seeds_run_each_experiment_once_per_seed_each_in_its_own_storage(tmp_pat
     ],
 )
 def test_bad_seeds_are_one_line_and_exit_2(arguments, message, capsys):
-    from tuning import cli
+    from analysis import cli
 
     assert cli.main(["run", "experiments/thesis.yaml", "--only", "exp2", *arguments]) == 2
     error = capsys.readouterr().err
@@ -351,7 +354,7 @@ def test_bad_seeds_are_one_line_and_exit_2(arguments, message, capsys):
 
 
 def test_max_concurrent_must_be_positive(capsys):
-    from tuning import cli
+    from analysis import cli
 
     assert cli.main(["run", "experiments/thesis.yaml", "--max-concurrent", "0"]) == 2
     assert "--max-concurrent must be positive" in capsys.readouterr().err
@@ -363,7 +366,7 @@ def test_a_run_continues_from_a_committed_checkpoint_and_resumes_after_publish_r
     """The workflow across sessions: `--restore` the committed row, Ctrl-C at the session's
     end, `publish --checkpoint-only` over that row (which removes the checkpoint the run came
     from), then `drs resume` in the next session."""
-    from tuning import cli
+    from analysis import cli
 
     committed = tmp_path / "results" / "exp6"  # what a session commits: checkpoint, curve, record
     origin = committed / committed_checkpoint.name
@@ -398,7 +401,7 @@ def test_a_run_continues_from_a_committed_checkpoint_and_resumes_after_publish_r
 
 
 def test_restore_needs_one_experiment_and_a_checkpoint(tmp_path, capsys):
-    from tuning import cli
+    from analysis import cli
 
     assert cli.main(["run", "experiments/thesis.yaml", "--restore", str(tmp_path)]) == 2
     assert "continues one experiment" in capsys.readouterr().err
@@ -600,7 +603,8 @@ def test_a_run_stopped_seven_ways_resumes_in_place_each_time_and_has_every_itera
     `drs curve` has every iteration once."""
     from ray import tune  # noqa: F401 - imported before the run starts: the refusal below costs only the lock
 
-    from tuning import cli, runner
+    from analysis import cli
+    from tuning import runner
 
     stop, run_dir = STOPPED_RUN_ITERATIONS, tmp_path / "exp6"
     # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
@@ -766,7 +770,7 @@ def test_resume_sets_tunes_state_to_the_newest_complete_checkpoint(tmp_path, cap
         shutil.copytree(committed_checkpoint, trial / f"checkpoint_00000{index}")
     iteration = checkpoints.training_iteration(trial / "checkpoint_000005")
     (trial / "result.json").write_text(json.dumps({"training_iteration": iteration, "marker": 1}) + "\n")
-    record = {"name": "exp6", "experiment": {"config": {}}}
+    record = RunRecord.from_dict({"name": "exp6", "experiment": {"config": {}}})
 
     state = _tune_state(run_dir, 5)
     unchanged = state.read_text()
@@ -784,7 +788,7 @@ def test_resume_sets_tunes_state_to_the_newest_complete_checkpoint(tmp_path, cap
     _state_at_newest_checkpoints(run_dir, record)
     assert _what_tune_resumes_from(state) == ("checkpoint_000004", 6, 2)  # not into the damaged one
     assert "checkpoint_000005: incomplete or damaged" in capsys.readouterr().out
-    population = {**record, "experiment": {"config": {}, "scheduler": {"type": "pbt"}}}
+    population = dataclasses.replace(record, entry={"config": {}, "scheduler": {"type": "pbt"}})
     state = _tune_state(run_dir, 3)
     unchanged = state.read_text()
     _state_at_newest_checkpoints(run_dir, population)  # PBT moves checkpoints between trials
@@ -792,19 +796,26 @@ def test_resume_sets_tunes_state_to_the_newest_complete_checkpoint(tmp_path, cap
 
 
 def test_a_run_an_older_resume_continued_as_a_new_run_is_followed_there(tmp_path, capsys):
-    from tuning import run_record
     from tuning.runner import _continuation
 
     original, fork, other = (str(tmp_path / name) for name in ("exp6", "exp6_2026-12-17_10-00-00", "exp6_b"))
-    run_record.write(original, {"name": "exp6", "experiment": {"config": {}}})
+    RunRecord.from_dict({"name": "exp6", "experiment": {"config": {}}}).write(original)
     restore = {"learner_config_dict": {"restore_from": f"{original}/PPO_trial/checkpoint_000004"}}
     # `drs run --restore` of the original's checkpoint: a run of its own, not a continuation.
-    run_record.write(other, {"command": ["drs", "run", "x.yaml"], "experiment": {"config": restore}})
+    RunRecord.from_dict(
+        {"name": "exp6_b", "command": ["drs", "run", "x.yaml"], "experiment": {"config": restore}}
+    ).write(other)
     assert _continuation(original) == original
     # What `drs resume` did before it continued in place: a new run from the newest checkpoint.
-    run_record.write(fork, {"command": ["drs", "resume", original], "experiment": {"config": restore}})
+    RunRecord.from_dict(
+        {
+            "name": "exp6_2026-12-17_10-00-00",
+            "command": ["drs", "resume", original],
+            "experiment": {"config": restore},
+        }
+    ).write(fork)
     assert _continuation(original) == fork
-    assert run_record.read(original)["continued_in"] == fork  # recorded in the original
+    assert RunRecord.read(original).continued_in == fork  # recorded in the original
     assert f"{original} was continued in {fork} by an earlier drs resume" in capsys.readouterr().out
     shutil.rmtree(other)
     assert _continuation(original) == fork  # from the record

@@ -14,7 +14,8 @@ from ray.rllib.callbacks.callbacks import RLlibCallback
 
 from tuning.collapse import CriticCollapse, result_explained_variance
 from tuning.entropy import EntropyConvergence, result_entropy
-from tuning.experiment import EPISODE_METRICS, PER_TERRAIN_METRICS, RESTORE_KEY
+from tuning.experiment import RESTORE_KEY
+from tuning.pbt_block import EPISODE_METRICS, PER_TERRAIN_METRICS
 
 NOT_EVALUATED = -1  # drs/evaluated_at before the first evaluation during training
 # The hyperparameters in every result as drs/hyperparameters/<key> (what PBT mutates among

@@ -10,7 +10,7 @@ import socket
 import threading
 from typing import Any
 
-from tuning.experiment import ConfigError
+from tuning.errors import ConfigError
 from tuning.storage import ENDPOINT_VARIABLES
 
 # One torch/OpenMP thread per process unless the user says otherwise: on 2 cores the
@@ -78,7 +78,7 @@ def init_ray(address: str | None = None, num_cpus: int | None = None) -> None:
     if connecting:
         check_reachable(target)
     # Ray's core installs a C-level SIGTERM handler that aborts the process; the one the
-    # command installed (tuning/cli.py: SIGTERM stops like Ctrl-C) is put back after it.
+    # command installed (tuning/interrupt.py: SIGTERM stops like Ctrl-C) is put back after it.
     sigterm_handler = signal.getsignal(signal.SIGTERM)
     try:
         with contextlib.nullcontext() if connecting else _ray_in_its_own_process_group():

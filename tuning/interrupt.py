@@ -27,6 +27,8 @@ from ray.tune import Callback
 from ray.tune.experiment import Trial
 from ray.tune.result import SHOULD_CHECKPOINT
 
+from tuning.errors import INTERRUPTED, TERMINATED
+
 TUNE_STOP_SIGNAL = signal.SIGUSR1  # tune.py: _setup_signal_catching registers it always
 stop_requested = threading.Event()
 callback_active = threading.Event()  # set by CheckpointOnInterrupt.setup: Tune's loop runs
@@ -117,3 +119,43 @@ class CheckpointOnInterrupt(Callback):
         still_running = {trial.trial_id for trial in trials if trial.status == Trial.RUNNING}
         if not (self._waiting_for & still_running) - self._checkpointed:
             stop_tune_now()
+
+
+terminated = threading.Event()  # set by terminate_as_interrupt's SIGTERM handler
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a scheduler's or `kill`'s stop) does what Ctrl-C does: the trials
+    checkpoint their iteration and stop, Tune saves the experiment state and returns, so
+    that `drs resume` continues (side-by-side runs pass it on to each run)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        terminated.set()
+        signal.raise_signal(signal.SIGINT)  # drs's Ctrl-C handler, or KeyboardInterrupt
+
+    terminated.clear()
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupted_status(status: int = INTERRUPTED) -> int:
+    """A training command's exit status: an interruption that SIGTERM caused is the shell's
+    status for SIGTERM."""
+    return TERMINATED if terminated.is_set() and status == INTERRUPTED else status
+
+
+@contextlib.contextmanager
+def ctrl_c_deferred() -> Iterator[None]:
+    """A Ctrl-C inside the block takes effect at its end, as a KeyboardInterrupt."""
+    pressed: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda number, frame: pressed.append(number))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt

@@ -6,7 +6,7 @@ time (BENCHMARKS.md). Here one `jax.lax.fori_loop` runs all the steps inside one
 which is compiled once per trial (and per padded batch shape) and called once per
 iteration.
 
-What it computes is what tuning/learner.py's `minibatch_step` computes, step for step:
+What it computes is what tuning/ppo_update.py's `minibatch_step` computes, step for step:
 - the networks are read off the torch module (`network_layers`: linear layers, tanh or
   relu, the policy head's log-std clip), so the forward pass is the module's;
 - `ppo_loss`: RLlib's PPO loss on a diagonal Gaussian over the rows the loss mask keeps,
@@ -146,7 +146,7 @@ def _forward(jnp: Any, layers: tuple[Layer, ...], params: dict, x: Any) -> Any:
 def ppo_loss(
     jnp: Any, dist_inputs: Any, values: Any, batch: dict, hyper: dict, vf_clip_mode: str, use_kl: bool
 ) -> tuple[Any, dict]:
-    """tuning.learner.ppo_loss in jax.numpy, term for term (see there)."""
+    """tuning.ppo_update.ppo_loss in jax.numpy, term for term (see there)."""
     mask = batch["mask"]
     valid = mask.sum()
 

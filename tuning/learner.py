@@ -1,17 +1,9 @@
-"""RLlib's PPO learner with the thesis's value clipping and less work per minibatch.
+"""RLlib's PPO learner with the thesis's value clipping and less work per minibatch: the
+adapter between RLlib and the PPO update of tuning/ppo_update.py (its loss, its value
+clipping modes and its Adam step), the one file that knows RLlib's learner internals.
 
-**Value clipping.** `vf_clip_param` means two different things in the RLlib the thesis
-ran (2021) and in Ray 2.x:
-
-- `ppo2` (RLlib before ray PR #22171, February 2022; OpenAI baselines' PPO2): the value
-  may move at most `vf_clip_param` away from the value the sampling weights predicted,
-  loss = max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2). A sample far from its
-  target still pulls the critic towards it until V has moved c.
-- `ray` (Ray 2.x's PPOTorchLearner): the squared error is clamped at c, so a sample with
-  |V - R| > sqrt(c) gives the critic no gradient at all.
-
-`ppo2` needs V_old, which Ray 2.x's GAE connector computes and drops: `KeepValuePredictions`
-puts it in the batch. Selected per experiment with `vf_clip:` (tuning/experiment.py, experiments/thesis.yaml).
+**Value clipping.** `vf_clip: ppo2` (tuning/ppo_update.py) needs V_old, which Ray 2.x's
+GAE connector computes and drops: `KeepValuePredictions` puts it in the batch.
 
 **KL coefficient.** The thesis's RLlib adapted the KL coefficient once per iteration from the
 KL averaged over the last epoch's minibatches; Ray 2.x reads the last minibatch's KL alone
@@ -32,8 +24,8 @@ benchmarks/train_speed.py, BENCHMARKS.md), without changing what is computed:
   same loss on the policy and value networks' layers, its gradients by torch.func,
   torch's Adam formula), `torch.compile`d into one graph
   (`learner_config_dict.compile_update`, default true; eager where compiling is
-  impossible). Parameters and Adam's state go back into the module and torch's optimizer
-  after the update, so checkpoints hold them as RLlib's would. It applies where the
+  impossible; tuning/update_steps.py). Parameters and Adam's state go back into the module
+  and torch's optimizer after the update, so checkpoints hold them as RLlib's would. It applies where the
   optimizer is a plain Adam stepped without RLlib's gradient clip, scaler, learning-rate
   schedule or skipping of non-finite steps (appendix A: none of them); elsewhere RLlib's
   own minibatch path runs. Non-finite gradients become finite as RLlib makes them
@@ -54,30 +46,28 @@ PPOTorchLearner unchanged, which only knows `vf_clip: ray`).
 
 import functools
 import logging
-import math
-from collections import deque
-from typing import Any, NamedTuple
+from typing import Any
 
-import numpy as np
 import torch
-from ray.rllib.algorithms.ppo.ppo import (
-    LEARNER_RESULTS_KL_KEY,
-    LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY,
-    LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY,
-)
+from ray.rllib.algorithms.ppo.ppo import LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
 from ray.rllib.connectors.learner import GeneralAdvantageEstimation
 from ray.rllib.core.columns import Columns
-from ray.rllib.core.learner.learner import ENTROPY_KEY, POLICY_LOSS_KEY, VF_LOSS_KEY
 from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
 from ray.rllib.evaluation.postprocessing import Postprocessing
 from ray.rllib.utils.minibatch_utils import MiniBatchCyclicIterator
 from ray.rllib.utils.torch_utils import explained_variance
 
-from tuning import jax_update
+from tuning import jax_update, update_steps
+from tuning.ppo_update import (
+    KL_KEY,
+    VF_CLIPPED_FRACTION_KEY,
+    cyclic_minibatch_indices,
+    minibatch_step,
+    ppo_loss,
+)
 
 VF_CLIP_KEY = "vf_clip"  # in config.learner_config_dict
-VF_CLIPPED_FRACTION_KEY = "vf_clipped_fraction"  # share of samples whose value gradient is cut
 KL_LAST_EPOCH_KEY = "mean_kl_loss_last_epoch"
 VF_EXPLAINED_VAR_BATCH_KEY = "vf_explained_var_batch"
 # In config.learner_config_dict: torch.compile the minibatch forward and loss (the default;
@@ -86,7 +76,6 @@ COMPILE_KEY = "compile_update"
 # In config.learner_config_dict: the whole update as one XLA program (tuning/jax_update.py;
 # the default where JAX is installed), else one torch call per minibatch step.
 JAX_KEY = "jax_update"
-LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 logger = logging.getLogger(__name__)
 
@@ -115,103 +104,6 @@ class KeepValuePredictions(GeneralAdvantageEstimation):
                         window=1,
                     )
         return batch
-
-
-def value_loss(
-    values: torch.Tensor, targets: torch.Tensor, old_values: torch.Tensor | None, clip: float, mode: str
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-sample value loss, unclipped squared error, and whether the clip cut the
-    sample's gradient (see the module docstring for the two modes)."""
-    squared_error = (values - targets) ** 2
-    if mode == "ray":
-        return torch.clamp(squared_error, 0, clip), squared_error, squared_error > clip
-    moved = values - old_values
-    clipped_error = (old_values + torch.clamp(moved, -clip, clip) - targets) ** 2
-    # Cut where the clipped branch is the larger one outside the clip range; inside it
-    # both branches are the same number up to rounding, which decides nothing.
-    cut = (moved.abs() > clip) & (clipped_error > squared_error)
-    return torch.maximum(squared_error, clipped_error), squared_error, cut
-
-
-def ppo_loss(
-    dist_inputs: torch.Tensor,
-    values: torch.Tensor,
-    batch: dict[str, torch.Tensor],
-    *,
-    clip_param: float,
-    vf_clip_param: float,
-    vf_clip_mode: str,
-    vf_loss_coeff: float,
-    entropy_coeff: torch.Tensor | float,
-    kl_coeff: torch.Tensor | float | None,
-) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """RLlib's PPO loss (PPOTorchLearner.compute_loss_for_module) on plain tensors, with the
-    value loss of `vf_clip_mode`: a diagonal Gaussian whose inputs are [mean, log std]
-    (RLlib's TorchDiagGaussian), means over the rows where `batch["mask"]` (bool) is set.
-    `kl_coeff` None: no KL term (RLlib's use_kl_loss False). Returns the total loss and the
-    per-minibatch statistics RLlib logs, plus the share of samples the value clip cut."""
-    mask = batch["mask"]
-    valid = mask.sum()
-
-    def mean(data: torch.Tensor) -> torch.Tensor:
-        return torch.where(mask, data, 0.0).sum() / valid
-
-    mean_now, log_std_now = dist_inputs.chunk(2, dim=-1)
-    mean_then, log_std_then = batch["dist_inputs"].chunk(2, dim=-1)
-    std_now, std_then = log_std_now.exp(), log_std_then.exp()
-    log_std_now = std_now.log()  # as torch.distributions.Normal computes it from the scale
-    logp = (-((batch["actions"] - mean_now) ** 2) / (2 * std_now**2) - log_std_now - LOG_SQRT_2PI).sum(-1)
-    ratio = torch.exp(logp - batch["logp"])
-    advantages = batch["advantages"]
-    surrogate = torch.min(advantages * ratio, advantages * torch.clamp(ratio, 1 - clip_param, 1 + clip_param))
-    entropy = (0.5 + LOG_SQRT_2PI + log_std_now).sum(-1)
-    variance_ratio = (std_then / std_now) ** 2
-    kl = 0.5 * (variance_ratio + ((mean_then - mean_now) / std_now) ** 2 - 1 - variance_ratio.log()).sum(-1)
-    mean_kl = mean(kl)
-    vf_loss, vf_unclipped, vf_cut = value_loss(
-        values, batch["value_targets"], batch.get("vf_preds"), vf_clip_param, vf_clip_mode
-    )
-    total = mean(-surrogate + vf_loss_coeff * vf_loss - entropy_coeff * entropy)
-    if kl_coeff is not None:
-        total = total + kl_coeff * mean_kl
-    stats = {
-        POLICY_LOSS_KEY: -mean(surrogate),
-        VF_LOSS_KEY: mean(vf_loss),
-        LEARNER_RESULTS_VF_LOSS_UNCLIPPED_KEY: mean(vf_unclipped),
-        ENTROPY_KEY: mean(entropy),
-        LEARNER_RESULTS_KL_KEY: mean_kl,
-        VF_CLIPPED_FRACTION_KEY: mean(vf_cut.float()),
-    }
-    return total, stats
-
-
-def cyclic_minibatch_indices(
-    rows: int, minibatch_size: int, num_minibatches: int, shuffle: bool
-) -> np.ndarray:
-    """Row indices (num_minibatches, minibatch_size) into the batch as it arrived, in the
-    order RLlib's MiniBatchCyclicIterator draws them: consecutive slices of the current
-    order; a slice that reaches the end continues at the start of a fresh
-    `np.random.permutation` of the current order (SampleBatch.shuffle). Same draws from
-    numpy's global generator, so the same minibatches."""
-    if rows < 1 or minibatch_size < 1:
-        raise ValueError(f"no minibatches from {rows} rows of size {minibatch_size}")
-    order = np.arange(rows)
-    start = 0
-    plan = np.empty((num_minibatches, minibatch_size), dtype=np.int64)
-    for index in range(num_minibatches):
-        parts, needed, position = [], minibatch_size, start
-        while position + needed >= rows:
-            parts.append(order[position:])
-            needed -= rows - position
-            position = 0
-            if shuffle:
-                order = order[np.random.permutation(rows)]
-        end = position + needed
-        if end > position:
-            parts.append(order[position:end])
-        plan[index] = np.concatenate(parts)
-        start = end
-    return plan
 
 
 def _loss_inputs(batch: Any) -> dict[str, Any]:
@@ -246,120 +138,6 @@ class ActorCritic(torch.nn.Module):
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.pi._forward(self.actor(obs)), self.vf._forward(self.critic(obs)).squeeze(-1)
-
-
-Tensors = dict[str, torch.Tensor]
-
-
-def adam_update(
-    params: Tensors,
-    grads: Tensors,
-    exp_avg: Tensors,
-    exp_avg_sq: Tensors,
-    step: torch.Tensor,
-    lr: torch.Tensor,
-    adam: tuple[float, float, float],
-) -> tuple[Tensors, Tensors, Tensors]:
-    """torch.optim.Adam's step (no weight decay, amsgrad or maximize) as a function: the
-    new parameters and moments; `step` counts this step. Same formula as torch's, so the
-    results differ from its fused kernel by rounding only (tests/test_learner.py)."""
-    beta1, beta2, eps = adam
-    step_size = lr / (1 - beta1**step)
-    bias_correction2_sqrt = (1 - beta2**step).sqrt()
-    new_params, new_exp_avg, new_exp_avg_sq = {}, {}, {}
-    for name, param in params.items():
-        grad = grads[name]
-        new_exp_avg[name] = first = exp_avg[name].lerp(grad, 1 - beta1)
-        new_exp_avg_sq[name] = second = exp_avg_sq[name] * beta2 + (1 - beta2) * grad * grad
-        new_params[name] = param - step_size * first / (second.sqrt() / bias_correction2_sqrt + eps)
-    return new_params, new_exp_avg, new_exp_avg_sq
-
-
-def minibatch_step(
-    network: ActorCritic,
-    params: Tensors,
-    exp_avg: Tensors,
-    exp_avg_sq: Tensors,
-    step: torch.Tensor,
-    lr: torch.Tensor,
-    minibatch: dict[str, Any],
-    kl_coeff: Any,
-    entropy_coeff: Any,
-    *,
-    loss_settings: dict[str, Any],
-    adam: tuple[float, float, float],
-) -> tuple:
-    """One Adam step of ppo_loss on one minibatch, as a pure function of the parameters
-    and Adam's moments (torch.func), so that torch.compile makes the forward, backward and
-    update one graph. Non-finite gradients become finite as RLlib makes them
-    (torch.nan_to_num, torch_skip_nan_gradients false). Returns the new parameters and
-    moments, the total loss, the statistics and the values."""
-
-    def loss_of(current: Tensors) -> tuple:
-        dist_inputs, values = torch.func.functional_call(network, current, (minibatch["obs"],))
-        total, stats = ppo_loss(
-            dist_inputs, values, minibatch, kl_coeff=kl_coeff, entropy_coeff=entropy_coeff, **loss_settings
-        )
-        return total, (stats, values)
-
-    grads, (total, (stats, values)) = torch.func.grad_and_value(loss_of, has_aux=True)(params)
-    grads = {name: torch.nan_to_num(grad) for name, grad in grads.items()}
-    new_params, new_exp_avg, new_exp_avg_sq = adam_update(params, grads, exp_avg, exp_avg_sq, step, lr, adam)
-    return new_params, new_exp_avg, new_exp_avg_sq, total, stats, values
-
-
-def _adam_state(
-    network: ActorCritic, optimizer: torch.optim.Adam
-) -> tuple[Tensors, Tensors, Tensors, torch.Tensor]:
-    """The parameters (detached) and Adam's moments and step count, where torch's Adam
-    keeps them (zeros before the first step, as its own first step starts)."""
-    params, exp_avg, exp_avg_sq, steps = {}, {}, {}, set()
-    for name, param in network.named_parameters():
-        state = optimizer.state[param]
-        params[name] = param.detach()
-        exp_avg[name] = state["exp_avg"] if state else torch.zeros_like(param)
-        exp_avg_sq[name] = state["exp_avg_sq"] if state else torch.zeros_like(param)
-        steps.add(float(state["step"]) if state else 0.0)
-    if len(steps) != 1:  # all stepped together by this learner, always
-        raise RuntimeError(f"Adam's parameters were stepped unequally: {sorted(steps)}")
-    return params, exp_avg, exp_avg_sq, torch.tensor(steps.pop())
-
-
-def _store_adam_state(
-    network: ActorCritic,
-    optimizer: torch.optim.Adam,
-    params: Tensors,
-    exp_avg: Tensors,
-    exp_avg_sq: Tensors,
-    step: torch.Tensor,
-) -> None:
-    """Write the update's parameters and Adam's state back where the module, the
-    optimizer and the checkpoints have them (torch's own state layout)."""
-    with torch.no_grad():
-        for name, param in network.named_parameters():
-            param.copy_(params[name])
-            optimizer.state[param] = {
-                "step": torch.tensor(float(step), dtype=torch.float32),
-                "exp_avg": exp_avg[name].clone(),
-                "exp_avg_sq": exp_avg_sq[name].clone(),
-            }
-
-
-class _Steps(NamedTuple):
-    """What the Adam steps of one update leave: the parameters, Adam's moments and step
-    count, the last minibatch's total loss, statistics, values and value targets, and the
-    means of the share of samples the value clip cut and of the KL over the last
-    `window` steps (`window_means`, in that order)."""
-
-    params: Tensors
-    exp_avg: Tensors
-    exp_avg_sq: Tensors
-    step: torch.Tensor
-    total_loss: torch.Tensor
-    stats: dict[str, torch.Tensor]
-    window_means: torch.Tensor
-    values: torch.Tensor
-    targets: torch.Tensor
 
 
 KL_COEFF_STATE = "curr_kl_coeffs"  # in the learner's state: module id -> coefficient
@@ -439,7 +217,7 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         the clipped share and the KL that adapts the KL coefficient (or that KL averaged
         already, `epoch_kl`)."""
         clipped = stats.pop(VF_CLIPPED_FRACTION_KEY)
-        kl = stats[LEARNER_RESULTS_KL_KEY] if epoch_kl is None else epoch_kl
+        kl = stats[KL_KEY] if epoch_kl is None else epoch_kl
         stats[LEARNER_RESULTS_VF_EXPLAINED_VAR_KEY] = explained_variance(targets, values)
         self.metrics.log_dict(stats, key=module_id, window=1)
         self.metrics.log_dict(
@@ -503,96 +281,25 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         columns = {"obs": module_batch[Columns.OBS], **_loss_inputs(module_batch)}
         network, optimizer = self._networks[module_id], self._plain_adam(module_id)
         kl_coeff, entropy_coeff = self._coefficients(module_id, config)
-        state = _adam_state(network, optimizer)
+        state = update_steps.adam_state(network, optimizer)
         lr = float(optimizer.param_groups[0]["lr"])
         window = max(1, min(count, -(-rows // minibatch_size)))  # about one epoch
-        steps = self._jax_steps if self._jax_layers(module_id) is not None else self._torch_steps
-        done = steps(module_id, config, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff)
-        _store_adam_state(network, optimizer, done.params, done.exp_avg, done.exp_avg_sq, done.step)
+        layers = self._jax_layers(module_id)
+        if layers is not None:
+            settings = self._loss_settings(config)
+            done = update_steps.jax_steps(
+                layers, settings, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff
+            )
+        else:
+            step = self._minibatch_step_for(module_id, config, optimizer)
+            done = update_steps.torch_steps(step, state, lr, columns, plan, window, kl_coeff, entropy_coeff)
+        update_steps.store_adam_state(
+            network, optimizer, done.params, done.exp_avg, done.exp_avg_sq, done.step
+        )
         stats = dict(done.stats)
         stats[VF_CLIPPED_FRACTION_KEY], last_epoch_kl = done.window_means
         self._log_loss_stats(module_id, stats, done.targets, done.values, window=1, epoch_kl=last_epoch_kl)
         return {}, {module_id: done.total_loss}, {}
-
-    def _torch_steps(
-        self, module_id, config, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff
-    ) -> _Steps:
-        """The update as one `minibatch_step` call per Adam step (compiled or eager)."""
-        plan = torch.from_numpy(plan)
-        gathered = {name: None if value is None else value[plan] for name, value in columns.items()}
-        step = self._minibatch_step_for(module_id, config, optimizer)
-        params, exp_avg, exp_avg_sq, step_count = state
-        lr = torch.tensor(lr)
-        recent: deque[torch.Tensor] = deque(maxlen=window)  # (clipped share, KL) per step
-        for index in range(len(plan)):
-            minibatch = {name: None if value is None else value[index] for name, value in gathered.items()}
-            step_count = step_count + 1
-            params, exp_avg, exp_avg_sq, total_loss, stats, values = step(
-                params, exp_avg, exp_avg_sq, step_count, lr, minibatch, kl_coeff, entropy_coeff
-            )
-            recent.append(torch.stack([stats[VF_CLIPPED_FRACTION_KEY], stats[LEARNER_RESULTS_KL_KEY]]))
-        return _Steps(
-            params,
-            exp_avg,
-            exp_avg_sq,
-            step_count,
-            total_loss,
-            stats,
-            torch.stack(list(recent)).mean(dim=0),
-            values,
-            minibatch["value_targets"],
-        )
-
-    def _jax_steps(
-        self, module_id, config, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff
-    ) -> _Steps:
-        """The update as one XLA program (tuning/jax_update.py), on the same numbers."""
-        params, exp_avg, exp_avg_sq, step_count = state
-        beta1, beta2 = optimizer.param_groups[0]["betas"]
-        settings = self._loss_settings(config)
-        hyper = {
-            "lr": lr,
-            "clip_param": settings["clip_param"],
-            "vf_clip_param": settings["vf_clip_param"],
-            "vf_loss_coeff": settings["vf_loss_coeff"],
-            "entropy_coeff": float(entropy_coeff),
-            "kl_coeff": 0.0 if kl_coeff is None else float(kl_coeff),
-        }
-
-        def host(tensors: Tensors) -> dict[str, np.ndarray]:
-            return {name: tensor.detach().numpy() for name, tensor in tensors.items()}
-
-        out = jax_update.run_update(
-            self._jax_layers(module_id),
-            host(params),
-            host(exp_avg),
-            host(exp_avg_sq),
-            float(step_count),
-            hyper,
-            {name: None if value is None else value.numpy() for name, value in columns.items()},
-            plan,
-            window=window,
-            vf_clip_mode=settings["vf_clip_mode"],
-            use_kl=kl_coeff is not None,
-            adam=(beta1, beta2, optimizer.param_groups[0]["eps"]),
-        )
-
-        def tensors(arrays: dict[str, np.ndarray]) -> Tensors:
-            return {name: torch.from_numpy(array) for name, array in arrays.items()}
-
-        stats = tensors(out["stats"])
-        window_means = [out[f"{key}_window"] for key in (VF_CLIPPED_FRACTION_KEY, LEARNER_RESULTS_KL_KEY)]
-        return _Steps(
-            tensors(out["params"]),
-            tensors(out["exp_avg"]),
-            tensors(out["exp_avg_sq"]),
-            torch.tensor(out["step"]),
-            stats.pop("total_loss"),
-            stats,
-            torch.from_numpy(np.stack(window_means)),
-            torch.from_numpy(out["values"]),
-            torch.from_numpy(out["targets"]),
-        )
 
     def _jax_layers(self, module_id: str) -> dict | None:
         """The module's networks as tuning/jax_update.py reads them, if the update runs
@@ -653,7 +360,7 @@ class LeanPPOTorchLearner(PPOTorchLearner):
             adam=(beta1, beta2, optimizer.param_groups[0]["eps"]),
         )
         compiled = self.config.learner_config_dict.get(COMPILE_KEY, True)
-        self._minibatch_step = _CompiledOrEager(step) if compiled else step
+        self._minibatch_step = update_steps.CompiledOrEager(step) if compiled else step
         return self._minibatch_step
 
     def _update_module_kl_coeff(self, *, module_id: str, config: Any, kl_loss: float) -> None:
@@ -686,23 +393,6 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         for module_id, optimizer_names in self._module_optimizers.items():
             for optimizer_name in optimizer_names:
                 self.get_optimizer(module_id, optimizer_name).step()
-
-
-class _CompiledOrEager:
-    """torch.compile(function), or the function itself if compiling fails on its first
-    call (no working C++ compiler, an unsupported platform): same results, eager speed."""
-
-    def __init__(self, function: Any) -> None:
-        self.function, self.compiled = function, torch.compile(function, dynamic=False)
-
-    def __call__(self, *args: Any) -> Any:
-        if self.compiled is not None:
-            try:
-                return self.compiled(*args)
-            except Exception as error:  # inductor raises many kinds (BackendCompilerFailed, OSError, ...)
-                logger.warning("torch.compile of the minibatch update failed, running eagerly: %s", error)
-                self.compiled = None
-        return self.function(*args)
 
 
 def _all_finite(tensors: list[torch.Tensor]) -> bool:

@@ -58,7 +58,7 @@ def build_scheduler(block: dict):
     if "perturbation_factors" in options:
         options["perturbation_factors"] = tuple(options["perturbation_factors"])
     mutations = block["hyperparam_mutations"]
-    from tuning.experiment import EVALUATION_PREFIX
+    from tuning.pbt_block import EVALUATION_PREFIX
     from tuning.synchronous_pbt import SynchronousPBT
 
     return SynchronousPBT(

@@ -6,11 +6,13 @@ evaluation and the tables read back, so that nothing downstream reconstructs it.
     results/<row>/checkpoint_000099/            or one level up in a committed results dir
 
 It holds the experiment's name and resolved entry (env_config included), the seed, the
-versions and commit, the outcome of each trial and one line per session that trained it.
+versions and commit, the outcome of each trial and one line per session that trained it;
+RunRecord reads and writes it.
 """
 
 import contextlib
 import copy
+import dataclasses
 import datetime
 import fcntl
 import os
@@ -22,8 +24,8 @@ from typing import Any
 
 import yaml
 
-from tuning import checkpoints
-from tuning.experiment import ConfigError, Experiment
+from tuning.errors import ConfigError, RunInUse
+from tuning.experiment import RESTORE_KEY, Experiment
 
 RUN_RECORD_FILE = "drs_run.yaml"
 # The timestamp `drs run` appends to a run directory's name when the name is taken.
@@ -66,32 +68,149 @@ def filesystem(location: str, argument: str = ""):
         raise ConfigError(f"{where}: not a directory or URI Tune can use ({error})") from None
 
 
-def write(run_dir: str, record: dict[str, Any]) -> None:
-    """Replace the record whole, so that an interruption or a value YAML cannot hold leaves
-    the old one intact: on a local disk written beside it and renamed over it; elsewhere in
-    one upload (an object store replaces an object whole; some cannot rename)."""
-    import pyarrow.fs
+@dataclasses.dataclass(frozen=True)
+class RunRecord:
+    """A run's drs_run.yaml: the fields drs reads back, typed; `written` is the record as it
+    was written, every key in its order (also those only people read: when and where the
+    run trained, versions, notes), so that writing it back changes only what changed."""
 
-    text = yaml.safe_dump(record, sort_keys=False).encode()
-    fs, path = filesystem(run_dir)
-    fs.create_dir(path, recursive=True)
-    local = isinstance(fs, pyarrow.fs.LocalFileSystem)
-    target = f"{path}/{RUN_RECORD_FILE}"
-    with fs.open_output_stream(f"{target}.partial" if local else target) as stream:
-        stream.write(text)
-    if local:
-        os.replace(f"{target}.partial", target)
+    name: str  # the run directory's name: the experiment's, made unique
+    entry: dict  # the experiment's resolved entry, as recorded (older records omit defaults)
+    seed: int | None = None
+    sessions: tuple[dict, ...] = ()  # one line per session that trained the run
+    outcome: dict | None = None  # each trial's iterations, algorithm 4, last checkpoint
+    continued_in: str | None = None  # the run an older `drs resume` continued this one as
+    written: dict = dataclasses.field(default_factory=dict, repr=False, compare=False)
 
+    @classmethod
+    def from_dict(cls, record: Any, where: str = "the run record") -> "RunRecord":
+        """The record a mapping holds; ConfigError for one that is not a run record."""
+        if not isinstance(record, dict) or not isinstance(record.get("name"), str):
+            raise ConfigError(f"{where}: damaged (not a mapping with the run's name)")
+        return cls(
+            name=record["name"],
+            entry=record.get("experiment") or {},
+            seed=record.get("seed"),
+            sessions=tuple(record.get("sessions") or ()),
+            outcome=record.get("outcome"),
+            continued_in=record.get("continued_in"),
+            written=record,
+        )
 
-def read(run_dir: str) -> dict[str, Any] | None:
-    """The record of a run directory (path or URI), None if it has none."""
-    import pyarrow.fs
+    def to_dict(self) -> dict[str, Any]:
+        """The record as drs_run.yaml holds it: the written keys in their order, the typed
+        fields in their places (one never set is left out)."""
+        typed = {
+            "name": self.name,
+            "experiment": self.entry,
+            "seed": self.seed,
+            "outcome": self.outcome,
+            "sessions": list(self.sessions),
+            "continued_in": self.continued_in,
+        }
+        record = dict(self.written)
+        for key, value in typed.items():
+            if key in record or value not in (None, []):
+                record[key] = value
+        return record
 
-    fs, path = filesystem(run_dir)
-    if fs.get_file_info(f"{path}/{RUN_RECORD_FILE}").type == pyarrow.fs.FileType.NotFound:
-        return None
-    with fs.open_input_stream(f"{path}/{RUN_RECORD_FILE}") as stream:
-        return yaml.safe_load(stream.read().decode())
+    @staticmethod
+    def is_run_dir(run_dir: str | pathlib.Path) -> bool:
+        """Whether a local directory holds a run record."""
+        return (pathlib.Path(run_dir) / RUN_RECORD_FILE).is_file()
+
+    @classmethod
+    def read(cls, run_dir: str) -> "RunRecord | None":
+        """The record of a run directory (path or URI), None if it has none."""
+        import pyarrow.fs
+
+        fs, path = filesystem(run_dir)
+        if fs.get_file_info(f"{path}/{RUN_RECORD_FILE}").type == pyarrow.fs.FileType.NotFound:
+            return None
+        with fs.open_input_stream(f"{path}/{RUN_RECORD_FILE}") as stream:
+            return cls.from_dict(yaml.safe_load(stream.read().decode()), f"{run_dir}/{RUN_RECORD_FILE}")
+
+    @classmethod
+    def of_checkpoint(cls, checkpoint: pathlib.Path) -> "RunRecord | None":
+        """The record of the run a local checkpoint belongs to (record_path_of)."""
+        path = record_path_of(checkpoint)
+        return cls.read(str(path.parent)) if path else None
+
+    def write(self, run_dir: str) -> None:
+        """Replace the record whole, so that an interruption or a value YAML cannot hold
+        leaves the old one intact: on a local disk written beside it and renamed over it;
+        elsewhere in one upload (an object store replaces an object whole; some cannot
+        rename)."""
+        import pyarrow.fs
+
+        text = yaml.safe_dump(self.to_dict(), sort_keys=False).encode()
+        fs, path = filesystem(run_dir)
+        fs.create_dir(path, recursive=True)
+        local = isinstance(fs, pyarrow.fs.LocalFileSystem)
+        target = f"{path}/{RUN_RECORD_FILE}"
+        with fs.open_output_stream(f"{target}.partial" if local else target) as stream:
+            stream.write(text)
+        if local:
+            os.replace(f"{target}.partial", target)
+
+    @property
+    def experiment_name(self) -> str:
+        """The experiment's name in its file (records written before `experiment_name` was
+        recorded have only the run directory's name)."""
+        return self.written.get("experiment_name") or UNIQUE_SUFFIX.sub("", self.name)
+
+    def experiment(self) -> Experiment:
+        """The experiment the record holds (validated when it was written; older records
+        leave out the keys that had their default)."""
+        return Experiment(name=self.experiment_name, **copy.deepcopy(self.entry))
+
+    @property
+    def command(self) -> list[str]:
+        return list(self.written.get("command") or [])
+
+    @property
+    def restored_from(self) -> str | None:
+        """The checkpoint the run started from (drs run --restore), if any."""
+        return self.entry.get("config", {}).get("learner_config_dict", {}).get(RESTORE_KEY)
+
+    def with_session_started(self, started: str, command: list[str]) -> "RunRecord":
+        """This session's line, written as it starts (`ended: null`), so that a record
+        copied while the run trains (`drs publish --checkpoint-only`) names it;
+        `with_outcome` completes it. A session killed outright keeps `ended: null`."""
+        opened = {"started": started, "ended": None, "command": command, "iterations_reached": None}
+        return dataclasses.replace(self, sessions=(*self.sessions, opened))
+
+    def with_outcome(self, results: Any, started: str, command: list[str]) -> "RunRecord":
+        """Each trial's outcome (iterations reached, the first iteration algorithm 4 fired
+        at, -1 for never, what ran the learner's update, the last checkpoint) and this
+        session's line completed."""
+        trials, reached = {}, []
+        for result in results:
+            metrics = result.metrics or {}
+            reached.append(metrics.get("training_iteration", 0))
+            trials[pathlib.PurePosixPath(result.path).name] = {
+                "iterations": metrics.get("training_iteration", 0),
+                "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
+                # what ran the learner's update (tuning/learner.py): jax, torch-compiled, ...
+                "learner_update": metrics.get("drs", {}).get("learner_update"),
+                "checkpoint": location_of(result.checkpoint) if result.checkpoint else None,
+            }
+        now = datetime.datetime.now().isoformat(timespec="seconds")
+        session = {
+            "started": started,
+            "ended": now,
+            "command": command,
+            "iterations_reached": max(reached, default=0),
+        }
+        sessions = list(self.sessions)
+        opened = [index for index, line in enumerate(sessions) if line.get("started") == started]
+        if opened:
+            sessions[opened[-1]] = session
+        else:  # a session started by code that did not write its line first
+            sessions.append(session)
+        return dataclasses.replace(
+            self, outcome={"recorded": now, "trials": trials}, sessions=tuple(sessions)
+        )
 
 
 def record_path_of(checkpoint: pathlib.Path) -> pathlib.Path | None:
@@ -104,69 +223,18 @@ def record_path_of(checkpoint: pathlib.Path) -> pathlib.Path | None:
     return None
 
 
-def of_checkpoint(checkpoint: pathlib.Path) -> dict[str, Any] | None:
-    path = record_path_of(checkpoint)
-    return yaml.safe_load(path.read_text()) if path else None
-
-
-def experiment_name(record: dict[str, Any]) -> str:
-    """The experiment's name in its file (records written before `experiment_name` was
-    recorded have only the run directory's name)."""
-    return record.get("experiment_name") or UNIQUE_SUFFIX.sub("", record["name"])
-
-
-def experiment(record: dict[str, Any]) -> Experiment:
-    """The experiment a record holds (validated when it was written; older records leave
-    out the keys that had their default)."""
-    return Experiment(name=experiment_name(record), **copy.deepcopy(record["experiment"]))
-
-
 def start_session(run_dir: str, started: str, command: list[str]) -> None:
-    """This session's line, written as it starts (`ended: null`), so that a record copied
-    while the run trains (`drs publish --checkpoint-only`) names it; `record_outcome`
-    completes it. A session killed outright keeps `ended: null`."""
-    record = read(run_dir)
-    if record is None:
-        return
-    record.setdefault("sessions", []).append(
-        {"started": started, "ended": None, "command": command, "iterations_reached": None}
-    )
-    write(run_dir, record)
+    """This session's line in a run directory's record (RunRecord.with_session_started)."""
+    record = RunRecord.read(run_dir)
+    if record is not None:
+        record.with_session_started(started, command).write(run_dir)
 
 
 def record_outcome(run_dir: str, results: Any, started: str, command: list[str]) -> None:
-    """Add each trial's outcome (iterations reached, the first iteration algorithm 4 fired
-    at, -1 for never, what ran the learner's update, the last checkpoint) and complete
-    this session's line."""
-    record = read(run_dir)
-    if record is None:
-        return
-    trials, reached = {}, []
-    for result in results:
-        metrics = result.metrics or {}
-        reached.append(metrics.get("training_iteration", 0))
-        trials[pathlib.PurePosixPath(result.path).name] = {
-            "iterations": metrics.get("training_iteration", 0),
-            "entropy_converged_at": metrics.get("drs", {}).get("entropy_converged_at"),
-            # what ran the learner's update (tuning/learner.py): jax, torch-compiled, ...
-            "learner_update": metrics.get("drs", {}).get("learner_update"),
-            "checkpoint": checkpoints.location_of(result.checkpoint) if result.checkpoint else None,
-        }
-    now = datetime.datetime.now().isoformat(timespec="seconds")
-    record["outcome"] = {"recorded": now, "trials": trials}
-    reached_most = max(reached, default=0)
-    session = {"started": started, "ended": now, "command": command, "iterations_reached": reached_most}
-    sessions = record.setdefault("sessions", [])
-    opened = [index for index, line in enumerate(sessions) if line.get("started") == started]
-    if opened:
-        sessions[opened[-1]] = session
-    else:  # a session started by code that did not write its line first
-        sessions.append(session)
-    write(run_dir, record)
-
-
-class RunInUse(ConfigError):
-    """Another drs process is writing this run directory."""
+    """The session's outcome in a run directory's record (RunRecord.with_outcome)."""
+    record = RunRecord.read(run_dir)
+    if record is not None:
+        record.with_outcome(results, started, command).write(run_dir)
 
 
 @contextlib.contextmanager
@@ -193,3 +261,13 @@ def exclusive(run_dir: str) -> Iterator[None]:
         )
         handle.flush()
         yield
+
+
+def location_of(checkpoint: Any) -> str:
+    """Where a Tune Checkpoint is, as the user gives it: a path, or a URI (Tune keeps the
+    path on its filesystem without the scheme: bucket/runs/...)."""
+    import pyarrow.fs
+
+    if isinstance(checkpoint.filesystem, pyarrow.fs.LocalFileSystem):
+        return checkpoint.path
+    return f"{checkpoint.filesystem.type_name}://{checkpoint.path}"

@@ -1,6 +1,7 @@
 """Run validated experiment entries through Ray Tune with RLlib PPO, and resume them."""
 
 import contextlib
+import dataclasses
 import datetime
 import json
 import logging
@@ -19,7 +20,8 @@ from tuning.cluster import THREAD_VARIABLES, check_resources, init_ray
 from envs import ENV_ID, QuadrupedWalker
 from tuning import checkpoints, run_record
 from tuning.callbacks import ENTROPY_CONVERGENCE_KEY, ThesisMetrics
-from tuning.experiment import RESTORE_KEY, ConfigError, Experiment
+from tuning.errors import ConfigError
+from tuning.experiment import STOP_LIMITS, Experiment
 from tuning.stoppers import CriticCollapsedStopper, EntropyConvergedStopper, ResultLimitStopper
 
 # Evaluation during training (config.evaluation_interval > 0): the deterministic policy on
@@ -156,15 +158,13 @@ def build_stopper(stop: dict[str, Any]):
     from ray.tune.stopper import CombinedStopper
 
     stoppers = []
-    for key in ("training_iteration", "num_env_steps_sampled_lifetime", "time_total_s"):
+    for key in STOP_LIMITS:
         if key in stop:
             stoppers.append(ResultLimitStopper(key, stop[key]))
     if stop.get("entropy_converged"):
         stoppers.append(EntropyConvergedStopper())
     if stop.get("critic_collapsed"):
         stoppers.append(CriticCollapsedStopper())
-    if not stoppers:
-        raise ConfigError("stop: give at least training_iteration, so that the run ends")
     return stoppers[0] if len(stoppers) == 1 else CombinedStopper(*stoppers)
 
 
@@ -290,7 +290,7 @@ def run_experiment(
         quiet_tune(verbose)
         dont_retry_training_failures()
         info = run_info(experiment, run_name)
-        run_record.write(run_dir, info)
+        run_record.RunRecord.from_dict(info).write(run_dir)
         run_record.start_session(run_dir, info["started"], info["command"])
         resume_hint = f"(resume with: drs resume {run_dir})"
         print(f"drs: running {experiment.name!r} in {run_dir}  {resume_hint}", flush=True)
@@ -329,7 +329,7 @@ def resume(run_dir: str | pathlib.Path, address: str | None = None, verbose: boo
         dont_retry_training_failures()
         if "://" not in run_dir:
             _drop_cut_lines(pathlib.Path(run_dir))
-            _state_at_newest_checkpoints(pathlib.Path(run_dir), run_record.read(run_dir))
+            _state_at_newest_checkpoints(pathlib.Path(run_dir), run_record.RunRecord.read(run_dir))
         tuner = tune.Tuner.restore(run_dir, trainable="PPO", resume_unfinished=True, resume_errored=True)
         print(f"drs: resuming {run_dir}", flush=True)
         started = datetime.datetime.now().isoformat(timespec="seconds")
@@ -347,33 +347,33 @@ def _continuation(run_dir: str) -> str:
     written into this run's record (`continued_in`), and followed from there."""
     if "://" in run_dir or not pathlib.Path(run_dir).is_dir():
         return run_dir
-    record = run_record.read(run_dir)
+    record = run_record.RunRecord.read(run_dir)
     if record is None:
         return run_dir
-    if record.get("continued_in"):
-        target = record["continued_in"]
+    if record.continued_in:
+        target = record.continued_in
     else:
         target = next(
             (
                 str(path.parent)
                 for path in sorted(pathlib.Path(run_dir).parent.glob(f"*/{run_record.RUN_RECORD_FILE}"))
-                if _forked_from(run_dir, run_record.read(str(path.parent)) or {})
+                if _forked_from(run_dir, run_record.RunRecord.read(str(path.parent)))
             ),
             None,
         )
         if target is None:
             return run_dir
         with run_record.exclusive(run_dir):  # not while a drs process writes it
-            run_record.write(run_dir, {**record, "continued_in": target})
+            dataclasses.replace(record, continued_in=target).write(run_dir)
     print(f"drs: {run_dir} was continued in {target} by an earlier drs resume; resuming that", flush=True)
     return _continuation(target)
 
 
-def _forked_from(run_dir: str, record: dict) -> bool:
+def _forked_from(run_dir: str, record: run_record.RunRecord | None) -> bool:
     """Whether `record` is of the run an older `drs resume` of run_dir started."""
-    origin = record.get("experiment", {}).get("config", {}).get("learner_config_dict", {}).get(RESTORE_KEY)
-    command = record.get("command") or []
-    return bool(origin) and command[1:2] == ["resume"] and pathlib.Path(origin).is_relative_to(run_dir)
+    if record is None or not record.restored_from:
+        return False
+    return record.command[1:2] == ["resume"] and pathlib.Path(record.restored_from).is_relative_to(run_dir)
 
 
 def _drop_cut_lines(run_dir: pathlib.Path) -> None:
@@ -387,7 +387,7 @@ def _drop_cut_lines(run_dir: pathlib.Path) -> None:
             print(f"drs: {path}: dropped a line cut short by the interruption", flush=True)
 
 
-def _state_at_newest_checkpoints(run_dir: pathlib.Path, record: dict | None) -> None:
+def _state_at_newest_checkpoints(run_dir: pathlib.Path, record: run_record.RunRecord | None) -> None:
     """Each trial's checkpoints in Tune's newest experiment state made the complete ones on
     disk (their metrics from result.json), its next checkpoint numbered past every
     checkpoint directory (a damaged one stays as it is), so that Tune continues from the
@@ -396,7 +396,7 @@ def _state_at_newest_checkpoints(run_dir: pathlib.Path, record: dict | None) -> 
     record (which would say whether it is one)."""
     from ray.tune.execution.experiment_state import _find_newest_experiment_checkpoint
 
-    if record is None or run_record.experiment(record).scheduler:
+    if record is None or record.experiment().scheduler:
         return
     state_path = _find_newest_experiment_checkpoint(str(run_dir))
     if state_path is None:

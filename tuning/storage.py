@@ -18,7 +18,7 @@ import re
 from typing import Any
 
 from tuning import checkpoints, run_record
-from tuning.experiment import ConfigError
+from tuning.errors import ConfigError
 
 ENDPOINT_VARIABLES = ("AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3")
 BUCKET_FILESYSTEMS = ("s3", "gcs")  # where a location's first path component is a bucket

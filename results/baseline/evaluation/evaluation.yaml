@@ -2,6 +2,7 @@ experiment: baseline
 training_seed: 0
 run_record: ../drs_run.yaml
 checkpoint: ../checkpoint_000072
+iteration: 1000
 env_config:
   joint_acceleration_unit: per_step
   reward: baseline

@@ -2,6 +2,7 @@ experiment: exp2
 training_seed: 0
 run_record: ../drs_run.yaml
 checkpoint: ../checkpoint_000100
+iteration: 1000
 env_config:
   joint_acceleration_unit: per_step
   reward: velocity

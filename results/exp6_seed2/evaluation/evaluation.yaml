@@ -2,6 +2,7 @@ experiment: exp6
 training_seed: 2
 run_record: ../drs_run.yaml
 checkpoint: ../checkpoint_000051
+iteration: 1000
 env_config:
   joint_acceleration_unit: per_step
   reward: velocity

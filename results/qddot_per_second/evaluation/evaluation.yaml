@@ -1,4 +1,8 @@
-checkpoint: /work/main/results/qddot_per_second/checkpoint_000024
+experiment: exp6
+training_seed: 0
+run_record: ../drs_run.yaml
+checkpoint: ../checkpoint_000024
+iteration: 250
 env_config:
   joint_acceleration_unit: per_second
   reward: velocity
@@ -13,3 +17,4 @@ terrains:
 episodes_per_terrain: 100
 seeds: 1000..1099
 policy: deterministic (the Gaussian's mean)
+evaluated: '2026-12-14T19:47:56'
