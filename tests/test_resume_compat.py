@@ -1,6 +1,9 @@
 """Runs started with earlier versions of this project can still be resumed."""
 
+import pathlib
 import pickle
+
+import pytest
 
 # pickle.dumps of the EntropyConvergenceStopper(window=3, threshold=0.025) of commit
 # 1c033cd after three entropies of 2.0, when it was about to stop the trial: what the
@@ -18,3 +21,19 @@ def test_an_old_runs_entropy_stopper_loads_and_no_longer_ends_the_run_at_algorit
     stopper = pickle.loads(OLD_STOPPER)  # raised AttributeError once the class was renamed
     assert not stopper("t", {"learners": {"default_policy": {"entropy": 2.0}}})
     assert not stopper.stop_all()
+
+
+COMMITTED_CHECKPOINTS = sorted(pathlib.Path(__file__).parent.parent.glob("results/*/checkpoint_*"))
+
+
+@pytest.mark.parametrize(
+    "checkpoint", COMMITTED_CHECKPOINTS, ids=lambda path: f"{path.parent.name}/{path.name}"
+)
+def test_every_committed_checkpoint_still_loads(checkpoint):
+    """Every pickle in it unpickles (the classes it names, tuning.learner's, tuning.model's,
+    tuning.sampler's and tuning.callbacks', are where it says), and its config is readable."""
+    from envs import ENV_ID
+    from tuning.checkpoints import checkpoint_config, validate_checkpoint
+
+    validate_checkpoint(checkpoint)
+    assert checkpoint_config(checkpoint)["env"] == ENV_ID
