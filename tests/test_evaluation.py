@@ -142,6 +142,11 @@ def test_summary_counts_finished_episodes_and_success_at_each_threshold():
     assert row["finished_rate"] == pytest.approx(0.8)
     assert [row[f"success_at_{t}"] for t in (0, 100, 200, 300)] == pytest.approx([0.6, 0.6, 0.4, 0.2])
     assert row["success_rate"] == pytest.approx(0.2)  # the env's own threshold (300)
+    # The same episodes trained with reward_scale 5 (section 4.4): every return five times
+    # larger, and the thresholds, of the unscaled return, with them. Before, 250 * 5 beat 300.
+    scaled = episodes.assign(**{"return": episodes["return"] * 5})
+    row = summarize(scaled, reward_scale=5.0).iloc[0]
+    assert [row[f"success_at_{t}"] for t in (0, 100, 200, 300)] == pytest.approx([0.6, 0.6, 0.4, 0.2])
 
 
 def test_same_seeds_same_results(untrained_checkpoint):
