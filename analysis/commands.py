@@ -225,7 +225,7 @@ def _run_label(source: pathlib.Path) -> str:
 
 def _plot_episode(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.Path]:
     """`drs plot episode` (joints, torques, PD errors) or `drs plot gait` (frames, footfalls)."""
-    from analysis import figures
+    from analysis import episode_figures, figures
     from analysis.episode import load_policy, run_episode
 
     policy, env_config = load_policy(args.source)
@@ -234,8 +234,8 @@ def _plot_episode(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.P
     name = "open-loop" if args.source == "open-loop" else pathlib.Path(args.source).name
     title = f"{name}, {args.terrain} seed {args.seed} ({episode.steps} steps)"
     if gait:
-        return figures.save(figures.gait_figure(episode, title), out, "gait")
-    return figures.episode_figures(episode, title, out)
+        return figures.save(episode_figures.gait_figure(episode, title), out, "gait")
+    return episode_figures.episode_figures(episode, title, out)
 
 
 def render(args: argparse.Namespace) -> int:

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 
 import pandas as pd
 
-from analysis import evaluation, figures
+from analysis import episode_figures, evaluation, figures
 from analysis.learning_curve import read_curves, recorded_threshold, write_curve
 from analysis.protocol import EPISODES_PER_TERRAIN, EVALUATION_SEED
 from analysis.video import render
@@ -220,7 +220,7 @@ def publish(
     paths += figures.save(test_figure, figure_dir, "test", (".png",))
     episode = render(copied, out / VIDEO, EPISODE_TERRAIN, EPISODE_SEED)  # its data draws the figures too
     title = f"{copied.name}, {EPISODE_TERRAIN} seed {EPISODE_SEED} ({episode.steps} steps)"
-    paths += [out / VIDEO, *figures.episode_figures(episode, title, figure_dir, (".png",))]
-    paths += figures.save(figures.gait_figure(episode, title), figure_dir, "gait", (".png",))
+    paths += [out / VIDEO, *episode_figures.episode_figures(episode, title, figure_dir, (".png",))]
+    paths += figures.save(episode_figures.gait_figure(episode, title), figure_dir, "gait", (".png",))
     say(f"drs: {out}: evaluation, figures, {VIDEO}")
     return paths

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import yaml
 
-from analysis import figures, learning_curve
+from analysis import episode_figures, figures, learning_curve
 from analysis.cli import main
 from analysis.episode import OPEN_LOOP, load_policy, run_episode
 from envs import constants as C
@@ -135,10 +135,10 @@ def test_the_gait_figure_shows_the_open_loop_trot_as_a_trot(tmp_path):
     _assert_images(tmp_path, ["gait"])
     policy, env_config = load_policy(OPEN_LOOP)
     episode = run_episode(policy, env_config, "flat", seed=0, render=True, max_steps=200)
-    figure = figures.gait_figure(episode, "open-loop")
+    figure = episode_figures.gait_figure(episode, "open-loop")
     assert figure.texts[0].get_text().startswith("open-loop: trotting\nhip correlation diagonal_a +1.00")
     frames = [axis for axis in figure.axes if axis.images]
-    assert len(frames) == figures.GAIT_FRAMES
+    assert len(frames) == episode_figures.GAIT_FRAMES
     # The frames span one stride of the 2 Hz trot, from t = 4 s: 0.5 s in 8 steps of 1/16 s.
     assert [axis.get_title() for axis in frames[:2]] == ["t = 4.00 s", "t = 4.08 s"]
     footfalls = next(axis for axis in figure.axes if axis.get_title().startswith("footfalls"))
@@ -236,7 +236,7 @@ def test_the_velocity_figure_draws_the_episodes_own_target_band_and_threshold():
     policy, _ = load_policy(OPEN_LOOP)
     slow_config = {"target_velocity": 2.0, "success_threshold": 250.0, "reward_scale": 2.0}
     slow = run_episode(policy, slow_config, "flat", seed=0, max_steps=5)
-    speed, gained = figures.velocity_figure(slow, "trot").axes
+    speed, gained = episode_figures.velocity_figure(slow, "trot").axes
     (band,) = speed.patches
     corners = band.get_path().transformed(band.get_patch_transform()).vertices[:, 1]
     np.testing.assert_allclose([corners.min(), corners.max()], figures.velocity_reward_zeros(2.0))
@@ -245,12 +245,12 @@ def test_the_velocity_figure_draws_the_episodes_own_target_band_and_threshold():
     assert _threshold_lines(gained) == {500.0}  # the return so far is of the scaled reward
     baseline_config = {"reward": "baseline", "target_velocity": 2.0}
     baseline = run_episode(policy, baseline_config, "flat", seed=0, max_steps=5)
-    assert not figures.velocity_figure(baseline, "trot").axes[0].patches  # eq. 4.1: no band
+    assert not episode_figures.velocity_figure(baseline, "trot").axes[0].patches  # eq. 4.1: no band
 
 
 def test_the_velocity_figure_states_the_episode_return_by_term():
     episode = run_episode(*load_policy(OPEN_LOOP), "flat", seed=0, max_steps=60)
-    figure = figures.velocity_figure(episode, "trot")
+    figure = episode_figures.velocity_figure(episode, "trot")
     speed, gained = figure.axes
     title = gained.get_title()
     assert title.startswith(f"return {sum(episode.reward_terms.values()):.0f} = velocity ")
