@@ -10,6 +10,7 @@ import socket
 import threading
 from typing import Any
 
+from tuning import ray_version  # noqa: F401 - its import warns where the running Ray is not the pinned one
 from tuning.errors import ConfigError
 from tuning.storage import ENDPOINT_VARIABLES
 
