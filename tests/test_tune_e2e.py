@@ -762,7 +762,7 @@ def _what_tune_resumes_from(state: pathlib.Path) -> tuple[str | None, int, int]:
 
 
 def test_resume_sets_tunes_state_to_the_newest_complete_checkpoint(tmp_path, capsys, committed_checkpoint):
-    from tuning.runner import _state_at_newest_checkpoints
+    from tuning.resume import _state_at_newest_checkpoints
 
     run_dir = tmp_path / "exp6"
     trial = run_dir / "PPO_trial"
@@ -796,7 +796,7 @@ def test_resume_sets_tunes_state_to_the_newest_complete_checkpoint(tmp_path, cap
 
 
 def test_a_run_an_older_resume_continued_as_a_new_run_is_followed_there(tmp_path, capsys):
-    from tuning.runner import _continuation
+    from tuning.resume import _continuation
 
     original, fork, other = (str(tmp_path / name) for name in ("exp6", "exp6_2026-12-17_10-00-00", "exp6_b"))
     RunRecord.from_dict({"name": "exp6", "experiment": {"config": {}}}).write(original)
@@ -823,7 +823,7 @@ def test_a_run_an_older_resume_continued_as_a_new_run_is_followed_there(tmp_path
 
 
 def test_resume_drops_a_result_line_a_kill_cut_short(tmp_path, capsys):
-    from tuning.runner import _drop_cut_lines
+    from tuning.resume import _drop_cut_lines
 
     trial = tmp_path / "PPO_trial"
     trial.mkdir()

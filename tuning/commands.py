@@ -106,12 +106,13 @@ def run(args: argparse.Namespace) -> int:
 
 def resume(args: argparse.Namespace) -> int:
     """`drs resume`: the run continues in its own directory."""
-    from tuning import runner, storage
+    from tuning import storage
+    from tuning.resume import resume as resume_run
 
     storage.check(args.run_dir, "")  # a missing bucket, an object store that does not answer
 
     def resumed() -> int:
-        results, run_dir = runner.resume(args.run_dir, args.address, args.verbose)
+        results, run_dir = resume_run(args.run_dir, args.address, args.verbose)
         return _report(run_dir.rstrip("/").rsplit("/", 1)[-1], results, run_dir)
 
     return _interruptible(resumed)

@@ -16,8 +16,8 @@ RAY_INTERNALS = (
     "tuning/interrupt.py",
     "tuning/learner.py",
     "tuning/loggers.py",
+    "tuning/resume.py",
     "tuning/retries.py",
-    "tuning/runner.py",
     "tuning/sampler.py",
     "tuning/synchronous_pbt.py",
 )
