@@ -20,7 +20,6 @@ import numpy as np
 import pandas as pd
 
 from analysis import tables
-from analysis.evaluation import EvaluationRecord
 from envs.terrain import TERRAIN_KINDS
 
 RATES = tables.RATE_COLUMNS
@@ -28,12 +27,11 @@ EPISODE_COLUMNS = tuple(f"{terrain}_episodes" for terrain in TERRAIN_KINDS)  # w
 BOOTSTRAP_SEED = 0  # the resampling is itself seeded: the same intervals every time
 
 
-def training_seed(results_dir: pathlib.Path) -> int:
+def training_seed(measured: tables.Measured) -> int:
     """The seed the evaluated checkpoint was trained with, as its evaluation recorded it."""
-    seed = EvaluationRecord.read(results_dir).training_seed
-    if seed is None:
-        raise ValueError(f"{results_dir}: names no training seed (its checkpoint had no run record)")
-    return int(seed)
+    if measured.record.training_seed is None:
+        raise ValueError(f"{measured.source}: names no training seed (its checkpoint had no run record)")
+    return int(measured.record.training_seed)
 
 
 def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:
@@ -47,8 +45,8 @@ def per_seed(results_dirs: list[pathlib.Path]) -> pd.DataFrame:
         rows.append(
             {
                 "Exp.": measured.label,
-                "seed": training_seed(directory),
-                "iteration": str(EvaluationRecord.read(directory).iteration),
+                "seed": training_seed(measured),
+                "iteration": str(measured.record.iteration),
                 **{rate: measured.values.get(rate) for rate in RATES},
                 **{column: measured.values.get(column) for column in EPISODE_COLUMNS},
             }

@@ -71,9 +71,9 @@ class Measured:
     """One evaluation directory's row."""
 
     source: pathlib.Path
+    record: EvaluationRecord  # its evaluation.yaml, read once
     experiment: str  # the thesis.yaml entry (or the recorded name of another file's entry)
     variant: str  # "" for the entry's settings as thesis.yaml defines them, else "key=value, ..."
-    evaluated: str  # ISO time, for --duplicates latest
     values: dict[str, Any]
     budget: str = ""  # "" for the entry's budget, else "iterations=N"
 
@@ -189,7 +189,7 @@ def measured_row(results_dir: pathlib.Path, entries: dict[str, dict]) -> Measure
         }
         variant = ", ".join(f"{key}={value}" for key, value in changed.items())
         budget = budget_difference(entry, record.iteration)
-    return Measured(results_dir, name, variant, record.evaluated, values, budget)
+    return Measured(results_dir, record, name, variant, values, budget)
 
 
 def choose(measured: list[Measured], duplicates: str) -> list[Measured]:
@@ -208,7 +208,7 @@ def choose(measured: list[Measured], duplicates: str) -> list[Measured]:
                 f"{len(rows)} evaluations of {label}: {sources}; "
                 "choose one, or pass --duplicates latest or --duplicates all"
             )
-        chosen += [max(rows, key=lambda row: row.evaluated)] if duplicates == "latest" else rows
+        chosen += [max(rows, key=lambda row: row.record.evaluated)] if duplicates == "latest" else rows
     return chosen
 
 

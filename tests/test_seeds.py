@@ -95,7 +95,7 @@ def test_an_evaluation_of_an_older_format_is_one_line(tmp_path):
     info.pop("training_seed")
     (evaluation / "evaluation.yaml").write_text(yaml.safe_dump(info))
     with pytest.raises(ConfigError, match="damaged evaluation, or one of an older drs"):
-        seeds.training_seed(evaluation)
+        seeds.per_seed([evaluation])
 
 
 def test_each_seed_says_which_iteration_was_evaluated(tmp_path):
