@@ -284,15 +284,12 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         state = update_steps.adam_state(network, optimizer)
         lr = float(optimizer.param_groups[0]["lr"])
         window = max(1, min(count, -(-rows // minibatch_size)))  # about one epoch
+        update = update_steps.Update(state, lr, columns, plan, window, kl_coeff, entropy_coeff)
         layers = self._jax_layers(module_id)
         if layers is not None:
-            settings = self._loss_settings(config)
-            done = update_steps.jax_steps(
-                layers, settings, optimizer, state, lr, columns, plan, window, kl_coeff, entropy_coeff
-            )
+            done = update_steps.jax_steps(layers, self._loss_settings(config), optimizer, update)
         else:
-            step = self._minibatch_step_for(module_id, config, optimizer)
-            done = update_steps.torch_steps(step, state, lr, columns, plan, window, kl_coeff, entropy_coeff)
+            done = update_steps.torch_steps(self._minibatch_step_for(module_id, config, optimizer), update)
         update_steps.store_adam_state(
             network, optimizer, done.params, done.exp_avg, done.exp_avg_sq, done.step
         )

@@ -71,23 +71,29 @@ class Steps(NamedTuple):
     targets: torch.Tensor
 
 
-def torch_steps(
-    step: Callable[..., tuple],
-    state: AdamState,
-    lr: float,
-    columns: dict[str, Any],
-    plan: np.ndarray,
-    window: int,
-    kl_coeff: Any,
-    entropy_coeff: Any,
-) -> Steps:
+class Update(NamedTuple):
+    """What one update's steps start from: Adam's state, the learning rate, the batch's
+    columns, the minibatch plan (row indices, one row per step), how many of the last
+    steps the reported means cover, and the KL (None: no KL term) and entropy
+    coefficients."""
+
+    state: AdamState
+    lr: float
+    columns: dict[str, Any]
+    plan: np.ndarray
+    window: int
+    kl_coeff: Any
+    entropy_coeff: Any
+
+
+def torch_steps(step: Callable[..., tuple], update: Update) -> Steps:
     """The update as one `step` call per Adam step (`minibatch_step` with the loss
     settings bound, compiled or eager)."""
-    plan = torch.from_numpy(plan)
-    gathered = {name: None if value is None else value[plan] for name, value in columns.items()}
-    params, exp_avg, exp_avg_sq, step_count = state
-    lr = torch.tensor(lr)
-    recent: deque[torch.Tensor] = deque(maxlen=window)  # (clipped share, KL) per step
+    plan = torch.from_numpy(update.plan)
+    gathered = {name: None if value is None else value[plan] for name, value in update.columns.items()}
+    params, exp_avg, exp_avg_sq, step_count = update.state
+    lr, kl_coeff, entropy_coeff = torch.tensor(update.lr), update.kl_coeff, update.entropy_coeff
+    recent: deque[torch.Tensor] = deque(maxlen=update.window)  # (clipped share, KL) per step
     for index in range(len(plan)):
         minibatch = {name: None if value is None else value[index] for name, value in gathered.items()}
         step_count = step_count + 1
@@ -108,24 +114,14 @@ def torch_steps(
     )
 
 
-def jax_steps(
-    layers: dict,
-    settings: dict[str, Any],
-    optimizer: torch.optim.Adam,
-    state: AdamState,
-    lr: float,
-    columns: dict[str, Any],
-    plan: np.ndarray,
-    window: int,
-    kl_coeff: Any,
-    entropy_coeff: Any,
-) -> Steps:
+def jax_steps(layers: dict, settings: dict[str, Any], optimizer: torch.optim.Adam, update: Update) -> Steps:
     """The update as one XLA program (tuning/jax_update.py) of the network `layers`, with
     the loss `settings` and Adam's constants from `optimizer`, on the same numbers."""
-    params, exp_avg, exp_avg_sq, step_count = state
+    params, exp_avg, exp_avg_sq, step_count = update.state
+    kl_coeff, entropy_coeff = update.kl_coeff, update.entropy_coeff
     beta1, beta2 = optimizer.param_groups[0]["betas"]
     hyper = {
-        "lr": lr,
+        "lr": update.lr,
         "clip_param": settings["clip_param"],
         "vf_clip_param": settings["vf_clip_param"],
         "vf_loss_coeff": settings["vf_loss_coeff"],
@@ -143,9 +139,9 @@ def jax_steps(
         host(exp_avg_sq),
         float(step_count),
         hyper,
-        {name: None if value is None else value.numpy() for name, value in columns.items()},
-        plan,
-        window=window,
+        {name: None if value is None else value.numpy() for name, value in update.columns.items()},
+        update.plan,
+        window=update.window,
         vf_clip_mode=settings["vf_clip_mode"],
         use_kl=kl_coeff is not None,
         adam=(beta1, beta2, optimizer.param_groups[0]["eps"]),
