@@ -13,7 +13,12 @@ as before; so does a Ctrl-C before Tune's loop has started.
 `CheckpointOnInterrupt` is the Tune callback that does the checkpointing and the stop:
 after the request it asks Tune for a checkpoint of every result (Tune lets a callback set
 `should_checkpoint` on a result) and, once each trial that was running at the request has
-one, raises SIGUSR1, the signal Tune's loop always takes as its Ctrl-C."""
+one, raises SIGUSR1, the signal Tune's loop always takes as its Ctrl-C.
+
+The training commands' own signal plumbing is here too: `terminate_as_interrupt` (SIGTERM
+as Ctrl-C, and exit status 143 for what it interrupted) and `ctrl_c_deferred` (a Ctrl-C
+while a side-by-side run starts takes effect once it is registered, so that it is passed
+on to it)."""
 
 import contextlib
 import os
