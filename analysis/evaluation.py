@@ -254,11 +254,6 @@ class EvaluationRecord:
         path.write_text(yaml.safe_dump(record, sort_keys=False))
         return path
 
-    def checkpoint_path(self, directory: pathlib.Path) -> pathlib.Path | None:
-        """The evaluated checkpoint, where it still is (None where it was not committed)."""
-        candidate = pathlib.Path(directory) / self.checkpoint
-        return candidate if (candidate / "algorithm_state.pkl").is_file() else None
-
     def run(self, directory: pathlib.Path) -> RunRecord | None:
         """The run record of the evaluated checkpoint's run (None for a checkpoint without one)."""
         if self.run_record is None:

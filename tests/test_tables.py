@@ -295,3 +295,14 @@ def test_a_table_unpickles_no_checkpoint(monkeypatch):
     monkeypatch.setattr(pickle, "load", refused)
     frame = build_table(["results/exp6/evaluation", "results/qddot_per_second/evaluation"], "4.3")
     assert list(frame["Exp."]) == ["exp6", "exp6 (joint_acceleration_unit=per_second, iterations=250)"]
+
+
+@pytest.mark.parametrize(
+    "evaluation", sorted(pathlib.Path("results").glob("*/evaluation")), ids=lambda path: path.parent.name
+)
+def test_every_committed_evaluation_names_its_experiment_with_relative_paths(evaluation):
+    record = EvaluationRecord.read(evaluation)
+    assert record.experiment and record.training_seed is not None and record.iteration > 0
+    for path in (record.checkpoint, record.run_record):
+        assert not pathlib.PurePath(path).is_absolute() and (evaluation / path).exists(), path
+    assert (evaluation / record.checkpoint / "algorithm_state.pkl").is_file()
