@@ -604,7 +604,7 @@ def test_a_run_stopped_seven_ways_resumes_in_place_each_time_and_has_every_itera
     from ray import tune  # noqa: F401 - imported before the run starts: the refusal below costs only the lock
 
     from analysis import cli
-    from tuning import runner
+    from tuning import resume
 
     stop, run_dir = STOPPED_RUN_ITERATIONS, tmp_path / "exp6"
     # Algorithm 4 over 3 iterations: its slope is defined from the 3rd iteration on, also
@@ -620,7 +620,7 @@ def test_a_run_stopped_seven_ways_resumes_in_place_each_time_and_has_every_itera
         session_checkpoints = _checkpoint_names(run_dir)
         if signal_number == signal.SIGINT:  # one writer per run directory, refused at once
             monkeypatch.setattr(
-                runner, "init_ray", lambda *_: pytest.fail("drs resume started Ray before the lock")
+                resume, "init_ray", lambda *_: pytest.fail("drs resume started Ray before the lock")
             )
             assert cli.main(["resume", str(run_dir)]) == 2
             assert "is being written by another drs process (pid" in capsys.readouterr().err
