@@ -16,8 +16,9 @@ import time
 import pytest
 import yaml
 
+from analysis import cli
 from tests.test_tune_e2e import NO_COMPILE, TINY, TINY_BUDGET
-from tuning import checkpoints, cli, side_by_side
+from tuning import checkpoints, side_by_side
 from tuning.run_record import RUN_RECORD_FILE
 
 REPO = pathlib.Path(__file__).parent.parent
