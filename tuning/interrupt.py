@@ -15,10 +15,9 @@ after the request it asks Tune for a checkpoint of every result (Tune lets a cal
 `should_checkpoint` on a result) and, once each trial that was running at the request has
 one, raises SIGUSR1, the signal Tune's loop always takes as its Ctrl-C.
 
-The training commands' own signal plumbing is here too: `terminate_as_interrupt` (SIGTERM
-as Ctrl-C, and exit status 143 for what it interrupted) and `ctrl_c_deferred` (a Ctrl-C
-while a side-by-side run starts takes effect once it is registered, so that it is passed
-on to it)."""
+The training commands' own SIGTERM plumbing is here too: `terminate_as_interrupt` (SIGTERM
+as Ctrl-C, and exit status 143 for what it interrupted). The side-by-side supervisor's,
+which must not import Ray, is in tuning/side_by_side.py."""
 
 import contextlib
 import os
@@ -151,16 +150,3 @@ def interrupted_status(status: int = INTERRUPTED) -> int:
     """A training command's exit status: an interruption that SIGTERM caused is the shell's
     status for SIGTERM."""
     return TERMINATED if terminated.is_set() and status == INTERRUPTED else status
-
-
-@contextlib.contextmanager
-def ctrl_c_deferred() -> Iterator[None]:
-    """A Ctrl-C inside the block takes effect at its end, as a KeyboardInterrupt."""
-    pressed: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda number, frame: pressed.append(number))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if pressed:
-        raise KeyboardInterrupt

@@ -1,13 +1,16 @@
 """Side-by-side runs (`drs run` of several experiments or --seeds): each a `drs run` of its
 own, in its own process with its own Ray, that this process starts as others end, passes
-Ctrl-C and SIGTERM on to, and reports; its output in a log file beside the runs."""
+Ctrl-C and SIGTERM on to, and reports; its output in a log file beside the runs. This
+process imports no Ray while it supervises (Ray subclasses subprocess.Popen as it loads)."""
 
 import argparse
+import contextlib
 import pathlib
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 
 # The module each run's own `drs run` is started as (the front door).
 FRONT_DOOR = "analysis.cli"
@@ -20,7 +23,7 @@ def run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], concu
     at most `concurrent` at a time: on 2 cores two appendix-A trials fill the core that
     one trial's learner leaves idle (BENCHMARKS.md). Output per job in a log file in
     --storage (a remote one's in its local mirror, uploaded beside the runs as they go)."""
-    from tuning import interrupt, storage
+    from tuning import storage
 
     logs = storage.local_path(args.storage)
     logs.mkdir(parents=True, exist_ok=True)
@@ -57,7 +60,7 @@ def run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], concu
                 ]
                 # Its own session, so that a terminal's Ctrl-C reaches it once, through this process.
                 # A Ctrl-C while it starts waits until it is registered, so that it is passed on.
-                with interrupt.ctrl_c_deferred(), log.open("w") as output:
+                with ctrl_c_deferred(), log.open("w") as output:
                     child = subprocess.Popen(
                         command, stdout=output, stderr=subprocess.STDOUT, start_new_session=True
                     )
@@ -131,3 +134,16 @@ def _upload_logs(logs: list[pathlib.Path], location: str) -> None:
         storage.push(logs, location)
     except OSError as error:
         print(f"drs: warning: logs not uploaded to {location} ({error})", file=sys.stderr, flush=True)
+
+
+@contextlib.contextmanager
+def ctrl_c_deferred() -> Iterator[None]:
+    """A Ctrl-C inside the block takes effect at its end, as a KeyboardInterrupt."""
+    pressed: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda number, frame: pressed.append(number))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt
