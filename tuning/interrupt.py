@@ -13,7 +13,11 @@ as before; so does a Ctrl-C before Tune's loop has started.
 `CheckpointOnInterrupt` is the Tune callback that does the checkpointing and the stop:
 after the request it asks Tune for a checkpoint of every result (Tune lets a callback set
 `should_checkpoint` on a result) and, once each trial that was running at the request has
-one, raises SIGUSR1, the signal Tune's loop always takes as its Ctrl-C."""
+one, raises SIGUSR1, the signal Tune's loop always takes as its Ctrl-C.
+
+The training commands' own SIGTERM plumbing is here too: `terminate_as_interrupt` (SIGTERM
+as Ctrl-C, and exit status 143 for what it interrupted). The side-by-side supervisor's,
+which must not import Ray, is in tuning/side_by_side.py."""
 
 import contextlib
 import os
@@ -26,6 +30,8 @@ from typing import Any
 from ray.tune import Callback
 from ray.tune.experiment import Trial
 from ray.tune.result import SHOULD_CHECKPOINT
+
+from tuning.errors import INTERRUPTED, TERMINATED
 
 TUNE_STOP_SIGNAL = signal.SIGUSR1  # tune.py: _setup_signal_catching registers it always
 stop_requested = threading.Event()
@@ -117,3 +123,30 @@ class CheckpointOnInterrupt(Callback):
         still_running = {trial.trial_id for trial in trials if trial.status == Trial.RUNNING}
         if not (self._waiting_for & still_running) - self._checkpointed:
             stop_tune_now()
+
+
+terminated = threading.Event()  # set by terminate_as_interrupt's SIGTERM handler
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (a scheduler's or `kill`'s stop) does what Ctrl-C does: the trials
+    checkpoint their iteration and stop, Tune saves the experiment state and returns, so
+    that `drs resume` continues (side-by-side runs pass it on to each run)."""
+
+    def handler(signum: int, frame: Any) -> None:
+        terminated.set()
+        signal.raise_signal(signal.SIGINT)  # drs's Ctrl-C handler, or KeyboardInterrupt
+
+    terminated.clear()
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def interrupted_status(status: int = INTERRUPTED) -> int:
+    """A training command's exit status: an interruption that SIGTERM caused is the shell's
+    status for SIGTERM."""
+    return TERMINATED if terminated.is_set() and status == INTERRUPTED else status
