@@ -1,20 +1,20 @@
 name: exp4
 experiment_name: exp4
-started: '2026-12-18T15:34:21'
+started: '2026-12-23T19:59:56'
 command:
-- /work/main/tuning/cli.py
+- /work/main/.venv/bin/drs
 - run
 - experiments/thesis.yaml
 - --only
 - exp4
 - --set
 - seed=1
+- --restore
+- results/exp4_seed1/checkpoint_000064
 - --storage
 - runs/seed1
-- --max-concurrent
-- '1'
 seed: 1
-git_commit: f4c101a559233fcd7ca4ec7637f1ae516f8e8e58
+git_commit: ffdb26f99c735fc2318f3d7a5e6c2b79822d33e2
 python: 3.11.7
 host: vm
 packages:
@@ -66,6 +66,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/train/results/exp4_seed1/checkpoint_000064
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -94,11 +100,26 @@ sessions:
   - --max-concurrent
   - '1'
   iterations_reached: 649
+- started: '2026-12-23T19:59:56'
+  ended: '2026-12-23T21:59:16'
+  command:
+  - /work/main/.venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp4
+  - --set
+  - seed=1
+  - --restore
+  - results/exp4_seed1/checkpoint_000064
+  - --storage
+  - runs/seed1
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-18T17:59:02'
+  recorded: '2026-12-23T21:59:16'
   trials:
-    PPO_QuadrupedWalker-v0_7effd_00000_0_2026-12-18_15-34-21:
-      iterations: 649
+    PPO_QuadrupedWalker-v0_6d0ed_00000_0_2026-12-23_19-59-56:
+      iterations: 1000
       entropy_converged_at: 500
       learner_update: jax
-      checkpoint: /work/main/runs/seed1/exp4/PPO_QuadrupedWalker-v0_7effd_00000_0_2026-12-18_15-34-21/checkpoint_000064
+      checkpoint: /work/train/runs/seed1/exp4/PPO_QuadrupedWalker-v0_6d0ed_00000_0_2026-12-23_19-59-56/checkpoint_000035

@@ -1,20 +1,20 @@
 name: exp4
 experiment_name: exp4
-started: '2026-12-18T15:34:21'
+started: '2026-12-23T19:59:57'
 command:
-- /work/main/tuning/cli.py
+- /work/main/.venv/bin/drs
 - run
 - experiments/thesis.yaml
 - --only
 - exp4
 - --set
 - seed=2
+- --restore
+- results/exp4_seed2/checkpoint_000061
 - --storage
 - runs/seed2
-- --max-concurrent
-- '1'
 seed: 2
-git_commit: f4c101a559233fcd7ca4ec7637f1ae516f8e8e58
+git_commit: ffdb26f99c735fc2318f3d7a5e6c2b79822d33e2
 python: 3.11.7
 host: vm
 packages:
@@ -66,6 +66,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/train/results/exp4_seed2/checkpoint_000061
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -94,11 +100,26 @@ sessions:
   - --max-concurrent
   - '1'
   iterations_reached: 611
+- started: '2026-12-23T19:59:57'
+  ended: '2026-12-23T22:04:51'
+  command:
+  - /work/main/.venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp4
+  - --set
+  - seed=2
+  - --restore
+  - results/exp4_seed2/checkpoint_000061
+  - --storage
+  - runs/seed2
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-18T17:58:58'
+  recorded: '2026-12-23T22:04:51'
   trials:
-    PPO_QuadrupedWalker-v0_7f10b_00000_0_2026-12-18_15-34-21:
-      iterations: 611
+    PPO_QuadrupedWalker-v0_6d730_00000_0_2026-12-23_19-59-57:
+      iterations: 1000
       entropy_converged_at: 500
       learner_update: jax
-      checkpoint: /work/main/runs/seed2/exp4/PPO_QuadrupedWalker-v0_7f10b_00000_0_2026-12-18_15-34-21/checkpoint_000061
+      checkpoint: /work/train/runs/seed2/exp4/PPO_QuadrupedWalker-v0_6d730_00000_0_2026-12-23_19-59-57/checkpoint_000038
