@@ -46,8 +46,8 @@ TABLES = {
 }
 DUPLICATE_POLICIES = ("error", "latest", "all")
 # Env parameters that do not make a different row: the terrain an evaluation chose, and
-# which implementation ran the PD loop (compiled or Python: the same results, bit for bit).
-NOT_A_VARIANT = ("terrain", "pd_loop")
+# which implementation ran the PD loop and LIDAR (compiled or Python: the same results, bit for bit).
+NOT_A_VARIANT = ("terrain", "inner_loops")
 # A run's settings that make a variant where they differ from the entry's: what the update
 # computes (vf_clip's meaning, the initial weights; the lean learner and sampler compute
 # RLlib's) and every setting of config but these: the env (compared on its own), the

@@ -1,7 +1,8 @@
 """Steps per second of QuadrupedWalker-v0 and BipedalWalker-v3 under random actions,
 measured in the same run, alternating rounds, and their ratio (the issue's target: >= 1.0).
-The quadruped runs twice per round, once with each PD loop (env_config pd_loop: the
-compiled one of envs/pd_loop.c and the Python one of envs/robot.py), where the compiled
+The quadruped runs twice per round, once with each implementation of its inner loops
+(env_config inner_loops: the compiled PD loop and LIDAR of envs/pd_loop.c and envs/lidar.c,
+and the Python ones of envs/robot.py and envs/terrain.py), where the compiled
 loop builds.
 
     python benchmarks/env_speed.py [--steps 5000] [--rounds 5] [--breakdown]
@@ -25,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 import envs  # noqa: F401  (registers QuadrupedWalker-v0)
-from envs import pd_loop, quadruped_walker, robot
+from envs import compiled, quadruped_walker, robot
 
 QUADRUPED, BIPEDAL = "QuadrupedWalker-v0", "BipedalWalker-v3"
 # What --breakdown times: the parts of a step, and inside the Python loop its own parts
@@ -83,7 +84,7 @@ def breakdown(steps: int, loop: str) -> dict[str, float]:
     try:
         for (owner, name), part in parts.items():
             setattr(owner, name, timed(originals[owner, name], part))
-        env = quadruped_walker.QuadrupedWalker(pd_loop=loop)
+        env = quadruped_walker.QuadrupedWalker(inner_loops=loop)
         env.reset(seed=0)
         actions = np.random.default_rng(0).uniform(-1, 1, (steps, 8))
         start = time.perf_counter()
@@ -112,15 +113,16 @@ def main() -> None:
     parser.add_argument("--breakdown", action="store_true", help="also time the parts of a step")
     args = parser.parse_args()
 
-    loaded = pd_loop.load()
+    loaded = compiled.load()
     loops = ["python"] if isinstance(loaded, str) else ["compiled", "python"]
     rng = np.random.default_rng(0)
-    actions_of = {  # the same actions for both PD loops
+    actions_of = {  # the same actions for both implementations
         env_id: rng.uniform(-1, 1, (args.steps, *gym.make(env_id).action_space.shape)).astype(np.float32)
         for env_id in (QUADRUPED, BIPEDAL)
     }
     contenders = {
-        f"{QUADRUPED} {loop}": (gym.make(QUADRUPED, pd_loop=loop), actions_of[QUADRUPED]) for loop in loops
+        f"{QUADRUPED} {loop}": (gym.make(QUADRUPED, inner_loops=loop), actions_of[QUADRUPED])
+        for loop in loops
     }
     contenders[BIPEDAL] = (gym.make(BIPEDAL), actions_of[BIPEDAL])
     rounds: dict[str, list[tuple[float, float, float]]] = {name: [] for name in contenders}
@@ -130,7 +132,7 @@ def main() -> None:
 
     print(f"{platform.node()} {cpu_model()}, python {platform.python_version()}, load {os.getloadavg()}")
     if isinstance(loaded, str):
-        print(f"(no compiled PD loop: {loaded})")
+        print(f"(no compiled loops: {loaded})")
     print(f"{args.rounds} rounds of {args.steps} random-action steps, median (min-max):")
     for name, values in rounds.items():
         rates = [1 / wall for wall, _, _ in values]
@@ -156,7 +158,7 @@ def main() -> None:
     if args.breakdown:
         bipedal_micros = 1e6 * statistics.median(wall for wall, _, _ in rounds[BIPEDAL])
         for loop in loops:
-            print(f"{QUADRUPED} step, {loop} PD loop, us ({BIPEDAL}'s whole step: {bipedal_micros:.0f} us):")
+            print(f"{QUADRUPED} step, {loop} loops, us ({BIPEDAL}'s whole step: {bipedal_micros:.0f} us):")
             for part, micros in breakdown(args.steps, loop).items():
                 print(f"  {part:46s} {micros:6.0f}")
 

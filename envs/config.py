@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from envs import constants as C
-from envs.pd_loop import PD_LOOPS
+from envs.compiled import INNER_LOOPS
 from envs.rewards import RewardConfig
 from envs.terrain import TERRAIN_KINDS
 
@@ -29,9 +29,10 @@ class EnvConfig:
     episode_terrains: a fixed schedule of episodes (evaluation during training): when
     episode_seeds is not empty, the n-th reset builds the world of seed
     episode_seeds[n % S] on terrain episode_terrains[(n // S) % T] (`terrain` if empty),
-    whatever seed the caller passes: every terrain with every seed, in turn. pd_loop: which
-    PD loop runs (envs/pd_loop.py), "auto" (compiled where a C compiler builds it, else
-    Python), "compiled" or "python"; both give the same results bit for bit."""
+    whatever seed the caller passes: every terrain with every seed, in turn. inner_loops:
+    which implementation of the PD ticks and the LIDAR runs (envs/compiled.py), "auto"
+    (compiled where a C compiler builds them, else Python), "compiled" or "python"; both
+    give the same results bit for bit."""
 
     reward: str = RewardConfig.kind
     target_velocity: float = RewardConfig.target_velocity
@@ -47,15 +48,15 @@ class EnvConfig:
     max_episode_steps: int = C.MAX_EPISODE_STEPS
     episode_seeds: tuple[int, ...] = ()
     episode_terrains: tuple[str, ...] = ()
-    pd_loop: str = "auto"
+    inner_loops: str = "auto"
 
     def __post_init__(self) -> None:
         if self.terrain not in TERRAIN_KINDS:
             raise ValueError(f"terrain must be one of {TERRAIN_KINDS}, got {self.terrain!r}")
         if self.lidar not in LIDAR_KINDS:
             raise ValueError(f"lidar must be one of {LIDAR_KINDS}, got {self.lidar!r}")
-        if self.pd_loop not in PD_LOOPS:
-            raise ValueError(f"pd_loop must be one of {PD_LOOPS}, got {self.pd_loop!r}")
+        if self.inner_loops not in INNER_LOOPS:
+            raise ValueError(f"inner_loops must be one of {INNER_LOOPS}, got {self.inner_loops!r}")
         object.__setattr__(self, "episode_seeds", tuple(self.episode_seeds))
         object.__setattr__(self, "episode_terrains", tuple(self.episode_terrains))
         for seed in self.episode_seeds:

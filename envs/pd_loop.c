@@ -1,11 +1,11 @@
 /* Robot.pd_control of envs/robot.py as one C call: the same operations on the same doubles
    in the same order, so that its results are bit for bit those of the Python loop. Compile
-   without -ffast-math and with -ffp-contract=off (envs/pd_loop.py): a fused multiply-add
+   without -ffast-math and with -ffp-contract=off (envs/compiled.py): a fused multiply-add
    would round KP * error - KD * qd once where numpy rounds three times. */
 
 #include <math.h>
 
-#include "pd_loop.h"
+#include "compiled.h"
 
 /* numpy's np.minimum(np.maximum(x, low), high): a NaN stays NaN. */
 static double clip(double x, double low, double high) {
@@ -90,6 +90,7 @@ int drs_struct_sizes(int which) {
         case 0: return (int)sizeof(drs_chipmunk);
         case 1: return (int)sizeof(drs_pd_params);
         case 2: return (int)sizeof(drs_robot);
+        case 3: return (int)sizeof(drs_terrain);
         default: return -1;
     }
 }

@@ -19,6 +19,7 @@ import pymunk
 from gymnasium import spaces
 
 from envs import constants as C
+from envs.compiled import compiled_library
 from envs.config import EnvConfig
 from envs.rewards import StepMeasurements, reward_terms, robot_shaping, term_names
 from envs.robot import (
@@ -34,7 +35,7 @@ from envs.robot import (
     Robot,
     action_to_targets,
 )
-from envs.terrain import Terrain, cast_rays, generate_terrain
+from envs.terrain import Terrain, generate_terrain, terrain_lidar
 
 # Observation layout (section 3.2).
 OBS_BODY_ANGLE, OBS_BODY_ANGULAR_VELOCITY = 0, 1
@@ -50,6 +51,7 @@ WORLD = (
     "terrain",
     "_space",
     "_robot",
+    "_lidar",
     "_body",
     "_pending_polygons",
     "_ground_built_until",
@@ -165,9 +167,9 @@ class QuadrupedWalker(gym.Env):
         start_y = self.terrain.ground_height(self.start_x) + LEG_LENGTH + BODY_HALF_HEIGHT + 0.02
         if start.hold_body:
             start_y += LEG_LENGTH  # high enough for the legs to swing freely
-        self._robot = Robot(
-            self._space, self.start_x, start_y, hold=start.hold_body, pd_loop=self.config.pd_loop
-        )
+        library = compiled_library(self.config.inner_loops)
+        self._robot = Robot(self._space, self.start_x, start_y, hold=start.hold_body, library=library)
+        self._lidar = terrain_lidar(library, self.terrain, LIDAR_ORIGINS_LOCAL, self._lidar_directions_local)
         self._body = self._robot.body
         self._foot_contact_count = [0] * C.NUM_LEGS
         self._body_touched_ground = False
@@ -351,11 +353,7 @@ class QuadrupedWalker(gym.Env):
     def lidar_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Ray origins and unit directions (k, 2), world frame, and the distance (k,) to
         the first hit, or LIDAR_RANGE where nothing is hit."""
-        cos, sin = math.cos(self._body.angle), math.sin(self._body.angle)
-        rotation = np.array([[cos, sin], [-sin, cos]])  # row vectors: v @ rotation
-        origins = LIDAR_ORIGINS_LOCAL @ rotation + self._body.position
-        directions = self._lidar_directions_local @ rotation
-        return origins, directions, cast_rays(self.terrain, origins, directions, C.LIDAR_RANGE)
+        return self._lidar(self._body.angle, self._body.position, C.LIDAR_RANGE)
 
     def _observe(self, foot_contact: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         lidar = self.lidar_rays()[2] / C.LIDAR_RANGE

@@ -2,8 +2,8 @@
 100 Hz PD control of algorithm 2. Every direct Chipmunk call of the env is here.
 
 A policy step's PD ticks run as one call into C (envs/pd_loop.c, built and loaded by
-envs/pd_loop.py) where it can be built, else as the Python loop below (env_config
-`pd_loop`): the same operations on the same doubles in the same order, so both give the
+envs/compiled.py) where it can be built, else as the Python loop below (env_config
+`inner_loops`): the same operations on the same doubles in the same order, so both give the
 same trajectories bit for bit. The C loop calls Chipmunk through the function pointers of
 pymunk's own cffi library, on the same cpSpace, cpBody and cpConstraint handles.
 
@@ -22,7 +22,7 @@ from pymunk._chipmunk_cffi import ffi as chipmunk_ffi
 from pymunk._chipmunk_cffi import lib as chipmunk
 
 from envs import constants as C
-from envs.pd_loop import PdLoopLibrary, pd_loop_library
+from envs.compiled import CompiledLibrary
 
 # Joint tables, joint index = 2 * leg + (0 hip, 1 knee). Bodies: 0 body, 1 + 2 * leg upper
 # leg, 2 + 2 * leg lower leg. JOINT_MATRIX @ body angles = joint angles: a hip is upper leg
@@ -67,7 +67,7 @@ SET_RATE = chipmunk.cpSimpleMotorSetRate
 SET_MAX_FORCE = chipmunk.cpConstraintSetMaxForce
 SET_ANGULAR_VELOCITY = chipmunk.cpBodySetAngularVelocity
 STEP_SPACE = chipmunk.cpSpaceStep
-# The compiled loop's Chipmunk functions, by the field of envs/pd_loop.h's drs_chipmunk
+# The compiled loop's Chipmunk functions, by the field of envs/compiled.h's drs_chipmunk
 # that holds each: the Python loop's calls, and each link's angle and angular velocity
 # read one at a time where the Python loop reads them in one batch.
 COMPILED_LOOP_FUNCTIONS = {
@@ -121,7 +121,7 @@ def _signature(function_type: object) -> list[str]:
 
 
 @functools.cache
-def _compiled_loop_tables(library: PdLoopLibrary) -> tuple[object, object]:
+def _compiled_loop_tables(library: CompiledLibrary) -> tuple[object, object]:
     """envs/pd_loop.c's Chipmunk functions (pointers into pymunk's library, their types
     checked against the loop's) and the controller's constants, once per process."""
     ffi = library.ffi
@@ -129,7 +129,7 @@ def _compiled_loop_tables(library: PdLoopLibrary) -> tuple[object, object]:
     for field, declared in ffi.typeof("drs_chipmunk").fields:
         pointer = chipmunk_ffi.addressof(chipmunk, COMPILED_LOOP_FUNCTIONS[field])
         if _signature(chipmunk_ffi.typeof(pointer)) != _signature(declared.type):
-            raise TypeError(f"pymunk's {COMPILED_LOOP_FUNCTIONS[field]} is not envs/pd_loop.h's {field}")
+            raise TypeError(f"pymunk's {COMPILED_LOOP_FUNCTIONS[field]} is not envs/compiled.h's {field}")
         setattr(functions, field, ffi.cast(declared.type, _address(pointer)))
     params = ffi.new(
         "drs_pd_params *",
@@ -152,7 +152,7 @@ class CompiledPdLoop:
     Chipmunk handles (which the Robot keeps alive)."""
 
     def __init__(
-        self, library: PdLoopLibrary, space: object, link_handles: list, motor_handles: list
+        self, library: CompiledLibrary, space: object, link_handles: list, motor_handles: list
     ) -> None:
         ffi = library.ffi
         self._from_buffer, self._run = ffi.from_buffer, library.lib.drs_pd_control
@@ -178,10 +178,12 @@ class CompiledPdLoop:
 
 class Robot:
     """The body and four two-link legs, built into `space` with the body's centre at
-    (x, y); `hold` pins the body (kinematic) so that the legs swing in the air; `pd_loop`
-    is env_config's (envs/pd_loop.py): "auto", "compiled" or "python"."""
+    (x, y); `hold` pins the body (kinematic) so that the legs swing in the air; `library`
+    holds the compiled PD loop (envs/compiled.py), None for the Python loop."""
 
-    def __init__(self, space: pymunk.Space, x: float, y: float, hold: bool, pd_loop: str = "auto") -> None:
+    def __init__(
+        self, space: pymunk.Space, x: float, y: float, hold: bool, library: CompiledLibrary | None
+    ) -> None:
         self.space = space
         body = pymunk.Body(body_type=pymunk.Body.KINEMATIC if hold else pymunk.Body.DYNAMIC)
         body.position = (x, y)
@@ -217,7 +219,7 @@ class Robot:
             )
         self._links = links
         self._torque_positive: list[bool | None] = [None] * C.NUM_JOINTS  # every motor's rate gets set
-        self._bind_chipmunk(pd_loop_library(pd_loop))
+        self._bind_chipmunk(library)
 
     def _leg_segment(
         self, top: tuple[float, float], size: tuple[float, float], collision_type: int
@@ -233,7 +235,7 @@ class Robot:
         self.space.add(segment, shape)
         return segment, shape
 
-    def _bind_chipmunk(self, library: PdLoopLibrary | None) -> None:
+    def _bind_chipmunk(self, library: CompiledLibrary | None) -> None:
         """Chipmunk's cpBody and cpConstraint pointers for the PD ticks' direct calls, the
         buffer every batch read fills, and the compiled loop on them (None: the Python loop)."""
         self._link_handles = [link._body for link in self._links]

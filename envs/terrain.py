@@ -5,10 +5,14 @@ collides with and what it sees cannot drift apart.
 """
 
 import bisect
+import functools
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from envs.compiled import CompiledLibrary
 from envs.constants import (
     NUM_OBSTACLES,
     PIT_DEPTH,
@@ -169,19 +173,116 @@ def _ground_profile(kind: str, flat: np.ndarray, slope_noise: np.ndarray) -> np.
 
 def cast_rays(terrain: Terrain, origins: np.ndarray, directions: np.ndarray, max_range: float) -> np.ndarray:
     """Distance along each ray (origins, unit directions: (k, 2)) to the first segment hit,
-    max_range where nothing is hit. Only segments within the rays' x-extent are tested."""
+    max_range where nothing is hit. Only segments within the rays' x-extent are tested.
+    Every 2-vector product is written out rather than left to BLAS, whose kernels round
+    differently on different CPUs; envs/lidar.c does the same operations in the same order."""
     ray_x = np.concatenate([origins[:, 0], origins[:, 0] + max_range * directions[:, 0]])
     lo = bisect.bisect_left(terrain.segments_xmin_list, float(ray_x.min()) - MAX_SEGMENT_WIDTH)
     hi = bisect.bisect_right(terrain.segments_xmin_list, float(ray_x.max()))
-    columns = terrain.segment_columns[:, lo:hi]
-    points, normals, point_cross_edge = columns[0:2], columns[2:4], columns[4]
+    px, py, nx, ny, point_cross_edge = terrain.segment_columns[:, lo:hi]
     # Ray o + t d meets segment p + u e where t = (p - o) x e / (d x e), u = (p - o) x d / (d x e);
-    # a x e = a @ (ey, -ex), and (p - o) x d = p @ (dy, -dx) - o @ (dy, -dx).
-    denom = directions @ normals
+    # a x e = a . (ey, -ex) = a . n, and (p - o) x d = p . r - o . r with r = (dy, -dx).
+    ox, oy, dx, dy = origins[:, 0:1], origins[:, 1:2], directions[:, 0:1], directions[:, 1:2]
+    rx, ry = dy, -dx
+    denom = dx * nx + dy * ny
     denom[denom == 0.0] = 1e-300  # parallel: pushes the hit beyond range
     inverse = 1.0 / denom
-    t = (point_cross_edge - origins @ normals) * inverse
-    ray_normals = directions[:, ::-1] * (1.0, -1.0)
-    u = (ray_normals @ points - np.einsum("ij,ij->i", origins, ray_normals)[:, None]) * inverse
+    t = (point_cross_edge - (ox * nx + oy * ny)) * inverse
+    u = ((rx * px + ry * py) - (ox * rx + oy * ry)) * inverse
     t[(u < 0.0) | (u > 1.0) | (t < 0.0)] = max_range
     return np.minimum(t.min(axis=1, initial=max_range), max_range)
+
+
+def lidar_rays(
+    terrain: Terrain,
+    origins_local: np.ndarray,
+    directions_local: np.ndarray,
+    body_angle: float,
+    body_position: tuple[float, float],
+    max_range: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rays of body-frame origins and directions (k, 2) turned by the body's angle and
+    moved to its position, and cast_rays's distances along them."""
+    cos, sin = math.cos(body_angle), math.sin(body_angle)
+    x, y = body_position
+    origins = np.stack(
+        [
+            origins_local[:, 0] * cos - origins_local[:, 1] * sin + x,
+            origins_local[:, 0] * sin + origins_local[:, 1] * cos + y,
+        ],
+        axis=1,
+    )
+    directions = np.stack(
+        [
+            directions_local[:, 0] * cos - directions_local[:, 1] * sin,
+            directions_local[:, 0] * sin + directions_local[:, 1] * cos,
+        ],
+        axis=1,
+    )
+    return origins, directions, cast_rays(terrain, origins, directions, max_range)
+
+
+class CompiledLidar:
+    """lidar_rays on one terrain as one call into envs/lidar.c: the same results bit for bit."""
+
+    def __init__(
+        self,
+        library: CompiledLibrary,
+        terrain: Terrain,
+        origins_local: np.ndarray,
+        directions_local: np.ndarray,
+    ) -> None:
+        ffi = library.ffi
+        self._run, self._from_buffer = library.lib.drs_lidar, ffi.from_buffer
+        self._arrays = [  # kept alive: the C structs point into them
+            np.array(terrain.segments_xmin_list, dtype=np.float64),
+            np.ascontiguousarray(terrain.segment_columns, dtype=np.float64),
+            np.ascontiguousarray(origins_local, dtype=np.float64),
+            np.ascontiguousarray(directions_local, dtype=np.float64),
+        ]
+        xmin, columns, origins_local, directions_local = self._arrays
+        self._terrain = ffi.new(
+            "drs_terrain *",
+            {
+                "count": len(xmin),
+                "xmin": ffi.from_buffer("double[]", xmin),
+                "columns": ffi.from_buffer("double[]", columns),
+                "max_segment_width": MAX_SEGMENT_WIDTH,
+            },
+        )
+        self._origins_local = ffi.from_buffer("double[]", origins_local)
+        self._directions_local = ffi.from_buffer("double[]", directions_local)
+        self._rays = len(origins_local)
+
+    def __call__(
+        self, body_angle: float, body_position: tuple[float, float], max_range: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        origins, directions, distances = (
+            np.empty((self._rays, 2)),
+            np.empty((self._rays, 2)),
+            np.empty(self._rays),
+        )
+        x, y = body_position
+        self._run(
+            self._terrain,
+            self._rays,
+            self._origins_local,
+            self._directions_local,
+            math.cos(body_angle),
+            math.sin(body_angle),
+            x,
+            y,
+            max_range,
+            *(self._from_buffer("double[]", values) for values in (origins, directions, distances)),
+        )
+        return origins, directions, distances
+
+
+def terrain_lidar(
+    library: CompiledLibrary | None, terrain: Terrain, origins_local: np.ndarray, directions_local: np.ndarray
+) -> Callable[[float, tuple[float, float], float], tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """lidar_rays on `terrain` as a function of the body's angle and position and the range:
+    envs/lidar.c's where `library` holds it, else the Python code's."""
+    if library is None:
+        return functools.partial(lidar_rays, terrain, origins_local, directions_local)
+    return CompiledLidar(library, terrain, origins_local, directions_local)

@@ -170,11 +170,11 @@ def test_a_variant_is_labelled_with_what_differs_and_not_compared_with_the_thesi
     assert frame.loc["exp6 (fall_penalty=-100.0)", "rough_success"] == 0.4
 
 
-def test_which_pd_loop_ran_is_not_a_variant(tmp_path):
-    """The compiled and the Python PD loop give the same results (tests/test_pd_loop.py):
+def test_which_inner_loops_ran_is_not_a_variant(tmp_path):
+    """The compiled and the Python inner loops give the same results (tests/test_compiled.py):
     a run on either is the thesis row, while any other env parameter makes a variant."""
     dirs = [
-        _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), recorded="exp6", pd_loop="python"),
+        _results(tmp_path, "exp6", (0.9, 0.05), (0.9, 0.05), recorded="exp6", inner_loops="python"),
         _results(tmp_path, "exp6", (0.4, 0.5), (0.5, 0.4), recorded="exp6", directory_name="v", lidar="old"),
     ]
     frame = build_table(dirs, "4.3", paper=True, duplicates="all").set_index("Exp.")

@@ -1,5 +1,6 @@
-"""The compiled PD loop (envs/pd_loop.c) against the Python loop of envs/robot.py: the same
-episodes bit for bit, the default where it builds, the Python loop where it does not."""
+"""The compiled loops (envs/pd_loop.c, envs/lidar.c) against the Python ones of envs/robot.py
+and envs/terrain.py: the same episodes and rays bit for bit, the default where they build,
+the Python loops where they do not."""
 
 import logging
 import shlex
@@ -11,7 +12,8 @@ import threading
 import numpy as np
 import pytest
 
-from envs import pd_loop, robot
+from envs import compiled, robot, terrain
+from envs import constants as C
 from envs.config import EnvConfig
 from envs.open_loop import SinusoidalGait
 from envs.quadruped_walker import QuadrupedWalker
@@ -76,12 +78,15 @@ def _lockstep(policy, seed: int, options: dict, steps: int = STEPS, **env_config
     """Both loops through the same episodes, every return of reset and step compared;
     returns the number of resets after the first."""
     envs = [
-        QuadrupedWalker(pd_loop=kind, max_episode_steps=SHORT_EPISODE, **env_config)
+        QuadrupedWalker(inner_loops=kind, max_episode_steps=SHORT_EPISODE, **env_config)
         for kind in ("compiled", "python")
     ]
     compiled, python = envs
     _assert_identical(*(env.reset(seed=seed, options=options) for env in envs), "reset")
     assert compiled._robot.compiled_loop is not None and python._robot.compiled_loop is None
+    assert isinstance(compiled._lidar, terrain.CompiledLidar) and not isinstance(
+        python._lidar, terrain.CompiledLidar
+    )
     rng, resets, episode_step = np.random.default_rng(seed), 0, 0
     for step in range(steps):
         action = policy(episode_step, rng)
@@ -105,7 +110,7 @@ def _lockstep(policy, seed: int, options: dict, steps: int = STEPS, **env_config
         (3, "flat", _alternating_extreme),
     ],
 )
-def test_both_loops_give_the_same_episodes_bit_for_bit(seed, terrain, policy, clip_calls):
+def test_both_implementations_give_the_same_episodes_bit_for_bit(seed, terrain, policy, clip_calls):
     resets = _lockstep(policy, seed, {}, terrain=terrain)
     assert resets >= 2
     assert clip_calls[0] > 0  # the velocity clip acted (in the Python loop; the C one matched it)
@@ -125,7 +130,7 @@ def test_both_loops_give_the_same_swings_with_the_body_held(clip_calls):
 @pytest.mark.smoke
 @needs_compiler
 def test_the_compiled_loop_is_the_default_where_it_builds(monkeypatch):
-    assert not isinstance(pd_loop.load(), str), pd_loop.load()
+    assert not isinstance(compiled.load(), str), compiled.load()
     env = QuadrupedWalker()
     env.reset(seed=0)
     assert isinstance(env._robot.compiled_loop, robot.CompiledPdLoop)
@@ -136,7 +141,7 @@ def test_the_compiled_loop_is_the_default_where_it_builds(monkeypatch):
     monkeypatch.setattr(robot.Robot, "apply_torques", python_loop_ran)
     for _ in range(5):
         env.step(np.zeros(8, np.float32))
-    python = QuadrupedWalker(pd_loop="python")  # where the patch does catch the Python loop
+    python = QuadrupedWalker(inner_loops="python")  # where the patch does catch the Python loop
     python.reset(seed=0)
     with pytest.raises(AssertionError, match="the Python PD loop ran"):
         python.step(np.zeros(8, np.float32))
@@ -147,11 +152,11 @@ def fresh_load(monkeypatch, tmp_path):
     """An empty cache directory and no library loaded yet in this process; afterwards the
     process loads the user's library again."""
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    pd_loop.load.cache_clear()
-    pd_loop._warn_fallback.cache_clear()
+    compiled.load.cache_clear()
+    compiled._warn_fallback.cache_clear()
     yield tmp_path
-    pd_loop.load.cache_clear()
-    pd_loop._warn_fallback.cache_clear()
+    compiled.load.cache_clear()
+    compiled._warn_fallback.cache_clear()
 
 
 # No compiler, and one that is there but fails (exit status 1, whatever its arguments).
@@ -163,35 +168,35 @@ FAILING_COMPILER = f"{shlex.quote(sys.executable)} -c 'raise SystemExit(1)'"
     [("/nonexistent/cc", "no C compiler"), (FAILING_COMPILER, "failed")],
     ids=["no-compiler", "compiler-fails"],
 )
-def test_without_the_compiled_loop_auto_runs_python_and_compiled_refuses(
+def test_without_the_compiled_loops_auto_runs_python_and_compiled_refuses(
     compiler, reason, fresh_load, monkeypatch, caplog
 ):
     monkeypatch.setenv("CC", compiler)
-    with caplog.at_level(logging.WARNING, logger="envs.pd_loop"):
-        env, python = QuadrupedWalker(), QuadrupedWalker(pd_loop="python")
+    with caplog.at_level(logging.WARNING, logger="envs.compiled"):
+        env, python = QuadrupedWalker(), QuadrupedWalker(inner_loops="python")
         _assert_identical(env.reset(seed=0), python.reset(seed=0))
-    assert env._robot.compiled_loop is None
-    assert "runs its Python PD loop" in caplog.text and reason in caplog.text
+    assert env._robot.compiled_loop is None and not isinstance(env._lidar, terrain.CompiledLidar)
+    assert "runs its Python loops" in caplog.text and reason in caplog.text
     rng = np.random.default_rng(0)
     for step in range(20):
         action = _random(step, rng)
         _assert_identical(env.step(action), python.step(action))
     assert not list(fresh_load.rglob("*.so")) and not list(fresh_load.rglob("*.partial"))
-    with pytest.raises(pd_loop.PdLoopUnavailable, match=reason):
-        QuadrupedWalker(pd_loop="compiled").reset(seed=0)
+    with pytest.raises(compiled.CompiledUnavailable, match=reason):
+        QuadrupedWalker(inner_loops="compiled").reset(seed=0)
 
 
 @needs_compiler
 def test_processes_compiling_at_once_each_load_a_whole_library(fresh_load):
     """Two builds at once (two env runners on a fresh machine): each renames its own file
     into place, the library is whole, no partial file is left."""
-    path, start = pd_loop.library_path(), threading.Barrier(2)
+    path, start = compiled.library_path(), threading.Barrier(2)
     errors = []
 
     def build():
         start.wait()
         try:
-            pd_loop._build(path)
+            compiled._build(path)
         except Exception as error:  # reported below
             errors.append(error)
 
@@ -202,11 +207,72 @@ def test_processes_compiling_at_once_each_load_a_whole_library(fresh_load):
         thread.join()
     assert not errors
     assert [p.name for p in path.parent.iterdir()] == [path.name]
-    assert not isinstance(pd_loop.load(), str)
-    assert QuadrupedWalker(pd_loop="compiled").reset(seed=0)
+    assert not isinstance(compiled.load(), str)
+    assert QuadrupedWalker(inner_loops="compiled").reset(seed=0)
 
 
-def test_pd_loop_is_validated():
-    assert EnvConfig().pd_loop == "auto"
-    with pytest.raises(ValueError, match="pd_loop must be one of"):
-        EnvConfig(pd_loop="c")
+def test_inner_loops_is_validated():
+    assert EnvConfig().inner_loops == "auto"
+    with pytest.raises(ValueError, match="inner_loops must be one of"):
+        EnvConfig(inner_loops="c")
+
+
+def _ray_poses(rng: np.random.Generator, course: terrain.Terrain, count: int) -> list[tuple[float, tuple]]:
+    """Body poses along the course: any angle, from just above the ground to high up, and
+    some on the exact x of a segment's end, where u is 0 or 1."""
+    x = rng.uniform(0.5, course.surface[-1, 0] - 0.5, count)
+    x[: count // 4] = rng.choice(course.segments[:, 0], count // 4)
+    y = course.ground_height(x) + rng.uniform(0.05, 3.0, count)
+    angle = rng.uniform(-np.pi, np.pi, count)
+    angle[: count // 8] = 0.0  # level: vertical rays along vertical pit walls and stump sides
+    return [(float(a), (float(px), float(py))) for a, px, py in zip(angle, x, y)]
+
+
+@needs_compiler
+@pytest.mark.parametrize(
+    ("seed", "kind", "lidar"), [(0, "rough", "new"), (1, "flat", "old"), (2, "rough", "old")]
+)
+def test_both_lidars_give_the_same_rays_bit_for_bit(seed, kind, lidar):
+    """envs/lidar.c against lidar_rays of envs/terrain.py on 600 poses over a course with
+    pits and stumps."""
+    from envs.quadruped_walker import lidar_angles
+    from envs.robot import LIDAR_ORIGINS_LOCAL
+
+    rng = np.random.default_rng(seed)
+    course = terrain.generate_terrain(rng, kind, ["pit", "stump", "pit", "stump"])
+    angles = lidar_angles(lidar)
+    directions_local = np.stack([np.sin(angles), -np.cos(angles)], axis=1)
+    library = compiled.compiled_library("compiled")
+    ours = terrain.terrain_lidar(library, course, LIDAR_ORIGINS_LOCAL, directions_local)
+    theirs = terrain.terrain_lidar(None, course, LIDAR_ORIGINS_LOCAL, directions_local)
+    hits = 0
+    for angle, position in _ray_poses(rng, course, 600):
+        compiled_rays, python_rays = (
+            ours(angle, position, C.LIDAR_RANGE),
+            theirs(angle, position, C.LIDAR_RANGE),
+        )
+        _assert_identical(compiled_rays, python_rays, f"pose {angle}, {position}")
+        hits += int((compiled_rays[2] < C.LIDAR_RANGE).sum())
+    assert hits > 600  # most poses see the ground
+
+
+def _course(segments: list[tuple[float, float, float, float]]) -> terrain.Terrain:
+    """A Terrain of just these segments (x1, y1, x2, y2), sorted by their min x as
+    generate_terrain sorts them."""
+    edges = np.array(segments, dtype=np.float64)
+    x1, y1, ex, ey = edges[:, 0], edges[:, 1], edges[:, 2] - edges[:, 0], edges[:, 3] - edges[:, 1]
+    columns = np.stack([x1, y1, ey, -ex, x1 * ey - y1 * ex])
+    surface = edges[:, :2]
+    return terrain.Terrain("flat", surface, (), edges, np.minimum(edges[:, 0], edges[:, 2]).tolist(), columns)
+
+
+@needs_compiler
+@pytest.mark.parametrize("library", ["compiled", "python"])
+def test_a_ray_through_a_segment_end_hits_it(library):
+    """Rays straight down onto the ends of a step's segments (u exactly 0 or 1) hit them,
+    past the wall's foot too (parallel to it); one past the course sees nothing."""
+    course = _course([(0.0, 0.0, 1.0, 0.0), (1.0, 0.0, 1.0, 0.5), (1.0, 0.5, 2.0, 0.5)])
+    down = np.array([[0.0, -1.0]])
+    lidar = terrain.terrain_lidar(compiled.compiled_library(library), course, np.zeros((1, 2)), down)
+    seen = {x: lidar(0.0, (x, 1.0), C.LIDAR_RANGE)[2][0] for x in (0.0, 0.5, 0.75, 2.0, 2.5)}
+    assert seen == {0.0: 1.0, 0.5: 1.0, 0.75: 1.0, 2.0: 0.5, 2.5: C.LIDAR_RANGE}

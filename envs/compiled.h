@@ -1,6 +1,6 @@
-/* The compiled PD loop of envs/robot.py (envs/pd_loop.c), declared once for the C compiler
-   and for cffi, which reads this file as it is (envs/pd_loop.py): no preprocessor lines
-   but integer #defines. */
+/* The env's compiled loops, the PD ticks of envs/robot.py (envs/pd_loop.c) and the LIDAR of
+   envs/terrain.py (envs/lidar.c), declared once for the C compiler and for cffi, which
+   reads this file as it is (envs/compiled.py): no preprocessor lines but integer #defines. */
 
 #define DRS_NUM_JOINTS 8
 #define DRS_NUM_LINKS 9
@@ -41,6 +41,24 @@ typedef struct drs_robot {
 void drs_pd_control(const drs_chipmunk *chipmunk, const drs_pd_params *params, drs_robot *robot,
                     const double *targets, const double *q_in, const double *qd_in, double *q,
                     double *qd, double *torques, double *errors);
+
+/* A terrain's LIDAR segments (envs/terrain.py's Terrain): the sorted min x of each, and
+   the five rows of segment_columns, each `count` long (x1, y1, ey, -ex, p1 x e). */
+typedef struct drs_terrain {
+    int count;
+    const double *xmin;
+    const double *columns;
+    double max_segment_width;
+} drs_terrain;
+
+/* The LIDAR of one body pose: `rays` rays from the body-frame origins and directions
+   (rays x 2 each), turned by the body's angle (cos_angle, sin_angle) and moved to its
+   position; writes the world-frame origins and directions (rays x 2) and the distance
+   along each ray to the first segment hit, max_range where nothing is hit. */
+void drs_lidar(const drs_terrain *terrain, int rays, const double *origins_local,
+               const double *directions_local, double cos_angle, double sin_angle,
+               double x, double y, double max_range, double *origins, double *directions,
+               double *distances);
 
 /* sizeof of the structs as the compiler laid them out, checked against cffi's. */
 int drs_struct_sizes(int which);
