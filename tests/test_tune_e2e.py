@@ -519,7 +519,9 @@ def test_two_runs_of_one_name_started_together_get_a_directory_each(tmp_path):
     assert len(names) == 2 and "exp6" in names
 
 
-STOPPED_RUN_ITERATIONS = 12
+# Room for seven stops: a session resumed for the last one (Ctrl-C after a checkpoint) must not
+# reach the stop before the test, polling on a loaded machine, sends it (with 12 it once did).
+STOPPED_RUN_ITERATIONS = 16
 EVERY_OTHER_ITERATION = ["--set", "checkpoint_config.checkpoint_frequency=2"]
 SHUTDOWN_SECONDS = 30  # Ray's processes after a drs that stopped (ray.shutdown)
 RAY_EXIT_SECONDS = 120  # ... and after a killed one: its raylet's agents see it within about a minute
