@@ -1,20 +1,20 @@
 name: exp2
 experiment_name: exp2
-started: '2026-12-18T11:10:58'
+started: '2026-12-23T23:01:05'
 command:
-- /work/main/tuning/cli.py
+- /work/main/.venv/bin/drs
 - run
 - experiments/thesis.yaml
 - --only
 - exp2
 - --set
 - seed=1
+- --restore
+- results/exp2_seed1/checkpoint_000015
 - --storage
 - runs/seed1
-- --max-concurrent
-- '1'
 seed: 1
-git_commit: 66d004b8b7d275ad8cb06413f3e5b5fc85eb87e5
+git_commit: 268572a3367e30be03ff001ce79555f55f7564b2
 python: 3.11.7
 host: vm
 packages:
@@ -66,6 +66,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/train/results/exp2_seed1/checkpoint_000015
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -94,11 +100,26 @@ sessions:
   - --max-concurrent
   - '1'
   iterations_reached: 154
+- started: '2026-12-23T23:01:05'
+  ended: '2026-12-24T00:55:26'
+  command:
+  - /work/main/.venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp2
+  - --set
+  - seed=1
+  - --restore
+  - results/exp2_seed1/checkpoint_000015
+  - --storage
+  - runs/seed1
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-18T11:47:20'
+  recorded: '2026-12-24T00:55:26'
   trials:
-    PPO_QuadrupedWalker-v0_b3952_00000_0_2026-12-18_11-10-58:
-      iterations: 154
-      entropy_converged_at: -1
+    PPO_QuadrupedWalker-v0_bb9ba_00000_0_2026-12-23_23-01-05:
+      iterations: 1000
+      entropy_converged_at: 500
       learner_update: jax
-      checkpoint: /work/main/runs/seed1/exp2/PPO_QuadrupedWalker-v0_b3952_00000_0_2026-12-18_11-10-58/checkpoint_000015
+      checkpoint: /work/train/runs/seed1/exp2/PPO_QuadrupedWalker-v0_bb9ba_00000_0_2026-12-23_23-01-05/checkpoint_000084
