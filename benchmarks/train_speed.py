@@ -9,7 +9,10 @@ minibatch 20, 20 epochs), split into sampling and learner time, for:
   lean-2rv  ... and 2 env runners x 5 vectorised envs each (experiments/thesis.yaml's layout)
   lean-compiled-2rv ... with each minibatch step torch.compile'd (compile_update)
   jax-2rv   ... with the whole update one XLA program (jax_update, the default)
-  fast-2rv  ... and the lean sampler (tuning/sampler.py): experiments/thesis.yaml today
+  fast-2rv-1p ... and the lean sampler (tuning/sampler.py), the whole update in the
+            learner's process (experiments/thesis.yaml until session 20)
+  fast-2rv  ... with the value function's half of the update in its own process at the
+            same time (tuning/critic_process.py): experiments/thesis.yaml today
   rllib-2rv RLlib's learner with that sampling
 All variants but fast-2rv sample with RLlib's env runner (sampler=rllib), all lean ones
 but jax-2rv and fast-2rv run the learner's torch path (jax_update=false).
@@ -59,6 +62,14 @@ VARIANTS = {
         "overrides": [TORCH, RLLIB_SAMPLER, "learner_config_dict.compile_update=true"],
     },
     "jax-2rv": {"learner": "lean", "overrides": [RLLIB_SAMPLER, "learner_config_dict.jax_update=true"]},
+    "fast-2rv-1p": {
+        "learner": "lean",
+        "overrides": [
+            "sampler=lean",
+            "learner_config_dict.jax_update=true",
+            "learner_config_dict.critic_process=false",
+        ],
+    },
     "fast-2rv": {"learner": "lean", "overrides": ["sampler=lean", "learner_config_dict.jax_update=true"]},
     "rllib-2rv": {"learner": "rllib", "overrides": [RLLIB_SAMPLER]},
 }
@@ -165,13 +176,15 @@ def torch_floor(updates: int = UPDATES) -> float:
     return time.perf_counter() - start
 
 
-def jax_update_alone(updates: int = UPDATES, repeats: int = 3) -> float:
+def jax_update_alone(updates: int = UPDATES, repeats: int = 3, critic_process: bool = False) -> float:
     """Seconds for one appendix-A update (`updates` minibatch steps of MINIBATCH rows from a
     4000-row batch) through tuning/jax_update.py alone, on random data: the least that
-    the learner's update can take here (fastest of `repeats`, after compiling)."""
+    the learner's update can take here (fastest of `repeats`, after compiling); with
+    `critic_process`, the value function's half in its own process at the same time."""
     import numpy as np
 
     from tuning import jax_update
+    from tuning.critic_process import CriticProcess
 
     def linear(name: str, inputs: int, outputs: int) -> dict:
         return {
@@ -214,11 +227,16 @@ def jax_update_alone(updates: int = UPDATES, repeats: int = 3) -> float:
         "kl_coeff": 1.0,
     }
     settings = {"window": 200, "vf_clip_mode": "ppo2", "use_kl": True, "adam": (0.9, 0.999, 1e-8)}
+    critic = CriticProcess() if critic_process else None
     times = []
     for _ in range(repeats + 1):  # the first compiles
         start = time.perf_counter()
-        jax_update.run_update(layers, params, zeros, zeros, 0.0, hyper, batch, plan, **settings)
+        jax_update.run_update(
+            layers, params, zeros, zeros, 0.0, hyper, batch, plan, **settings, critic=critic
+        )
         times.append(time.perf_counter() - start)
+    if critic is not None:
+        critic.close()
     return min(times[1:])
 
 
@@ -321,7 +339,8 @@ def main() -> None:
         return
     floors = {}
     if not args.no_floor:
-        floors["JAX update alone (tuning/jax_update.py)"] = jax_update_alone()
+        floors["JAX update alone (tuning/jax_update.py), in one process"] = jax_update_alone()
+        floors["JAX update alone, the value half in its own process"] = jax_update_alone(critic_process=True)
         floors["plain-PyTorch learner floor"] = torch_floor()
     pair = side_by_side(args.iterations) if args.side_by_side else None
     through_drs = drs_run(args.drs_run) if args.drs_run else None

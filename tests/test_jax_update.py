@@ -1,13 +1,18 @@
-"""tuning/jax_update.py, the whole update as one XLA program, step for step against the
+"""tuning/jax_update.py, the whole update as XLA programs, step for step against the
 torch path's `minibatch_step` (the same loss, the same Adam, the same minibatches): both
 value clips, with and without the KL term, masked rows, non-finite gradients, and the
-networks it reads off RLlib's module (or refuses to)."""
+networks it reads off RLlib's module (or refuses to); the value function's half in its own
+process (tuning/critic_process.py): the same numbers bit for bit, the learner's own process
+where that one ends, its errors raised in the learner."""
+
+import logging
 
 import numpy as np
 import pytest
 import torch
 
 from tuning import jax_update
+from tuning.critic_process import CriticProcess
 from tuning.learner import ActorCritic
 from tuning.ppo_update import cyclic_minibatch_indices, minibatch_step
 
@@ -66,8 +71,8 @@ def _batch(seed: int = 0) -> dict[str, np.ndarray]:
     return batch
 
 
-def _both(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple[dict, dict, list]:
-    """The same STEPS Adam steps through run_update and through minibatch_step."""
+def _update_inputs(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple:
+    """run_update's arguments for STEPS Adam steps from the test module's weights."""
     network = ActorCritic(_Module())
     params = {name: param.detach().numpy().copy() for name, param in network.named_parameters()}
     zeros = {name: np.zeros_like(value) for name, value in params.items()}
@@ -75,20 +80,16 @@ def _both(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple[dict,
     plan = cyclic_minibatch_indices(ROWS, MINIBATCH, STEPS, True)
     hyper = {"lr": 1e-3, "clip_param": 0.3, "vf_clip_param": VF_CLIP, "vf_loss_coeff": 0.62}
     hyper.update(entropy_coeff=0.01, kl_coeff=kl_coeff or 0.0)
-    whole = jax_update.run_update(
-        jax_update.network_layers(network),
-        params,
-        zeros,
-        zeros,
-        0.0,
-        hyper,
-        batch,
-        plan,
-        window=WINDOW,
-        vf_clip_mode=vf_clip_mode,
-        use_kl=kl_coeff is not None,
-        adam=ADAM,
-    )
+    arguments = (jax_update.network_layers(network), params, zeros, zeros, 0.0, hyper, batch, plan)
+    settings = {"window": WINDOW, "vf_clip_mode": vf_clip_mode, "use_kl": kl_coeff is not None, "adam": ADAM}
+    return network, arguments, settings
+
+
+def _both(batch: dict, vf_clip_mode: str, kl_coeff: float | None) -> tuple[dict, dict, list]:
+    """The same STEPS Adam steps through run_update and through minibatch_step."""
+    network, arguments, settings = _update_inputs(batch, vf_clip_mode, kl_coeff)
+    params, plan = arguments[1], arguments[-1]
+    whole = jax_update.run_update(*arguments, **settings)
     current = {name: torch.from_numpy(value.copy()) for name, value in params.items()}
     first = {name: torch.zeros_like(value) for name, value in current.items()}
     second = {name: torch.zeros_like(value) for name, value in current.items()}
@@ -161,6 +162,54 @@ def test_a_nan_gradient_is_zeroed_as_the_torch_step_zeroes_it():
     for name, value in stepped["params"].items():
         assert np.isfinite(whole["params"][name]).all()
         np.testing.assert_allclose(whole["params"][name], value.numpy(), rtol=1e-5, atol=1e-7)
+
+
+def _assert_identical(first: dict, second: dict) -> None:
+    assert first.keys() == second.keys()
+    for key, value in first.items():
+        if isinstance(value, dict):
+            assert value.keys() == second[key].keys(), key
+            for name in value:
+                np.testing.assert_array_equal(value[name], second[key][name], err_msg=f"{key}/{name}")
+        else:
+            np.testing.assert_array_equal(value, second[key], err_msg=key)
+
+
+@pytest.fixture
+def critic():
+    process = CriticProcess()
+    yield process
+    process.close()
+
+
+@pytest.mark.parametrize("vf_clip_mode", ["ppo2", "ray"])
+def test_the_value_half_in_its_own_process_gives_the_same_numbers_bit_for_bit(critic, vf_clip_mode):
+    _, arguments, settings = _update_inputs(_batch(), vf_clip_mode, 1.0)
+    here = jax_update.run_update(*arguments, **settings)
+    for updates in (1, 2):  # the process serves one update after another
+        _assert_identical(here, jax_update.run_update(*arguments, **settings, critic=critic))
+        assert critic.updates == updates and not critic.failed
+
+
+def test_a_critic_process_that_ended_is_replaced_by_the_learners_own(critic, caplog):
+    _, arguments, settings = _update_inputs(_batch(), "ppo2", 1.0)
+    here = jax_update.run_update(*arguments, **settings, critic=critic)
+    critic._process.kill()
+    critic._process.wait()
+    with caplog.at_level(logging.WARNING):
+        _assert_identical(here, jax_update.run_update(*arguments, **settings, critic=critic))
+    assert critic.failed and critic.updates == 1
+    assert "runs in the learner's process" in caplog.text
+    _assert_identical(here, jax_update.run_update(*arguments, **settings, critic=critic))  # and stays here
+
+
+def test_an_error_in_the_critic_process_is_raised_in_the_learner(critic):
+    batch = _batch()
+    batch["value_targets"] = np.zeros((ROWS, 3), np.float32)  # the value half's loss cannot broadcast it
+    _, arguments, settings = _update_inputs(batch, "ppo2", 1.0)
+    with pytest.raises(RuntimeError, match="failed in its process"):
+        jax_update.run_update(*arguments, **settings, critic=critic)
+    assert not critic.failed  # the process lives on: the error was the job's
 
 
 def test_rllibs_default_module_is_read_with_its_log_std_clip():

@@ -14,6 +14,7 @@ import torch
 
 from tuning import experiment, experiment_file
 from tuning import learner as learner_module
+from tuning.callbacks import COMPILED_PROGRAMS
 from tuning.learner import LeanPPOTorchLearner, _all_finite
 from tuning.model import normc_
 from tuning.ppo_update import value_loss
@@ -85,7 +86,7 @@ def _first_iteration(
     if learner == "lean":  # did the update run the learner's own minibatch steps, and how?
         result["update_program"] = algorithm.learner_group._learner.update_program
         result["own_step"] = result["update_program"] != "rllib"
-        result["compiled"] = result["update_program"] in ("jax", "torch-compiled")
+        result["compiled"] = result["update_program"] in COMPILED_PROGRAMS
         (optimizer,) = algorithm.learner_group._learner._named_optimizers.values()
         result["adam_steps"] = {float(state["step"]) for state in optimizer.state.values()}
     algorithm.stop()
@@ -107,7 +108,8 @@ def test_same_seed_same_initial_weights_and_sampled_batch(both_learners):
 
 def test_first_iteration_losses_and_updated_weights_agree(both_learners):
     (rllib, rllib_before, rllib_after), (lean, _, lean_after) = both_learners
-    assert lean["update_program"] == "jax"  # the whole update as one XLA program, not RLlib's path
+    # the update as XLA programs, the value function's in its own process, not RLlib's path
+    assert lean["update_program"] == "jax+critic-process"
     # Every minibatch of the plan was an Adam step (about 400 samples / 20 x 3 epochs), and
     # torch's Adam state, which checkpoints save, counts them.
     assert lean["adam_steps"] == {float(lean["minibatches"])} and 60 <= lean["minibatches"] <= 70
@@ -281,9 +283,22 @@ def eager_ppo2():
     return eager
 
 
-def test_the_jax_update_learns_what_the_torch_update_learns(eager_ppo2):
+@pytest.fixture(scope="module")
+def jax_ppo2():
     whole = _first_iteration("lean", vf_clip="ppo2")
-    assert whole[0]["update_program"] == "jax"
+    assert whole[0]["update_program"] == "jax+critic-process"
+    return whole
+
+
+def test_the_value_half_updates_in_its_own_process_as_in_the_learners_bit_for_bit(jax_ppo2):
+    alone = _first_iteration("lean", vf_clip="ppo2", extra=("learner_config_dict.critic_process=false",))
+    assert alone[0]["update_program"] == "jax"
+    _assert_same_update(alone, jax_ppo2, relative=0.0)
+    assert alone[0]["adam_steps"] == jax_ppo2[0]["adam_steps"]
+
+
+def test_the_jax_update_learns_what_the_torch_update_learns(eager_ppo2, jax_ppo2):
+    whole = jax_ppo2
     _assert_same_update(eager_ppo2, whole, relative=1e-3)
     torch_state, jax_state = (
         eager_ppo2[0]["learners"]["default_policy"],

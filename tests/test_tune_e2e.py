@@ -129,7 +129,8 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tiny_run):
     ):
         assert key in learner, key
     assert last["config"]["learner_config_dict"]["vf_clip"] == "ppo2"  # thesis.yaml's default
-    assert last["drs"]["learner_compiled"] and last["drs"]["learner_update"] == "jax"  # one XLA program
+    assert last["drs"]["learner_compiled"]  # XLA programs, the value half in its own process:
+    assert last["drs"]["learner_update"] == "jax+critic-process"
     assert last["drs"]["entropy_converged_at"] == -1  # algorithm 4 evaluated, window (500) not full
     assert last["drs"]["critic_collapsed"] == 0 and last["drs"]["critic_collapsed_at"] == -1  # watched
     assert last["num_env_steps_sampled_lifetime"] >= 400
@@ -142,7 +143,7 @@ def test_run_writes_checkpoints_tensorboard_metrics_and_run_info(tiny_run):
     assert info["experiment"]["config"]["train_batch_size"] == 200  # the resolved entry
     (outcome,) = info["outcome"]["trials"].values()
     assert outcome["iterations"] == 2 and outcome["entropy_converged_at"] == -1
-    assert outcome["learner_update"] == "jax"  # the record says which learner trained it
+    assert outcome["learner_update"] == "jax+critic-process"  # the record says which learner trained it
     assert f"drs resume {run_dir}" in output
     # One progress line per iteration; no Tune tables, no warnings from RLlib's imports.
     for iteration in (1, 2):

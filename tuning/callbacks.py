@@ -5,6 +5,7 @@ Logged by the env runners as `env_runners/<name>`, averaged over the last
 100 by default); by the evaluation env runner as `evaluation/env_runners/<name>`, over one
 evaluation, and per terrain as `evaluation/env_runners/<terrain>/<name>`."""
 
+import gc
 import io
 import json
 import math
@@ -123,6 +124,21 @@ def _has_own_checkpoint(algorithm: Any) -> bool:
     )
 
 
+def freeze_long_lived_objects() -> int:
+    """Take the objects this process has now (the modules torch, Ray and JAX loaded, the
+    env, the networks: 420-510 thousand in a trial's processes) out of the garbage
+    collector's full collections, which walk every one of them: 0.22-0.27 s each, every
+    two or three iterations in each process, wherever it falls (in the sampling phase, the
+    other env runner waits for it). They live as long as the process anyway. Returns how
+    many are frozen."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
+COMPILED_PROGRAMS = ("jax", "jax+critic-process", "torch-compiled")  # tuning/learner.py's update_program
+
+
 def _learner_hyperparameters(learner: Any) -> dict[str, float]:
     """The learning rate in the optimizers, the clip_param the loss reads, and what runs
     the update (tuning/learner.py's update_program; "rllib" for RLlib's own learner) and
@@ -137,7 +153,7 @@ def _learner_hyperparameters(learner: Any) -> dict[str, float]:
         "lr": float(next(iter(lrs))) if len(lrs) == 1 else float("nan"),
         "clip_param": float(learner.config.get_config_for_module(module_id).clip_param),
         "update": getattr(learner, "update_program", "rllib"),
-        "compiled": getattr(learner, "update_program", "rllib") in ("jax", "torch-compiled"),
+        "compiled": getattr(learner, "update_program", "rllib") in COMPILED_PROGRAMS,
     }
 
 
@@ -215,8 +231,8 @@ class ThesisMetrics(RLlibCallback):
 
     Also, in each training result, under `drs/`: torch_threads (the learner process's torch
     thread count, to show the pinning at work), learner_lr, learner_clip_param,
-    learner_update ("jax", "torch-compiled", "torch-eager" or "rllib") and learner_compiled
-    (what the learner actually uses), after a checkpoint restore the lr found in the restored
+    learner_update (COMPILED_PROGRAMS, "torch-eager" or "rllib") and learner_compiled (what
+    the learner actually uses), after a checkpoint restore the lr found in the restored
     optimizer and the lr applied, and where the trial runs on a cluster: the Ray node ids
     of the algorithm (and its local learner) and of the env runners, and the node count.
 
@@ -244,6 +260,8 @@ class ThesisMetrics(RLlibCallback):
 
         runners = algorithm.env_runner_group
         remote = runners.num_remote_env_runners() > 0
+        freeze_long_lived_objects()
+        runners.foreach_env_runner(lambda runner: freeze_long_lived_objects(), local_env_runner=not remote)
         runner_nodes = runners.foreach_env_runner(
             lambda runner: ray.get_runtime_context().get_node_id(), local_env_runner=not remote
         )

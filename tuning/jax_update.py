@@ -1,10 +1,13 @@
-"""One iteration's whole PPO update, every minibatch step, as one XLA program (JAX).
+"""One iteration's whole PPO update, every minibatch step, as two XLA programs (JAX): one
+for the policy's network, one for the value function's (`HALVES`), which can run at once
+in two processes (tuning/critic_process.py).
 
 tuning/learner.py's own minibatch loop makes each of appendix A's 4000 Adam steps one call
 from Python into a compiled torch graph; the calls, not the arithmetic, are most of its
-time (BENCHMARKS.md). Here one `jax.lax.fori_loop` runs all the steps inside one program,
-which is compiled once per trial (and per padded batch shape) and called once per
-iteration.
+time (BENCHMARKS.md). Here one `jax.lax.fori_loop` runs all the steps of a half inside one
+program, which is compiled once per trial (and per padded batch shape) and called once
+per iteration. The halves give the same parameters, Adam moments and values, bit for bit,
+as the one program over both networks that they replace (session 20).
 
 What it computes is what tuning/ppo_update.py's `minibatch_step` computes, step for step:
 - the networks are read off the torch module (`network_layers`: linear layers, tanh or
@@ -37,7 +40,7 @@ import functools
 import importlib.util
 import math
 import os
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -49,8 +52,39 @@ Layer = tuple
 Arrays = dict[str, np.ndarray]
 # The settings of the loss that are numbers (traced: changing one does not recompile).
 HYPERPARAMETERS = ("lr", "clip_param", "vf_clip_param", "vf_loss_coeff", "entropy_coeff", "kl_coeff")
-# What ppo_loss reports per step (RLlib's names).
-STATISTICS = ("policy_loss", "vf_loss", "vf_loss_unclipped", "entropy", "mean_kl_loss", "vf_clipped_fraction")
+
+
+class Half(NamedTuple):
+    """One half of the update: its networks (encoder, head), the statistics its loss
+    reports per step (RLlib's names), the one of them averaged over the last steps, and
+    the batch columns its loss reads."""
+
+    networks: tuple[str, str]
+    statistics: tuple[str, ...]
+    windowed: str
+    columns: tuple[str, ...]
+
+
+# The policy and the value function share no parameters, and nothing couples their
+# gradients (no gradient clip over both, Adam per parameter): the policy's gradients come
+# from the policy's terms of the loss alone, the value function's from the value term
+# alone. So the update is two independent programs, which can run at once in two
+# processes (tuning/critic_process.py).
+HALVES = {
+    "policy": Half(
+        ("actor", "pi"),
+        ("policy_loss", "entropy", "mean_kl_loss"),
+        "mean_kl_loss",
+        ("obs", "dist_inputs", "actions", "logp", "advantages", "mask"),
+    ),
+    "value": Half(
+        ("critic", "vf"),
+        ("vf_loss", "vf_loss_unclipped", "vf_clipped_fraction"),
+        "vf_clipped_fraction",
+        ("obs", "value_targets", "vf_preds", "mask"),
+    ),
+}
+STATISTICS = (*HALVES["policy"].statistics, *HALVES["value"].statistics)
 # The batch's rows and the plan's steps are padded to multiples of these: both change
 # from iteration to iteration (episode ends add rows, and RLlib's iterator makes as many
 # minibatches as the rows need), and every new shape would compile the program again
@@ -143,16 +177,10 @@ def _forward(jnp: Any, layers: tuple[Layer, ...], params: dict, x: Any) -> Any:
     return x
 
 
-def ppo_loss(
-    jnp: Any, dist_inputs: Any, values: Any, batch: dict, hyper: dict, vf_clip_mode: str, use_kl: bool
-) -> tuple[Any, dict]:
-    """tuning.ppo_update.ppo_loss in jax.numpy, term for term (see there)."""
-    mask = batch["mask"]
-    valid = mask.sum()
-
-    def mean(data: Any) -> Any:
-        return jnp.where(mask, data, 0.0).sum() / valid
-
+def policy_loss(jnp: Any, dist_inputs: Any, batch: dict, hyper: dict, use_kl: bool) -> tuple[Any, dict]:
+    """The policy's terms of tuning.ppo_update.ppo_loss in jax.numpy, term for term (see
+    there): the clipped surrogate, the entropy bonus and the KL term."""
+    mean = _masked_mean(jnp, batch["mask"])
     mean_now, log_std_now = jnp.split(dist_inputs, 2, axis=-1)
     mean_then, log_std_then = jnp.split(batch["dist_inputs"], 2, axis=-1)
     std_now, std_then = jnp.exp(log_std_now), jnp.exp(log_std_then)
@@ -168,6 +196,16 @@ def ppo_loss(
         -1
     )
     mean_kl = mean(kl)
+    total = mean(-surrogate - hyper["entropy_coeff"] * entropy)
+    if use_kl:
+        total = total + hyper["kl_coeff"] * mean_kl
+    return total, {"policy_loss": -mean(surrogate), "entropy": mean(entropy), "mean_kl_loss": mean_kl}
+
+
+def value_loss(jnp: Any, values: Any, batch: dict, hyper: dict, vf_clip_mode: str) -> tuple[Any, dict]:
+    """The value function's term of tuning.ppo_update.ppo_loss in jax.numpy (see there),
+    with the `ppo2` or `ray` value clip, weighted by vf_loss_coeff."""
+    mean = _masked_mean(jnp, batch["mask"])
     targets, vf_clip = batch["value_targets"], hyper["vf_clip_param"]
     squared_error = (values - targets) ** 2
     if vf_clip_mode == "ray":
@@ -178,18 +216,18 @@ def ppo_loss(
         clipped_error = (old + jnp.clip(moved, -vf_clip, vf_clip) - targets) ** 2
         vf_cut = (jnp.abs(moved) > vf_clip) & (clipped_error > squared_error)
         vf_loss = jnp.maximum(squared_error, clipped_error)
-    total = mean(-surrogate + hyper["vf_loss_coeff"] * vf_loss - hyper["entropy_coeff"] * entropy)
-    if use_kl:
-        total = total + hyper["kl_coeff"] * mean_kl
     stats = {
-        "policy_loss": -mean(surrogate),
         "vf_loss": mean(vf_loss),
         "vf_loss_unclipped": mean(squared_error),
-        "entropy": mean(entropy),
-        "mean_kl_loss": mean_kl,
         "vf_clipped_fraction": mean(vf_cut.astype(jnp.float32)),
     }
-    return total, stats
+    return mean(hyper["vf_loss_coeff"] * vf_loss), stats
+
+
+def _masked_mean(jnp: Any, mask: Any) -> Any:
+    """The mean over the rows the loss mask keeps, as RLlib takes it."""
+    valid = mask.sum()
+    return lambda data: jnp.where(mask, data, 0.0).sum() / valid
 
 
 def _one_thread_backend() -> None:
@@ -227,24 +265,27 @@ def _compilation_cache() -> None:
 
 
 @functools.cache
-def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple[float, float, float]) -> Any:
-    """The jitted update for one network layout and the loss's static settings."""
+def _compiled_half(
+    half: str, layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple[float, float, float]
+) -> Any:
+    """The jitted update of one half for its networks' layout and the loss's static settings."""
     import jax
     import jax.numpy as jnp
 
     _one_thread_backend()
     _compilation_cache()
     parts = dict(layers)
+    encoder, head = HALVES[half].networks
+    windowed = HALVES[half].windowed
     beta1, beta2, eps = adam
 
     def loss_of(params: dict, minibatch: dict, hyper: dict) -> tuple:
-        dist_inputs = _forward(
-            jnp, parts["pi"], params, _forward(jnp, parts["actor"], params, minibatch["obs"])
-        )
-        values = _forward(jnp, parts["vf"], params, _forward(jnp, parts["critic"], params, minibatch["obs"]))
-        values = values[..., 0]
-        total, stats = ppo_loss(jnp, dist_inputs, values, minibatch, hyper, vf_clip_mode, use_kl)
-        return total, (stats, values)
+        outputs = _forward(jnp, parts[head], params, _forward(jnp, parts[encoder], params, minibatch["obs"]))
+        if half == "policy":
+            total, stats = policy_loss(jnp, outputs, minibatch, hyper, use_kl)
+            return total, (stats, None)
+        total, stats = value_loss(jnp, outputs[..., 0], minibatch, hyper, vf_clip_mode)
+        return total, (stats, outputs[..., 0])
 
     def adam_step(params: dict, grads: dict, exp_avg: dict, exp_avg_sq: dict, step: Any, lr: Any) -> tuple:
         step_size = lr / (1 - beta1**step)
@@ -279,39 +320,34 @@ def _compiled_update(layers: tuple, vf_clip_mode: str, use_kl: bool, adam: tuple
                 carry["params"], grads, carry["exp_avg"], carry["exp_avg_sq"], step, hyper["lr"]
             )
             in_window = index >= steps - window
-            recent = jnp.stack([stats["vf_clipped_fraction"], stats["mean_kl_loss"]])
-            return {
+            out = {
                 "params": params,
                 "exp_avg": exp_avg,
                 "exp_avg_sq": exp_avg_sq,
                 "step": step,
                 "stats": {**stats, "total_loss": total},
-                "values": values,
-                "targets": minibatch["value_targets"],
-                "window_sums": carry["window_sums"] + jnp.where(in_window, recent, 0.0),
+                "window_sum": carry["window_sum"] + jnp.where(in_window, stats[windowed], 0.0),
             }
+            if half == "value":  # the last minibatch's, for the explained variance
+                out["values"], out["targets"] = values, minibatch["value_targets"]
+            return out
 
-        # What the last step leaves (the loss's statistics, values, targets) and the sums
+        # What the last step leaves (the loss's statistics, values, targets) and the sum
         # over the window ride in the loop's state: per-step outputs stacked by a scan
         # cost about as much as the update itself on XLA's CPU backend.
-        rows = jnp.zeros(plan.shape[1], jnp.float32)
         start = {
             "params": params,
             "exp_avg": exp_avg,
             "exp_avg_sq": exp_avg_sq,
             "step": step,
-            "stats": dict.fromkeys((*STATISTICS, "total_loss"), jnp.float32(0)),
-            "values": rows,
-            "targets": rows,
-            "window_sums": jnp.zeros(2, jnp.float32),
+            "stats": dict.fromkeys((*HALVES[half].statistics, "total_loss"), jnp.float32(0)),
+            "window_sum": jnp.float32(0),
         }
+        if half == "value":
+            start["values"] = start["targets"] = jnp.zeros(plan.shape[1], jnp.float32)
         final = jax.lax.fori_loop(0, steps, one_step, start)
-        window_means = final.pop("window_sums") / window
-        return {
-            **final,
-            "vf_clipped_fraction_window": window_means[0],
-            "mean_kl_loss_window": window_means[1],
-        }
+        final[f"{windowed}_window"] = final.pop("window_sum") / window
+        return final
 
     return jax.jit(update)
 
@@ -330,28 +366,87 @@ def run_update(
     vf_clip_mode: str,
     use_kl: bool,
     adam: tuple[float, float, float],
+    critic: Any = None,
 ) -> dict[str, Any]:
-    """Every minibatch step of `plan` (row indices, one row per Adam step) on `batch`, as
-    one program. Returns the new parameters, Adam moments and step count; the last step's
-    total loss and statistics (`stats`), values and value targets; and the means of the
-    share the value clip cut and of the KL over the last `window` steps (numpy)."""
+    """Every minibatch step of `plan` (row indices, one row per Adam step) on `batch`: the
+    policy's half here, the value function's in `critic` (a CriticProcess, at the same
+    time) or here after it. Returns the new parameters, Adam moments and step count; the
+    last step's total loss and statistics (`stats`), values and value targets; and the
+    means of the share the value clip cut and of the KL over the last `window` steps."""
+    window = max(1, min(window, len(plan)))
+    settings = {"window": window, "vf_clip_mode": vf_clip_mode, "use_kl": use_kl, "adam": adam}
+    state = (params, exp_avg, exp_avg_sq, step, hyper, batch, plan)
+    jobs = {half: half_job(half, layers, *state, **settings) for half in HALVES}
+    started = critic is not None and critic.start(jobs["value"])
+    policy = run_half(**jobs["policy"])
+    value = critic.finish() if started else run_half(**jobs["value"])
+    merged = {key: {**policy[key], **value[key]} for key in ("params", "exp_avg", "exp_avg_sq", "stats")}
+    merged["stats"]["total_loss"] = np.array(policy["stats"]["total_loss"] + value["stats"]["total_loss"])
+    return {**value, **policy, **merged}
+
+
+def half_job(
+    half: str,
+    layers: dict[str, tuple[Layer, ...]],
+    params: Arrays,
+    exp_avg: Arrays,
+    exp_avg_sq: Arrays,
+    step: float,
+    hyper: dict[str, float],
+    batch: Arrays,
+    plan: np.ndarray,
+    **settings: Any,
+) -> dict[str, Any]:
+    """run_half's arguments for one half: its networks, their parameters and Adam
+    moments, and the batch columns its loss reads (plain data, to send to a process)."""
+    own_layers = {part: layers[part] for part in HALVES[half].networks}
+    linear = [layer for part in own_layers.values() for layer in part if layer[0] == "linear"]
+    names = [name for layer in linear for name in layer[1:]]
+    columns = [name for name in HALVES[half].columns if batch.get(name) is not None]
+    if settings["vf_clip_mode"] == "ray":  # the clip needs no old values
+        columns = [name for name in columns if name != "vf_preds"]
+    return {
+        "half": half,
+        "layers": own_layers,
+        "params": {name: params[name] for name in names},
+        "exp_avg": {name: exp_avg[name] for name in names},
+        "exp_avg_sq": {name: exp_avg_sq[name] for name in names},
+        "step": step,
+        "hyper": hyper,
+        "batch": {name: batch[name] for name in columns},
+        "plan": plan,
+        **settings,
+    }
+
+
+def run_half(
+    half: str,
+    layers: dict[str, tuple[Layer, ...]],
+    params: Arrays,
+    exp_avg: Arrays,
+    exp_avg_sq: Arrays,
+    step: float,
+    hyper: dict[str, float],
+    batch: Arrays,
+    plan: np.ndarray,
+    *,
+    window: int,
+    vf_clip_mode: str,
+    use_kl: bool,
+    adam: tuple[float, float, float],
+) -> dict[str, Any]:
+    """Every minibatch step of one half as one program; its outputs as numpy arrays."""
     import jax.numpy as jnp
 
-    update = _compiled_update(tuple(sorted(layers.items())), vf_clip_mode, use_kl, adam)
-    as_jax = {
-        name: jnp.asarray(_padded(array, ROW_BUCKET)) for name, array in batch.items() if array is not None
-    }
-    if vf_clip_mode == "ray":
-        as_jax.pop("vf_preds", None)
+    update = _compiled_half(half, tuple(sorted(layers.items())), vf_clip_mode, use_kl, tuple(adam))
     numbers = {name: jnp.float32(hyper.get(name, 0.0)) for name in HYPERPARAMETERS}
-    window = max(1, min(window, len(plan)))
     final = update(
         params,
         exp_avg,
         exp_avg_sq,
         jnp.float32(step),
         numbers,
-        as_jax,
+        {name: jnp.asarray(_padded(array, ROW_BUCKET)) for name, array in batch.items()},
         jnp.asarray(_padded(plan, STEP_BUCKET), dtype=jnp.int32),
         jnp.int32(len(plan)),
         jnp.int32(window),

@@ -18,8 +18,10 @@ benchmarks/train_speed.py, BENCHMARKS.md), without changing what is computed:
   builds distribution objects and logs metrics for every minibatch. Here the minibatches
   are gathered once per iteration as tensors, in exactly the order RLlib's
   MiniBatchCyclicIterator would draw them (same cycling, same `np.random` shuffles), and
-  all the Adam steps run as one XLA program (tuning/jax_update.py,
-  `learner_config_dict.jax_update`, default true where JAX is installed). Otherwise each
+  all the Adam steps run as XLA programs (tuning/jax_update.py,
+  `learner_config_dict.jax_update`, default true where JAX is installed), the value
+  function's at the same time as the policy's in a second process
+  (tuning/critic_process.py, `learner_config_dict.critic_process`, default true). Otherwise each
   Adam step is one function of the parameters and Adam's moments (`minibatch_step`: the
   same loss on the policy and value networks' layers, its gradients by torch.func,
   torch's Adam formula), `torch.compile`d into one graph
@@ -59,6 +61,7 @@ from ray.rllib.utils.minibatch_utils import MiniBatchCyclicIterator
 from ray.rllib.utils.torch_utils import explained_variance
 
 from tuning import jax_update, update_steps
+from tuning.critic_process import CriticProcess
 from tuning.ppo_update import (
     KL_KEY,
     VF_CLIPPED_FRACTION_KEY,
@@ -76,6 +79,9 @@ COMPILE_KEY = "compile_update"
 # In config.learner_config_dict: the whole update as one XLA program (tuning/jax_update.py;
 # the default where JAX is installed), else one torch call per minibatch step.
 JAX_KEY = "jax_update"
+# In config.learner_config_dict: the JAX update's value-function half in a second process,
+# at the same time as the policy's half here (tuning/critic_process.py; the default).
+CRITIC_PROCESS_KEY = "critic_process"
 
 logger = logging.getLogger(__name__)
 
@@ -148,6 +154,7 @@ class LeanPPOTorchLearner(PPOTorchLearner):
     _planned_minibatches: tuple[int, int, bool] | None = None  # size, count, shuffle
     _minibatch_step: Any = None  # minibatch_step for this learner's module, possibly compiled
     _jax_layouts: dict  # module id -> its networks for tuning/jax_update.py, or None: the torch path
+    _critic_process: CriticProcess | None = None
 
     @property
     def vf_clip_mode(self) -> str:
@@ -287,7 +294,9 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         update = update_steps.Update(state, lr, columns, plan, window, kl_coeff, entropy_coeff)
         layers = self._jax_layers(module_id)
         if layers is not None:
-            done = update_steps.jax_steps(layers, self._loss_settings(config), optimizer, update)
+            done = update_steps.jax_steps(
+                layers, self._loss_settings(config), optimizer, update, critic=self._critic()
+            )
         else:
             done = update_steps.torch_steps(self._minibatch_step_for(module_id, config, optimizer), update)
         update_steps.store_adam_state(
@@ -315,12 +324,21 @@ class LeanPPOTorchLearner(PPOTorchLearner):
         self._jax_layouts[module_id] = layers
         return layers
 
+    def _critic(self) -> CriticProcess | None:
+        """The process for the value function's half of the JAX update, unless
+        `critic_process` is false (started with the first update)."""
+        if self._critic_process is None and self.config.learner_config_dict.get(CRITIC_PROCESS_KEY, True):
+            self._critic_process = CriticProcess()
+        return self._critic_process
+
     @property
     def update_program(self) -> str:
-        """What ran the last update: "jax", "torch-compiled", "torch-eager", or "rllib"
-        (RLlib's own minibatch path)."""
+        """What ran the last update: "jax+critic-process" (the value function's half in its
+        own process), "jax", "torch-compiled", "torch-eager", or "rllib" (RLlib's own
+        minibatch path)."""
         if any(layers is not None for layers in self._jax_layouts.values()):
-            return "jax"
+            critic = self._critic_process
+            return "jax+critic-process" if critic is not None and not critic.failed else "jax"
         if self._minibatch_step is None:
             return "rllib"
         compiled = getattr(self._minibatch_step, "compiled", None) is not None

@@ -114,9 +114,12 @@ def torch_steps(step: Callable[..., tuple], update: Update) -> Steps:
     )
 
 
-def jax_steps(layers: dict, settings: dict[str, Any], optimizer: torch.optim.Adam, update: Update) -> Steps:
-    """The update as one XLA program (tuning/jax_update.py) of the network `layers`, with
-    the loss `settings` and Adam's constants from `optimizer`, on the same numbers."""
+def jax_steps(
+    layers: dict, settings: dict[str, Any], optimizer: torch.optim.Adam, update: Update, critic: Any = None
+) -> Steps:
+    """The update as XLA programs (tuning/jax_update.py) of the network `layers`, with the
+    loss `settings` and Adam's constants from `optimizer`, on the same numbers; the value
+    function's half in `critic` (a tuning.critic_process.CriticProcess) where given."""
     params, exp_avg, exp_avg_sq, step_count = update.state
     kl_coeff, entropy_coeff = update.kl_coeff, update.entropy_coeff
     beta1, beta2 = optimizer.param_groups[0]["betas"]
@@ -145,6 +148,7 @@ def jax_steps(layers: dict, settings: dict[str, Any], optimizer: torch.optim.Ada
         vf_clip_mode=settings["vf_clip_mode"],
         use_kl=kl_coeff is not None,
         adam=(beta1, beta2, optimizer.param_groups[0]["eps"]),
+        critic=critic,
     )
 
     def tensors(arrays: dict[str, np.ndarray]) -> Tensors:
