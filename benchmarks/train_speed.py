@@ -14,8 +14,8 @@ minibatch 20, 20 epochs), split into sampling and learner time, for:
   fast-2rv  ... with the value function's half of the update in its own process at the
             same time (tuning/critic_process.py): experiments/thesis.yaml today
   rllib-2rv RLlib's learner with that sampling
-All variants but fast-2rv sample with RLlib's env runner (sampler=rllib), all lean ones
-but jax-2rv and fast-2rv run the learner's torch path (jax_update=false).
+All variants but the two fast ones sample with RLlib's env runner (sampler=rllib), all lean
+ones but jax-2rv and the fast ones run the learner's torch path (jax_update=false).
 
 Then, unless --no-floor: the JAX update alone (tuning/jax_update.py on appendix-A-sized
 random data, the number to compare with ../shared/probes/jax_learner_floor.py) and the
