@@ -19,8 +19,8 @@ ones but jax-2rv and the fast ones run the learner's torch path (jax_update=fals
 
 Then, unless --no-floor: the JAX update alone (tuning/jax_update.py on appendix-A-sized
 random data, the number to compare with ../shared/probes/jax_learner_floor.py) and the
-plain-PyTorch floor. --side-by-side also runs fast-2rv in two processes at once and
-reports their env steps per second together against one alone; --drs-run N times
+plain-PyTorch floor. --side-by-side also runs each fast variant of --variants in two
+processes at once and reports their env steps per second together against one alone; --drs-run N times
 `drs run` of exp6 itself.
 The first five sample one stream (1 env runner, 1 env) as appendix A's layout did;
 rollout_fragment_length stays appendix A's 200 (2 x 5 x 200 = 2000 steps per round).
@@ -33,6 +33,7 @@ otherwise idle machine; compare the ratios, which this one run measures together
 """
 
 import argparse
+import pathlib
 import platform
 import statistics
 import time
@@ -240,8 +241,8 @@ def jax_update_alone(updates: int = UPDATES, repeats: int = 3, critic_process: b
     return min(times[1:])
 
 
-def side_by_side(iterations: int) -> tuple[float, float]:
-    """Env steps per second of fast-2rv alone, and of two fast-2rv processes at once
+def side_by_side(variant: str, iterations: int) -> tuple[float, float]:
+    """Env steps per second of `variant` alone, and of two processes of it at once
     (summed), each from its own run of this script."""
     import json
     import subprocess
@@ -251,7 +252,7 @@ def side_by_side(iterations: int) -> tuple[float, float]:
         sys.executable,
         __file__,
         "--variants",
-        "fast-2rv",
+        variant,
         "--iterations",
         str(iterations),
         "--no-floor",
@@ -259,7 +260,7 @@ def side_by_side(iterations: int) -> tuple[float, float]:
     ]
 
     def rate(output: str) -> float:
-        row = json.loads(output.strip().splitlines()[-1])["fast-2rv"]
+        row = json.loads(output.strip().splitlines()[-1])[variant]
         return row["steps"] / row["total"]
 
     alone = rate(subprocess.run(command, capture_output=True, text=True, check=True).stdout)
@@ -273,7 +274,6 @@ def drs_run(iterations: int) -> float:
     `drs run experiments/thesis.yaml --only exp6` itself: Tune, callbacks, loggers and
     checkpoints included."""
     import json
-    import pathlib
     import subprocess
     import sys
     import tempfile
@@ -300,6 +300,16 @@ def drs_run(iterations: int) -> float:
     return statistics.median(row["time_this_iter_s"] for row in rows[1:])
 
 
+def cpu_model() -> str:
+    """The CPU's model name as Linux reports it (platform.processor() says only x86_64)."""
+    cpuinfo = pathlib.Path("/proc/cpuinfo")
+    if cpuinfo.exists():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    return platform.processor() or platform.machine()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -310,7 +320,9 @@ def main() -> None:
         "--rounds", type=int, default=1, help="repeat the variants this many times (the machine drifts)"
     )
     parser.add_argument("--no-floor", action="store_true", help="skip the update-alone and PyTorch floors")
-    parser.add_argument("--side-by-side", action="store_true", help="also fast-2rv twice at once")
+    parser.add_argument(
+        "--side-by-side", action="store_true", help="also each fast variant of --variants twice at once"
+    )
     parser.add_argument("--json", action="store_true", help="end with the results as one JSON line")
     parser.add_argument(
         "--drs-run", type=int, metavar="N", help="also time `drs run` of exp6 itself over N iterations"
@@ -342,10 +354,14 @@ def main() -> None:
         floors["JAX update alone (tuning/jax_update.py), in one process"] = jax_update_alone()
         floors["JAX update alone, the value half in its own process"] = jax_update_alone(critic_process=True)
         floors["plain-PyTorch learner floor"] = torch_floor()
-    pair = side_by_side(args.iterations) if args.side_by_side else None
+    pairs = {
+        name: side_by_side(name, args.iterations)
+        for name in args.variants
+        if args.side_by_side and name.startswith("fast")
+    }
     through_drs = drs_run(args.drs_run) if args.drs_run else None
     first = args.variants[0]
-    machine = platform.processor() or platform.machine()
+    machine = cpu_model()
     when = time.strftime("%Y-%m-%d")
     print(f"\n{when}, {machine}, median of {args.iterations} iterations, {args.rounds} rounds")
     print(f"| variant | s / iteration | sampling | learner | {first} / variant, per round |")
@@ -368,10 +384,9 @@ def main() -> None:
             f"| drs run exp6 (median of iterations 2-{args.drs_run}) | {through_drs:.1f} | | "
             f"| {reference / through_drs:.2f}x (against the {first} median) |"
         )
-    if pair:
-        alone, together = pair
+    for name, (alone, together) in pairs.items():
         print(
-            f"\nfast-2rv alone {alone:.0f} env steps/s; two at once {together:.0f} together "
+            f"\n{name} alone {alone:.0f} env steps/s; two at once {together:.0f} together "
             f"({together / alone:.2f}x)"
         )
 
