@@ -41,6 +41,9 @@ x-ppo-config: &ppo_config  # appendix A.1, RLlib's new API stack names
 x-experiment: &experiment
   run: PPO
   learner: lean  # RLlib's PPO loss with less per-minibatch overhead (tuning/learner.py); or rllib
+  #   Its update: two XLA programs, the value function's in a second process while the policy's
+  #   runs (the core the runners leave idle); config.learner_config_dict.critic_process: false
+  #   runs both in the trial's process, with the same numbers (BENCHMARKS.md, sessions 20-21).
   sampler: lean  # RLlib's env runner without its per-step connector calls (tuning/sampler.py); or rllib
   vf_clip: ppo2  # vf_clip_param as the thesis's RLlib meant it (tuning/learner.py); or ray
   model_init: normc  # initial weights as the thesis's RLlib drew them (tuning/model.py); or torch

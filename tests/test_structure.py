@@ -29,6 +29,7 @@ LAYERS = {
     "tuning.ppo_update": (2, "training"),
     "tuning.update_steps": (2, "training"),
     "tuning.jax_update": (2, "training"),
+    "tuning.critic_process": (2, "training"),
     "tuning.sampler": (2, "training"),
     "tuning.model": (2, "training"),
     "tuning.callbacks": (2, "training"),
