@@ -1,8 +1,8 @@
 name: exp3
 experiment_name: exp3
-started: '2026-12-24T01:13:39'
+started: '2026-12-24T02:31:25'
 command:
-- /work/main/analysis/cli.py
+- /work/main/.venv/bin/drs
 - run
 - experiments/thesis.yaml
 - --only
@@ -10,11 +10,11 @@ command:
 - --set
 - seed=1
 - --storage
-- runs/seed1
-- --max-concurrent
-- '1'
+- /work/main/runs/seed1
+- --restore
+- results/exp3_seed1/checkpoint_000022
 seed: 1
-git_commit: de861440cdc956525cded98f4eba478a441587c6
+git_commit: 6de183129baaf8c9c763ab3a087b1352c805626c
 python: 3.11.7
 host: vm
 packages:
@@ -66,6 +66,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/train/results/exp3_seed1/checkpoint_000022
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -94,11 +100,26 @@ sessions:
   - --max-concurrent
   - '1'
   iterations_reached: 223
+- started: '2026-12-24T02:31:25'
+  ended: '2026-12-24T02:50:17'
+  command:
+  - /work/main/.venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp3
+  - --set
+  - seed=1
+  - --storage
+  - /work/main/runs/seed1
+  - --restore
+  - results/exp3_seed1/checkpoint_000022
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-24T01:35:02'
+  recorded: '2026-12-24T02:50:17'
   trials:
-    PPO_QuadrupedWalker-v0_40620_00000_0_2026-12-24_01-13-39:
-      iterations: 223
-      entropy_converged_at: -1
-      learner_update: jax
-      checkpoint: /work/main/runs/seed1/exp3/PPO_QuadrupedWalker-v0_40620_00000_0_2026-12-24_01-13-39/checkpoint_000022
+    PPO_QuadrupedWalker-v0_1d628_00000_0_2026-12-24_02-31-25:
+      iterations: 1000
+      entropy_converged_at: 500
+      learner_update: jax+critic-process
+      checkpoint: /work/main/runs/seed1/exp3/PPO_QuadrupedWalker-v0_1d628_00000_0_2026-12-24_02-31-25/checkpoint_000077
