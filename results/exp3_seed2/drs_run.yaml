@@ -1,8 +1,8 @@
 name: exp3
 experiment_name: exp3
-started: '2026-12-24T01:13:41'
+started: '2026-12-24T02:50:24'
 command:
-- /work/main/analysis/cli.py
+- /work/main/.venv/bin/drs
 - run
 - experiments/thesis.yaml
 - --only
@@ -10,11 +10,11 @@ command:
 - --set
 - seed=2
 - --storage
-- runs/seed2
-- --max-concurrent
-- '1'
+- /work/main/runs/seed2
+- --restore
+- results/exp3_seed2/checkpoint_000021
 seed: 2
-git_commit: de861440cdc956525cded98f4eba478a441587c6
+git_commit: 6de183129baaf8c9c763ab3a087b1352c805626c
 python: 3.11.7
 host: vm
 packages:
@@ -66,6 +66,12 @@ experiment:
       penalty: static
       joint_acceleration_unit: per_step
       terrain: rough
+    learner_config_dict:
+      restore_from: /work/train/results/exp3_seed2/checkpoint_000021
+      entropy_convergence:
+        window: 500
+        threshold: 0.025
+      vf_clip: ppo2
   stop:
     training_iteration: 1000
   checkpoint_config:
@@ -94,11 +100,26 @@ sessions:
   - --max-concurrent
   - '1'
   iterations_reached: 213
+- started: '2026-12-24T02:50:24'
+  ended: '2026-12-24T03:05:33'
+  command:
+  - /work/main/.venv/bin/drs
+  - run
+  - experiments/thesis.yaml
+  - --only
+  - exp3
+  - --set
+  - seed=2
+  - --storage
+  - /work/main/runs/seed2
+  - --restore
+  - results/exp3_seed2/checkpoint_000021
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-24T01:34:58'
+  recorded: '2026-12-24T03:05:33'
   trials:
-    PPO_QuadrupedWalker-v0_418bf_00000_0_2026-12-24_01-13-41:
-      iterations: 213
-      entropy_converged_at: -1
-      learner_update: jax
-      checkpoint: /work/main/runs/seed2/exp3/PPO_QuadrupedWalker-v0_418bf_00000_0_2026-12-24_01-13-41/checkpoint_000021
+    PPO_QuadrupedWalker-v0_c49de_00000_0_2026-12-24_02-50-24:
+      iterations: 1000
+      entropy_converged_at: 500
+      learner_update: jax+critic-process
+      checkpoint: /work/main/runs/seed2/exp3/PPO_QuadrupedWalker-v0_c49de_00000_0_2026-12-24_02-50-24/checkpoint_000078
