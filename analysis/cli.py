@@ -5,7 +5,8 @@ figures, reports) analysis/commands.py's.
 
 drs run FILE [--only NAME ...] [--set KEY=VALUE ...] [--stop-iters N] [--storage DIR|URI] [--address ADDR]
         [--max-concurrent N] [--seeds S ...] [--restore CHECKPOINT] [--verbose]
-drs resume DIR|URI [--address ADDR] [--verbose]
+drs resume DIR|URI|ARCHIVE [--storage DIR] [--address ADDR] [--verbose]
+drs pack RUN_DIR --out ARCHIVE.tar.xz
 drs validate FILE [--only NAME ...] [--set KEY=VALUE ...]
 drs curve RUN_DIR [--out DIR]
 drs pbt-report RUN_DIR [--out DIR]
@@ -284,6 +285,7 @@ def _add_plot(commands) -> None:
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "run": training.run,
     "resume": training.resume,
+    "pack": training.pack,
     "validate": training.validate,
     "curve": reading.report_files,
     "pbt-report": reading.report_files,

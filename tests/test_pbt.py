@@ -3,7 +3,9 @@ learner really uses the perturbed lr and clip_param, the report, and resuming a 
 
 import json
 import pathlib
+import shutil
 import signal
+import tarfile
 import time
 import types
 
@@ -214,12 +216,12 @@ def _assert_exploits_use_the_new_hyperparameters(run_dir: pathlib.Path) -> int:
 def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values_and_is_reported(
     tmp_path, drs
 ):
-    process = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "8", *TINY_SWEEP)
+    process = drs("run", str(PBT), "--storage", str(tmp_path), "--stop-iters", "10", *TINY_SWEEP)
     run_dir = tmp_path / "pbt"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline and process.running():
         printed = process.log.read_text()
-        if all(f"drs: pbt[{member}] iter 2/" in printed for member in (0, 1)):  # both past the first sync
+        if all(f"drs: pbt[{member}] iter 4/" in printed for member in (0, 1)):  # both past the second sync
             break
         time.sleep(0.2)
     assert process.running(), "the sweep ended before it could be interrupted"
@@ -227,7 +229,21 @@ def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values
     status, output = process.wait(120)
     assert status == 130, output[-3000:]
     exploits_before = len(read_exploits(run_dir))
-    resumed = drs("resume", str(run_dir))
+    # The next session's machine has only what was committed: the run packed, its directory
+    # gone, the archive unpacked elsewhere (every checkpoint path moves with it).
+    archive = tmp_path / "committed" / "run.tar.xz"
+    status, output = drs("pack", str(run_dir), "--out", str(archive)).wait(120)
+    assert status == 0, output
+    on_disk = {path.relative_to(tmp_path).as_posix() for path in run_dir.glob("*/checkpoint_*")}
+    with tarfile.open(archive) as packed:
+        names = packed.getnames()
+    packed_checkpoints = {"/".join(name.split("/")[:3]) for name in names if "/checkpoint_" in name}
+    assert packed_checkpoints and packed_checkpoints <= on_disk
+    assert len(packed_checkpoints) <= 2 and len(packed_checkpoints) < len(on_disk)  # each one's latest
+    assert sum(name.endswith("/result.json") for name in names) == 2
+    shutil.rmtree(run_dir)
+    resumed = drs("resume", str(archive), "--storage", str(tmp_path / "next_machine"))
+    run_dir = tmp_path / "next_machine" / "pbt"
     # A hang guard, not a speed check: without SynchronousPBT the restored synchronous sweep
     # left its trials PAUSED, and they never reach the stop (checked below); with it the
     # resume takes about a minute on an idle machine, several beside trainings.
@@ -235,7 +251,7 @@ def test_an_interrupted_sweep_resumes_keeps_exploiting_with_the_perturbed_values
     assert status == 0, output[-3000:]
     rows = _result_rows(run_dir)
     last_iterations = {trial: trial_rows[-1]["training_iteration"] for trial, trial_rows in rows.items()}
-    assert set(last_iterations.values()) == {8}, (last_iterations, output[-3000:])
+    assert set(last_iterations.values()) == {10}, (last_iterations, output[-3000:])
     assert len(read_exploits(run_dir)) > exploits_before  # PBT went on perturbing after the restore
     # The donor's checkpoint carried another lr: without the fix the update would use it.
     assert _assert_exploits_use_the_new_hyperparameters(run_dir) >= 1

@@ -35,6 +35,9 @@ SUBSTITUTIONS = (
     # results/exp6 holds the committed 1000-iteration row, which publish rightly refuses to
     # replace with an older run: the tiny run is published as a row of its own.
     (r"^(drs publish runs/exp6 --out results/)exp6\b", r"\1exp6_tiny"),
+    # runs/exp6 is still here, which the archive's resume rightly refuses to unpack over:
+    # the next machine's runs/ is another directory.
+    (r"^(drs resume \S+\.tar\.xz)$", r"\1 --storage runs/next_machine"),
 )
 NOT_RUN = {  # line prefix -> why
     "drs pbt-report runs/pbt": "needs a PBT sweep: tests/test_pbt.py runs one and this command on it",

@@ -25,6 +25,7 @@ LAYERS = {
     "tuning.storage": (1, "config"),
     "tuning.runner": (2, "training"),
     "tuning.resume": (2, "training"),
+    "tuning.carry": (2, "training"),
     "tuning.learner": (2, "training"),
     "tuning.ppo_update": (2, "training"),
     "tuning.update_steps": (2, "training"),

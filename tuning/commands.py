@@ -12,6 +12,8 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from tuning import carry
+from tuning.carry import ARCHIVE_SUFFIX
 from tuning.errors import INTERRUPTED, ConfigError
 
 if TYPE_CHECKING:
@@ -62,9 +64,24 @@ def add_commands(commands: Any) -> None:
         "directory, and start nothing (no Ray)",
     )
     resume = commands.add_parser("resume", help="continue an interrupted run from its last checkpoint")
-    resume.add_argument("run_dir", help="the run directory (or URI) drs run printed")
+    resume.add_argument(
+        "run_dir",
+        help=f"the run directory (or URI) drs run printed, or a drs pack archive (*{ARCHIVE_SUFFIX})",
+    )
+    resume.add_argument(
+        "--storage",
+        default=DEFAULT_STORAGE,
+        help="where an archive's run is unpacked first (default: %(default)s)",
+    )
     add_address(resume)
     resume.add_argument("--verbose", action="store_true", help="Tune's own output too")
+    pack = commands.add_parser(
+        "pack", help="a stopped run as one archive to commit, for drs resume on another machine"
+    )
+    pack.add_argument("run_dir", type=pathlib.Path, help="the run directory")
+    pack.add_argument(
+        "--out", type=pathlib.Path, required=True, help=f"the archive, e.g. results/pbt/run{ARCHIVE_SUFFIX}"
+    )
     validate = commands.add_parser("validate", help="check an experiment file without running it")
     _add_selection(validate)
 
@@ -110,12 +127,26 @@ def resume(args: argparse.Namespace) -> int:
     from tuning.resume import resume as resume_run
 
     storage.check(args.run_dir, "")  # a missing bucket, an object store that does not answer
+    if carry.is_archive(args.run_dir):
+        if "://" in args.storage:
+            raise ConfigError(f"--storage {args.storage}: an archive is unpacked into a local directory")
+        args.run_dir = str(carry.unpack(pathlib.Path(args.run_dir), pathlib.Path(args.storage)))
 
     def resumed() -> int:
         results, run_dir = resume_run(args.run_dir, args.address, args.verbose)
         return _report(run_dir.rstrip("/").rsplit("/", 1)[-1], results, run_dir)
 
     return _interruptible(resumed)
+
+
+def pack(args: argparse.Namespace) -> int:
+    """`drs pack`: the run as one archive (tuning/carry.py)."""
+    packed = carry.pack(args.run_dir, args.out)
+    print(
+        f"drs: {args.out}: {packed['trials']} trials, {packed['checkpoints']} checkpoints, "
+        f"{packed['bytes'] / 1e6:.1f} MB; on another machine: drs resume {args.out}"
+    )
+    return 0
 
 
 def _interruptible(command: Callable[[], int]) -> int:
