@@ -12,6 +12,7 @@ from importlib import metadata
 
 PINNED = "2.61.0"  # pyproject.toml's train extra: ray[rllib,tune]==
 RAY_INTERNALS = (
+    "tuning/carry.py",
     "tuning/cluster.py",
     "tuning/interrupt.py",
     "tuning/learner.py",
