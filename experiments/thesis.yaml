@@ -100,3 +100,19 @@ exp6:  # table 4.3: DRS
   config:
     <<: *ppo_config
     env_config: {<<: *env, lidar: new, velocity_dims: x, penalty: drs}
+
+pbt_best:  # exp6 with the PBT sweep's best member's final hyperparameters (results/pbt/, issue 30):
+  #          member 0 of `drs run experiments/pbt.yaml` (4 x 1000 iterations, unscaled reward),
+  #          the highest evaluation return at iteration 1000 (257.7 on 10 + 10 fixed worlds)
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, lidar: new, velocity_dims: x, penalty: drs}
+    lr: 8.092210751163567e-05
+    lambda: 1.0
+    clip_param: 0.37758881410425216
+    entropy_coeff: 9.660473697732167e-05
+    vf_loss_coeff: 0.5759041072312405
+    kl_target: 0.0031813921742334435
+    num_epochs: 10
+    minibatch_size: 64
