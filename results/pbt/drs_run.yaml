@@ -1,12 +1,14 @@
 name: pbt
 experiment_name: pbt
-started: '2026-12-15T19:11:43'
+started: '2026-12-24T03:41:45'
 command:
-- .venv/bin/drs
+- /work/main/.venv/bin/drs
 - run
 - experiments/pbt.yaml
+- --storage
+- /work/main/runs
 seed: 0
-git_commit: 0ead81391971359a2b36f926012aced195c38691
+git_commit: e43d46e88b0403b1e9306e1ffc175b5b5b5b49a3
 python: 3.11.7
 host: vm
 packages:
@@ -19,10 +21,12 @@ packages:
 threads:
   OMP_NUM_THREADS: '1'
   MKL_NUM_THREADS: '1'
+  XLA_FLAGS: --xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1
 experiment:
   run: PPO
   env: QuadrupedWalker-v0
   learner: lean
+  sampler: lean
   vf_clip: ppo2
   model_init: normc
   config:
@@ -56,9 +60,9 @@ experiment:
       penalty: drs
       joint_acceleration_unit: per_step
       terrain: rough
-      reward_scale: 5.0
+    evaluation_interval: 20
   stop:
-    training_iteration: 300
+    training_iteration: 1000
   checkpoint_config:
     checkpoint_frequency: 10
     checkpoint_at_end: true
@@ -71,10 +75,10 @@ experiment:
   scheduler:
     type: PopulationBasedTraining
     time_attr: training_iteration
-    metric: env_runners/episode_return_mean
+    metric: evaluation/env_runners/episode_return_mean
     mode: max
-    perturbation_interval: 10
-    burn_in_period: 10
+    perturbation_interval: 20
+    burn_in_period: 20
     quantile_fraction: 0.25
     resample_probability: 0.25
     perturbation_factors:
@@ -120,29 +124,35 @@ experiment:
         - 256
   description: ''
 sessions:
-- started: '2026-12-15T19:11:43'
-  ended: '2026-12-15T20:29:24'
+- started: '2026-12-24T03:41:45'
+  ended: '2026-12-24T04:54:23'
   command:
-  - .venv/bin/drs
+  - /work/main/.venv/bin/drs
   - run
   - experiments/pbt.yaml
-  iterations_reached: 300
+  - --storage
+  - /work/main/runs
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-15T20:29:24'
+  recorded: '2026-12-24T04:54:23'
   trials:
-    PPO_QuadrupedWalker-v0_5d65c_00000_0_seed=0_2026-12-15_19-11-43:
-      iterations: 300
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_5d65c_00000_0_seed=0_2026-12-15_19-11-43/checkpoint_000029
-    PPO_QuadrupedWalker-v0_5d65c_00001_1_seed=1_2026-12-15_19-11-43:
-      iterations: 300
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_5d65c_00001_1_seed=1_2026-12-15_19-11-43/checkpoint_000029
-    PPO_QuadrupedWalker-v0_5d65c_00002_2_seed=2_2026-12-15_19-11-43:
-      iterations: 300
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_5d65c_00002_2_seed=2_2026-12-15_19-11-43/checkpoint_000028
-    PPO_QuadrupedWalker-v0_5d65c_00003_3_seed=3_2026-12-15_19-11-43:
-      iterations: 300
-      entropy_converged_at: -1
-      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_5d65c_00003_3_seed=3_2026-12-15_19-11-43/checkpoint_000021
+    PPO_QuadrupedWalker-v0_f0cad_00000_0_seed=0_2026-12-24_03-41-45:
+      iterations: 1000
+      entropy_converged_at: 500
+      learner_update: jax+critic-process
+      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_f0cad_00000_0_seed=0_2026-12-24_03-41-45/checkpoint_000099
+    PPO_QuadrupedWalker-v0_f0cad_00001_1_seed=1_2026-12-24_03-41-45:
+      iterations: 1000
+      entropy_converged_at: 751
+      learner_update: jax+critic-process
+      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_f0cad_00001_1_seed=1_2026-12-24_03-41-45/checkpoint_000099
+    PPO_QuadrupedWalker-v0_f0cad_00002_2_seed=2_2026-12-24_03-41-45:
+      iterations: 1000
+      entropy_converged_at: 750
+      learner_update: jax+critic-process
+      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_f0cad_00002_2_seed=2_2026-12-24_03-41-45/checkpoint_000094
+    PPO_QuadrupedWalker-v0_f0cad_00003_3_seed=3_2026-12-24_03-41-45:
+      iterations: 1000
+      entropy_converged_at: 779
+      learner_update: jax+critic-process
+      checkpoint: /work/main/runs/pbt/PPO_QuadrupedWalker-v0_f0cad_00003_3_seed=3_2026-12-24_03-41-45/checkpoint_000084
