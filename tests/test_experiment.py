@@ -5,13 +5,15 @@ import pathlib
 import re
 
 import pytest
+import yaml
 
 from tuning import experiment, experiment_file
 from tuning.entropy import NOT_CONVERGED
 from tuning.learner import LeanPPOTorchLearner
 from tuning.runner import build_ppo_config, build_stopper
 
-THESIS = pathlib.Path(__file__).parent.parent / "experiments" / "thesis.yaml"
+ROOT = pathlib.Path(__file__).parent.parent
+THESIS = ROOT / "experiments" / "thesis.yaml"
 
 # Table 4.3: LIDAR, target velocity, penalty; the baseline uses eq. 4.1.
 TABLE_4_3 = {
@@ -77,8 +79,12 @@ APPENDIX_A = {
 }
 
 
-def test_the_file_holds_the_baseline_and_experiments_1_to_6():
-    assert list(experiment_file.load_file(THESIS)) == list(TABLE_4_3)
+# Rows beyond the thesis's tables: exp6 with hyperparameters the PBT sweep found (issue 30).
+BEYOND_THE_THESIS = ["pbt_best"]
+
+
+def test_the_file_holds_the_baseline_experiments_1_to_6_and_then_the_pbt_row():
+    assert list(experiment_file.load_file(THESIS)) == list(TABLE_4_3) + BEYOND_THE_THESIS
 
 
 @pytest.mark.parametrize("name", list(TABLE_4_3))
@@ -99,9 +105,19 @@ def test_experiments_differ_from_the_shared_base_only_in_env_config():
     entries = experiment_file.load_file(THESIS)
     reference = {k: v for k, v in entries["exp6"].items() if k != "config"}
     reference_config = {k: v for k, v in entries["exp6"]["config"].items() if k != "env_config"}
-    for entry in entries.values():
+    for name in TABLE_4_3:
+        entry = entries[name]
         assert {k: v for k, v in entry.items() if k != "config"} == reference
         assert {k: v for k, v in entry["config"].items() if k != "env_config"} == reference_config
+
+
+def test_pbt_best_is_exp6_with_exactly_the_sweeps_best_config():
+    entries = experiment_file.load_file(THESIS)
+    exp6, pbt_best = entries["exp6"], entries["pbt_best"]
+    best = yaml.safe_load((ROOT / "results" / "pbt" / "pbt_best_config.yaml").read_text())
+    assert {k: v for k, v in pbt_best.items() if k != "config"} == {k: v for k, v in exp6.items() if k != "config"}
+    assert pbt_best["config"] == {**exp6["config"], **best}
+    assert all(exp6["config"][key] != value for key, value in best.items())  # every key was mutated
 
 
 def test_stop_block_builds_max_iterations_and_opt_in_entropy_convergence():
