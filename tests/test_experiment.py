@@ -115,7 +115,8 @@ def test_pbt_best_is_exp6_with_exactly_the_sweeps_best_config():
     entries = experiment_file.load_file(THESIS)
     exp6, pbt_best = entries["exp6"], entries["pbt_best"]
     best = yaml.safe_load((ROOT / "results" / "pbt" / "pbt_best_config.yaml").read_text())
-    assert {k: v for k, v in pbt_best.items() if k != "config"} == {k: v for k, v in exp6.items() if k != "config"}
+    outside_config = {k: v for k, v in exp6.items() if k != "config"}
+    assert {k: v for k, v in pbt_best.items() if k != "config"} == outside_config
     assert pbt_best["config"] == {**exp6["config"], **best}
     assert all(exp6["config"][key] != value for key, value in best.items())  # every key was mutated
 

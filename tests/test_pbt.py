@@ -16,10 +16,12 @@ from analysis import cli
 from analysis.pbt_report import first_result_after, mutated_keys, read_exploits, read_trials, trial_index
 from tuning import experiment, experiment_file
 from tuning.pbt import KeepInsideSpaces, build_scheduler
+from tuning.runner import build_search
 from tuning.synchronous_pbt import SynchronousPBT
 
 REPO = pathlib.Path(__file__).parent.parent
 PBT = REPO / "experiments" / "pbt.yaml"
+PBT_REFINE = REPO / "experiments" / "pbt_refine.yaml"
 REQUIRED_MUTATIONS = {
     "lr",
     "lambda",
@@ -86,6 +88,41 @@ def test_pbt_file_is_the_drs_task_unscaled_and_fits_two_cores():
     assert (
         entry["scheduler"]["perturbation_interval"] % entry["checkpoint_config"]["checkpoint_frequency"] == 0
     )
+
+
+def _members_start(path: pathlib.Path, name: str) -> tuple[dict, list[int]]:
+    """The config every PBT member starts from (before Tune fills in sampled keys), and the seeds."""
+    param_space, scheduler, num_samples = build_search(
+        experiment.Experiment.from_entry(name, experiment_file.load_file(path)[name])
+    )
+    assert isinstance(scheduler, SynchronousPBT) and num_samples == 1  # one grid over the seeds
+    return param_space, param_space["seed"]["grid_search"]
+
+
+def test_the_first_sweep_samples_each_members_start_the_refinement_starts_from_appendix_a():
+    mutations = yaml.safe_load(PBT.read_text())["pbt"]["scheduler"]["hyperparam_mutations"]
+    sampled, seeds = _members_start(PBT, "pbt")
+    assert not set(mutations) & set(sampled) and seeds == [0, 1, 2, 3]
+    appendix_a = experiment_file.load_file(REPO / "experiments" / "thesis.yaml")["exp6"]["config"]
+    refined, seeds = _members_start(PBT_REFINE, "pbt_refine")
+    assert {key: refined[key] for key in mutations} == {key: appendix_a[key] for key in mutations}
+    assert seeds == [0, 1, 2, 3]
+    scheduler = build_scheduler(experiment_file.load_file(PBT_REFINE)["pbt_refine"]["scheduler"])
+    assert scheduler._perturbation_interval == 50 and scheduler._burn_in_period == 100
+
+
+@pytest.mark.parametrize(
+    "override, expected",
+    [
+        ("lr=2.0e-3", "config.lr = 0.002 lies outside hyperparam_mutations.lr"),
+        ("num_epochs=7", "config.num_epochs = 7 lies outside hyperparam_mutations.num_epochs"),
+        ("scheduler.start_from_base=1", "scheduler.start_from_base: expected bool, got 1 (int)"),
+    ],
+)
+def test_a_refinement_whose_start_lies_outside_the_spaces_is_rejected(capsys, override, expected):
+    assert cli.main(["validate", str(PBT_REFINE)]) == 0
+    assert cli.main(["validate", str(PBT_REFINE), "--set", override]) == 2
+    assert expected in capsys.readouterr().err
 
 
 def test_perturbed_values_are_kept_inside_their_spaces():

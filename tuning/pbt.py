@@ -6,14 +6,18 @@
       mode: max
       perturbation_interval: 10        # in units of time_attr (training_iteration)
       donor_min_explained_variance: 0.005  # members whose critic explains less are no donors
+      start_from_base: false           # true: every member starts from the base config's values
       hyperparam_mutations:
         lr: {loguniform: [1.0e-5, 1.0e-3]}
         num_epochs: {choice: [5, 10, 20]}
 
 Search spaces: {uniform: [low, high]}, {loguniform: [low, high]}, {randint: [low, high]}
 (high exclusive), {choice: [values...]}. Every trial starts from values sampled from these
-spaces (the mutated keys are taken out of the base config), as in the PBT paper. The
-block is validated with the rest of the experiment (tuning/experiment.py).
+spaces (the mutated keys are taken out of the base config), as in the PBT paper; with
+`start_from_base: true` every trial starts from the base config's values instead (the
+members then differ only in their seed until the first exploit), which makes the sweep a
+refinement of the base's hyperparameters. The block is validated with the rest of the
+experiment (tuning/experiment.py).
 """
 
 from typing import Any
@@ -54,7 +58,7 @@ def build_scheduler(block: dict):
     """SynchronousPBT from the block. A metric of the evaluation during training is only in
     the iterations that evaluate (validation makes every perturbation point one of them):
     Tune is told not to require it in the others."""
-    options = {k: v for k, v in block.items() if k not in ("type", "hyperparam_mutations")}
+    options = {k: v for k, v in block.items() if k not in ("type", "hyperparam_mutations", "start_from_base")}
     if "perturbation_factors" in options:
         options["perturbation_factors"] = tuple(options["perturbation_factors"])
     mutations = block["hyperparam_mutations"]

@@ -19,6 +19,7 @@ SCHEDULER_KEYS = (
     "perturbation_factors",
     "synch",
     "donor_min_explained_variance",
+    "start_from_base",
     "hyperparam_mutations",
 )
 SPACE_KINDS = ("uniform", "loguniform", "randint", "choice")
@@ -69,6 +70,28 @@ def validate_entry(entry: dict, where: str, validate_config: Callable[[dict, str
             f"scheduler.perturbation_interval ({interval}): every exploit needs a checkpoint"
         )
     _validate_evaluation_metric(entry, interval, where)
+    if entry["scheduler"].get("start_from_base"):
+        _validate_start_values(entry["scheduler"]["hyperparam_mutations"], entry.get("config", {}), where)
+
+
+def _validate_start_values(mutations: dict, config: dict, where: str) -> None:
+    """With start_from_base, each member starts from the base config's value of every mutated
+    key: it must be there and inside the key's space (PBT perturbs a choice to a neighbour
+    in its list, so the start must be in the list)."""
+    for key, space in mutations.items():
+        kind, args = next(iter(space.items()))
+        if key not in config:
+            raise ConfigError(
+                f"{where}: scheduler.start_from_base: config.{key} is not set, so there is no start "
+                "value for it; set it or drop start_from_base"
+            )
+        value = config[key]
+        inside = value in args if kind == "choice" else args[0] <= value <= args[1]
+        if not inside:
+            raise ConfigError(
+                f"{where}: scheduler.start_from_base: config.{key} = {value!r} lies outside "
+                f"hyperparam_mutations.{key} {space!r}"
+            )
 
 
 def _validate_evaluation_metric(entry: dict, interval: Any, where: str) -> None:
@@ -108,6 +131,8 @@ def validate_scheduler(block: Any, where: str, validate_config: Callable[[dict, 
                 raise ConfigError(f"{where}.{key}: out of range, got {block[key]}")
     if "perturbation_interval" in block:
         require_type(block["perturbation_interval"], (int, float), f"{where}.perturbation_interval")
+    if "start_from_base" in block:
+        require_type(block["start_from_base"], bool, f"{where}.start_from_base")
     if "donor_min_explained_variance" in block:
         require_type(
             block["donor_min_explained_variance"], (int, float), f"{where}.donor_min_explained_variance"

@@ -224,6 +224,28 @@ def run_info(experiment: Experiment, run_name: str) -> dict[str, Any]:
     }
 
 
+def build_search(experiment: Experiment) -> tuple[Any, Any, int]:
+    """What Tune is given: the param space, the scheduler (None but for PBT) and num_samples.
+    A PBT population is one grid over seeds seed, seed + 1, ...: a population that samples
+    the same episodes would learn in lockstep; num_samples stays its size."""
+    param_space = build_ppo_config(experiment)
+    if experiment.scheduler is None:
+        return param_space, None, experiment.num_samples
+    from ray import tune
+
+    from tuning.pbt import build_scheduler
+
+    # PBT samples each member's start from hyperparam_mutations for keys not in the
+    # config; start_from_base keeps the base's values as every member's start.
+    param_space = param_space.to_dict()
+    if not experiment.scheduler.get("start_from_base"):
+        for key in experiment.scheduler["hyperparam_mutations"]:
+            param_space.pop(key, None)
+    base_seed = param_space.get("seed") or 0
+    param_space["seed"] = tune.grid_search([base_seed + i for i in range(experiment.num_samples)])
+    return param_space, build_scheduler(experiment.scheduler), 1
+
+
 def run_experiment(
     experiment: Experiment,
     storage: str | pathlib.Path,
@@ -244,20 +266,7 @@ def run_experiment(
     with contextlib.ExitStack() as held:
         run_name = claim_run_name(storage, experiment.name, held)
         run_dir = f"{storage.rstrip('/')}/{run_name}"
-        param_space, scheduler, num_samples = build_ppo_config(experiment), None, experiment.num_samples
-        if experiment.scheduler is not None:
-            from tuning.pbt import build_scheduler
-
-            scheduler = build_scheduler(experiment.scheduler)
-            # PBT samples each trial's start from hyperparam_mutations for keys not in the config.
-            param_space = param_space.to_dict()
-            for key in experiment.scheduler["hyperparam_mutations"]:
-                param_space.pop(key, None)
-            # One trial per seed, seed, seed + 1, ...: a population that samples the same
-            # episodes would learn in lockstep. num_samples stays the population size.
-            base_seed = param_space.get("seed") or 0
-            param_space["seed"] = tune.grid_search([base_seed + i for i in range(num_samples)])
-            num_samples = 1
+        param_space, scheduler, num_samples = build_search(experiment)
         init_ray(address)
         check_resources(experiment.name, build_ppo_config(experiment))
         import_rllib_algorithms()
