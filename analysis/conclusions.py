@@ -56,10 +56,11 @@ class Conclusion:
     reports_ratio: bool = False  # how many times as often the other row falls
 
     def thesis(self) -> str:
-        """The thesis's numbers behind it (table 4.3, analysis/thesis_tables.csv)."""
+        """The thesis's numbers behind it (table 4.3, analysis/thesis_tables.csv), of the
+        rows the thesis has."""
         paper = tables.paper_table("4.3")
         parts = []
-        for row in dict.fromkeys(name for c in self.comparisons for name in c.rows):
+        for row in dict.fromkeys(name for c in self.comparisons for name in c.rows if name in paper.index):
             kinds = dict.fromkeys(c.rate.split("_")[1] for c in self.comparisons if row in c.rows)
             rates = [
                 f"{kind} " + " / ".join(f"{100 * paper.loc[row, f'{t}_{kind}']:.0f} %" for t in TERRAIN_KINDS)
@@ -93,6 +94,25 @@ CONCLUSIONS = (
         reports_ratio=True,
     ),
 )
+
+
+# Beyond the thesis: the hyperparameters the PBT sweep found (experiments/thesis.yaml's
+# pbt_best, issue 30) against appendix A's, trained with the same seeds.
+BEYOND_THE_THESIS = (
+    Conclusion(
+        "The PBT sweep's best hyperparameters (pbt_best) succeed more often than appendix A's (exp6)",
+        _on_both_terrains("pbt_best", ("exp6",), "success"),
+    ),
+    Conclusion(
+        "The PBT sweep's best hyperparameters (pbt_best) fall less often than appendix A's (exp6)",
+        _on_both_terrains("pbt_best", ("exp6",), "falling"),
+    ),
+)
+
+
+def rows_of(tested: tuple[Conclusion, ...]) -> tuple[str, ...]:
+    """The rows the conclusions compare, in the order they first name them."""
+    return tuple(dict.fromkeys(name for c in tested for compared in c.comparisons for name in compared.rows))
 
 
 @dataclass(frozen=True)
@@ -198,20 +218,22 @@ def _falling_ratio(conclusion: Conclusion, rows: Rows, per_seed: pd.DataFrame) -
     return f" How many times as often exp5 falls as exp6: {'; '.join(parts)}." if parts else ""
 
 
-def report(rows: Rows, per_seed: pd.DataFrame) -> list[str]:
-    """RESULTS.md's lines for the conclusions: per conclusion its verdict at both levels and
-    a table of its comparisons."""
-    lines = [
-        "Each conclusion is tested at two levels. **Seed 0** is the thesis's protocol: one trained "
-        "policy per row, compared on the same test episodes with Boschloo's exact test. **Over the seeds** "
-        "compares the rows' training seeds: the probability that a seed of the first row beats one of the "
-        "second (P(improvement), 95 % bootstrap interval) and an exact permutation test of the means, "
-        "which with three seeds a side cannot go below p = 0.1: such a comparison cannot be told at the "
-        "5 % level whatever the rates. A comparison holds or does not hold where p < 0.05 in the claimed "
-        "or the other direction; a conclusion holds where all its comparisons hold.",
-        "",
-    ]
-    for conclusion in CONCLUSIONS:
+HOW_THEY_ARE_TESTED = (
+    "Each conclusion is tested at two levels. **Seed 0** is the thesis's protocol: one trained "
+    "policy per row, compared on the same test episodes with Boschloo's exact test. **Over the seeds** "
+    "compares the rows' training seeds: the probability that a seed of the first row beats one of the "
+    "second (P(improvement), 95 % bootstrap interval) and an exact permutation test of the means, "
+    "which with three seeds a side cannot go below p = 0.1: such a comparison cannot be told at the "
+    "5 % level whatever the rates. A comparison holds or does not hold where p < 0.05 in the claimed "
+    "or the other direction; a conclusion holds where all its comparisons hold."
+)
+
+
+def report(rows: Rows, per_seed: pd.DataFrame, tested: tuple[Conclusion, ...] = CONCLUSIONS) -> list[str]:
+    """RESULTS.md's lines for the conclusions `tested` (HOW_THEY_ARE_TESTED says how): per
+    conclusion its verdict at both levels and a table of its comparisons."""
+    lines = []
+    for conclusion in tested:
         tested = [(c, on_seed_0(c, rows), over_seeds(c, per_seed)) for c in conclusion.comparisons]
         missing = sorted(
             {name for c, seed_0, _ in tested if seed_0 is None for name in c.rows if name not in rows}
@@ -229,7 +251,8 @@ def report(rows: Rows, per_seed: pd.DataFrame) -> list[str]:
         if missing:
             lines[-1] += f" Not evaluated yet: {', '.join(missing)}."
         ratio = _falling_ratio(conclusion, rows, per_seed) if conclusion.reports_ratio else ""
-        lines[-1] += f"{ratio} ({conclusion.thesis()}.)"
+        thesis = conclusion.thesis()
+        lines[-1] += f"{ratio} ({thesis}.)" if thesis.partition(": ")[2] else ratio
         present = [(c, s, o) for c, s, o in tested if s is not None or o is not None]
         if present:
             lines += [

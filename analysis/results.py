@@ -34,11 +34,15 @@ TABLE_TITLES = {
 }
 
 
-def row_directories(results: pathlib.Path) -> dict[str, pathlib.Path]:
-    """The evaluation directory of each row of table 4.3 that results/ holds."""
+THESIS_ROWS = tables.TABLES["4.3"]
+BEYOND_THE_THESIS_ROWS = conclusions.rows_of(conclusions.BEYOND_THE_THESIS)  # pbt_best, exp6
+
+
+def row_directories(results: pathlib.Path, names: tuple[str, ...] = THESIS_ROWS) -> dict[str, pathlib.Path]:
+    """The evaluation directory of each row `names` (table 4.3's) that results/ holds."""
     return {
         row: results / row / "evaluation"
-        for row in tables.TABLES["4.3"]
+        for row in names
         if (results / row / "evaluation" / "summary.csv").is_file()
     }
 
@@ -54,11 +58,13 @@ def row_seed_directories(results: pathlib.Path, row: str) -> list[pathlib.Path]:
     return [results / row, *(other_seeds[seed] for seed in sorted(other_seeds))]
 
 
-def seed_directories(results: pathlib.Path, fewest: int = 2) -> dict[str, list[pathlib.Path]]:
-    """The evaluation directories of each row of table 4.3 evaluated with at least `fewest`
-    seeds: results/<row>/ and results/<row>_seed<N>/."""
+def seed_directories(
+    results: pathlib.Path, fewest: int = 2, names: tuple[str, ...] = THESIS_ROWS
+) -> dict[str, list[pathlib.Path]]:
+    """The evaluation directories of each row `names` (table 4.3's) evaluated with at least
+    `fewest` seeds: results/<row>/ and results/<row>_seed<N>/."""
     found = {}
-    for row in tables.TABLES["4.3"]:
+    for row in names:
         candidates = row_seed_directories(results, row)
         evaluations = [c / "evaluation" for c in candidates if (c / "evaluation" / "summary.csv").is_file()]
         if len(evaluations) >= fewest:
@@ -238,13 +244,15 @@ SEEDS_FIGURE = "seeds"  # results/<row>/figures/seeds.png: the row's curves over
 
 
 def seed_figures(results: pathlib.Path) -> dict[str, pathlib.Path]:
-    """results/<row>/figures/seeds.png for each row with at least two evaluated seeds that
-    have a learning curve: return, success, falling and the critic's fit over the seeds."""
+    """results/<row>/figures/seeds.png for each row (of table 4.3, or beyond the thesis) with
+    at least two evaluated seeds that have a learning curve: return, success, falling and
+    the critic's fit over the seeds."""
     from analysis import figures
     from analysis.learning_curve import read_training_curves
 
     written = {}
-    for row, evaluations in seed_directories(results).items():
+    names = tuple(dict.fromkeys(THESIS_ROWS + BEYOND_THE_THESIS_ROWS))
+    for row, evaluations in seed_directories(results, names=names).items():
         curves = {
             evaluation.parent.name: read_training_curves(evaluation.parent / "learning_curve.csv")
             for evaluation in evaluations
@@ -284,7 +292,7 @@ def _tables_over_seeds(per_seed: pd.DataFrame, everything: list[pathlib.Path], l
         lines += ["", left_out]
     aggregated = seeds.aggregate(per_seed)
     for table, title in TABLE_TITLES.items():
-        frame = seeds.table_over_seeds(per_seed, aggregated, table)
+        frame = seeds.table_over_seeds(per_seed, aggregated, tables.TABLES[table], tables.paper_table(table))
         lines += ["", f"### {title}", ""]
         if frame.empty:
             lines.append(f"No row of table {table} has been evaluated yet.")
@@ -329,10 +337,10 @@ def report(
         "| --- | --- | --- | --- |",
     ]
     in_training: dict[str, list[str]] = {}  # per row, its seed directories still in training
-    for name in tables.TABLES["4.3"]:
+    for name in dict.fromkeys(THESIS_ROWS + BEYOND_THE_THESIS_ROWS):
         for index, directory in enumerate(row_seed_directories(results, name)):
             line, iteration = _trained(name if index == 0 else directory.name, directory)
-            if index == 0 and line is None:
+            if index == 0 and line is None and name in THESIS_ROWS:
                 line = f"| {name} | not trained yet | - | - |"
             if line is not None:
                 lines.append(line)
@@ -348,6 +356,8 @@ def report(
     if seed_figures:
         lines += ["", "## Curves over the seeds", ""]
         for row, path in seed_figures.items():
+            if row not in THESIS_ROWS:
+                continue
             lines += [f"![{row} over its seeds]({path.as_posix()})", ""]
         lines.pop()
     lines += ["", "## The thesis's protocol: one seed", "", "Seed 0 of each row (`results/<row>/`)."]
@@ -393,9 +403,40 @@ def report(
         multi = [directory for row in several.values() for directory in row]
         frame = seeds.per_seed(multi)
         lines.append(seeds.render(frame, seeds.aggregate(frame), "markdown").rstrip())
-    lines += ["", "## The thesis's conclusions, tested", ""]
+    lines += ["", "## The thesis's conclusions, tested", "", conclusions.HOW_THEY_ARE_TESTED, ""]
     lines += conclusions.report(rows, per_seed)
+    lines += _beyond_the_thesis(results, entries, (seed_figures or {}).get(BEYOND_THE_THESIS_ROWS[0]))
     return "\n".join(lines).rstrip() + "\n"
+
+
+def _beyond_the_thesis(
+    results: pathlib.Path, entries: dict[str, dict], figure: pathlib.Path | None
+) -> list[str]:
+    """The section on the PBT sweep's hyperparameters (pbt_best) against appendix A (exp6):
+    the two rows over their seeds and conclusions.BEYOND_THE_THESIS tested; nothing until
+    pbt_best is evaluated."""
+    directories = row_directories(results, BEYOND_THE_THESIS_ROWS)
+    if BEYOND_THE_THESIS_ROWS[0] not in directories:
+        return []
+    rows = {name: tables.measured_row(path, entries).values for name, path in directories.items()}
+    evaluations = [d for row in seed_directories(results, 1, BEYOND_THE_THESIS_ROWS).values() for d in row]
+    per_seed = seeds.per_seed(evaluations)
+    frame = seeds.table_over_seeds(per_seed, seeds.aggregate(per_seed), BEYOND_THE_THESIS_ROWS, None)
+    lines = [
+        "",
+        "## Beyond the thesis: the PBT sweep's hyperparameters against appendix A",
+        "",
+        "`pbt_best` (experiments/thesis.yaml) is exp6 with the final hyperparameters of the best member "
+        "of the 1000-iteration PBT sweep (`results/pbt/`, its README says how it was chosen), trained from "
+        "scratch with the same seeds as exp6 and evaluated with the same protocol. Cells as in the tables "
+        "over the seeds; the tests as in the thesis's conclusions above.",
+        "",
+        tables.render(frame, "markdown").rstrip(),
+        "",
+    ]
+    if figure:
+        lines += [f"![pbt_best over its seeds]({figure.as_posix()})", ""]
+    return lines + conclusions.report(rows, per_seed, conclusions.BEYOND_THE_THESIS)
 
 
 ROWS_MARKER = re.compile(r"<!-- drs results: (\d+) evaluated rows -->")

@@ -118,13 +118,15 @@ def render(frame: pd.DataFrame, aggregated: pd.DataFrame, fmt: str) -> str:
     )
 
 
-def table_over_seeds(frame: pd.DataFrame, aggregated: pd.DataFrame, table: str) -> pd.DataFrame:
-    """Table `table` over the seeds: per row and rate the mean over the seeds with its
-    bootstrap interval and each seed's value, "66 % (49-80) [68, 80, 49]", beside the
-    thesis's number, and whether every thesis number lies inside the seeds' range."""
-    thesis = tables.paper_table(table)
+def table_over_seeds(
+    frame: pd.DataFrame, aggregated: pd.DataFrame, names: tuple[str, ...], thesis: pd.DataFrame | None
+) -> pd.DataFrame:
+    """The rows `names` over the seeds: per row and rate the mean over the seeds with its
+    bootstrap interval and each seed's value, "66 % (49-80) [68, 80, 49]"; with `thesis`
+    (tables.paper_table) each beside the thesis's number, and whether every thesis number
+    lies inside the seeds' range."""
     records = []
-    for name in tables.TABLES[table]:
+    for name in names:
         group, over = frame[frame["Exp."] == name], aggregated[aggregated["Exp."] == name]
         if group.empty:
             continue
@@ -132,17 +134,20 @@ def table_over_seeds(frame: pd.DataFrame, aggregated: pd.DataFrame, table: str) 
         outside = []
         for rate in RATES:
             values = group[rate].dropna().to_numpy(dtype=float)
-            reported = thesis.loc[name, rate]
             if len(values):
                 mean, low, high = (over.iloc[0][f"{rate}_mean{suffix}"] for suffix in ("", "_low", "_high"))
                 per_seed_values = ", ".join(f"{100 * value:.0f}" for value in values)
                 record[rate] = f"{100 * mean:.0f} % ({100 * low:.0f}-{100 * high:.0f}) [{per_seed_values}]"
             else:
                 record[rate] = "-"
+            if thesis is None:
+                continue
+            reported = thesis.loc[name, rate]
             record[f"{rate} (thesis)"] = "-" if pd.isna(reported) else f"{100 * reported:.0f} %"
             in_range = pd.isna(reported) or not len(values)
             if not in_range and not values.min() - 1e-9 <= reported <= values.max() + 1e-9:
                 outside.append(rate)
-        record["thesis in seed range"] = "no: " + ", ".join(outside) if outside else "yes"
+        if thesis is not None:
+            record["thesis in seed range"] = "no: " + ", ".join(outside) if outside else "yes"
         records.append(record)
     return pd.DataFrame(records)

@@ -250,3 +250,44 @@ def test_the_gaits_section_gives_the_numbers_behind_each_label(tmp_path):
     )
     assert "| exp6 | flat | 50 trotting, 50 skipping |" in section
     assert "| exp5 | rough | evaluated before drs measured gaits | - | - | - |" in section
+
+
+def test_pbt_best_is_compared_with_exp6_over_the_same_seeds_beyond_the_thesis(tmp_path):
+    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
+    assert "## Beyond the thesis" not in results.report(tmp_path)  # nothing until pbt_best is evaluated
+    for seed, (pbt_rough, exp6_rough) in enumerate(((0, 73), (2, 74), (1, 49))):
+        suffix = f"_seed{seed}" if seed else ""
+        _row(
+            tmp_path,
+            "pbt_best",
+            rough=(pbt_rough, 1),
+            flat=(0, 1),
+            seed=seed,
+            directory_name=f"pbt_best{suffix}",
+        )
+        if seed:
+            _row(
+                tmp_path,
+                "exp6",
+                rough=(exp6_rough, 6),
+                flat=(70, 4),
+                seed=seed,
+                directory_name=f"exp6{suffix}",
+            )
+    text = results.report(tmp_path)
+    trained = text.split("## What was trained")[1].split("\n## ")[0]
+    assert "| pbt_best | no learning curve committed | - | checkpoint_000099 (iteration 1000) |" in trained
+    assert "| pbt_best_seed2 | no learning curve committed |" in trained
+    beyond = text.split("## Beyond the thesis: the PBT sweep's hyperparameters against appendix A")[1]
+    assert "| pbt_best | 0, 1, 2 | 1 % (0-2) [0, 2, 1] | 1 % (1-1) [1, 1, 1] |" in beyond
+    assert "| exp6 | 0, 1, 2 | 64 % (49-74) [68, 74, 49] |" in beyond
+    assert "(thesis)" not in beyond.split("\n**")[0]  # the thesis has no pbt_best
+    more = _conclusion(
+        text, "The PBT sweep's best hyperparameters (pbt_best) succeed more often than appendix A's (exp6)"
+    )
+    assert more.startswith(" Seed 0: **does not hold**; over the seeds: **cannot be told with these seeds**.")
+    assert "| pbt_best > exp6: rough success | 0 % against 68 %, p = " in more
+    # Every exp6 seed beats every pbt_best seed: P(improvement) 0, p = 0.1 at best with 3 + 3.
+    assert "P(improvement) 0.00 (0.00-0.00), p = 0.1 (at best 0.1 with 3 + 3 seeds)" in more
+    # The thesis's own conclusions are unchanged by the row beyond it.
+    assert "**DRS (exp6) has the best success rate" in text.split("## Beyond the thesis")[0]
