@@ -244,15 +244,13 @@ SEEDS_FIGURE = "seeds"  # results/<row>/figures/seeds.png: the row's curves over
 
 
 def seed_figures(results: pathlib.Path) -> dict[str, pathlib.Path]:
-    """results/<row>/figures/seeds.png for each row (of table 4.3, or beyond the thesis) with
-    at least two evaluated seeds that have a learning curve: return, success, falling and
-    the critic's fit over the seeds."""
+    """results/<row>/figures/seeds.png for each row with at least two evaluated seeds that
+    have a learning curve: return, success, falling and the critic's fit over the seeds."""
     from analysis import figures
     from analysis.learning_curve import read_training_curves
 
     written = {}
-    names = tuple(dict.fromkeys(THESIS_ROWS + BEYOND_THE_THESIS_ROWS))
-    for row, evaluations in seed_directories(results, names=names).items():
+    for row, evaluations in seed_directories(results).items():
         curves = {
             evaluation.parent.name: read_training_curves(evaluation.parent / "learning_curve.csv")
             for evaluation in evaluations
@@ -262,6 +260,31 @@ def seed_figures(results: pathlib.Path) -> dict[str, pathlib.Path]:
             figure = figures.seeds_figure(curves, row)
             written[row] = figures.save(figure, results / row / "figures", SEEDS_FIGURE, (".png",))[0]
     return written
+
+
+BEYOND_FIGURE = "against_exp6"  # results/pbt_best/figures/against_exp6.png
+
+
+def beyond_figure(results: pathlib.Path) -> pathlib.Path | None:
+    """results/pbt_best/figures/against_exp6.png: the learning curves of every evaluated seed
+    of the rows beyond the thesis and of the row they are compared with, on common axes."""
+    from analysis import figures
+    from analysis.learning_curve import read_training_curves
+
+    evaluations = seed_directories(results, 1, BEYOND_THE_THESIS_ROWS)
+    if BEYOND_THE_THESIS_ROWS[0] not in evaluations:
+        return None
+    curves = {
+        evaluation.parent.name: read_training_curves(evaluation.parent / "learning_curve.csv")
+        for row in evaluations.values()
+        for evaluation in row
+        if (evaluation.parent / "learning_curve.csv").is_file()
+    }
+    if not curves:
+        return None
+    figure = figures.comparison_figure(curves, window=20)
+    out = results / BEYOND_THE_THESIS_ROWS[0] / "figures"
+    return figures.save(figure, out, BEYOND_FIGURE, (".png",))[0]
 
 
 def _tables(directories: dict[str, pathlib.Path], heading: str) -> list[str]:
@@ -310,9 +333,11 @@ def report(
     figure: pathlib.Path | None = None,
     seed_figures: dict[str, pathlib.Path] | None = None,
     gait_figures: dict[str, pathlib.Path] | None = None,
+    beyond_figure: pathlib.Path | None = None,
 ) -> str:
-    """RESULTS.md's text; `figure`, `seed_figures` and `gait_figures` (relative to where it
-    is written) are shown first, with the curves over the seeds and with the gaits."""
+    """RESULTS.md's text; `figure`, `seed_figures`, `gait_figures` and `beyond_figure`
+    (relative to where it is written) are shown first, with the curves over the seeds, with
+    the gaits and with the rows beyond the thesis."""
     directories = row_directories(results)
     entries = tables.thesis_entries()
     rows = {name: tables.measured_row(path, entries).values for name, path in directories.items()}
@@ -356,8 +381,6 @@ def report(
     if seed_figures:
         lines += ["", "## Curves over the seeds", ""]
         for row, path in seed_figures.items():
-            if row not in THESIS_ROWS:
-                continue
             lines += [f"![{row} over its seeds]({path.as_posix()})", ""]
         lines.pop()
     lines += ["", "## The thesis's protocol: one seed", "", "Seed 0 of each row (`results/<row>/`)."]
@@ -405,7 +428,7 @@ def report(
         lines.append(seeds.render(frame, seeds.aggregate(frame), "markdown").rstrip())
     lines += ["", "## The thesis's conclusions, tested", "", conclusions.HOW_THEY_ARE_TESTED, ""]
     lines += conclusions.report(rows, per_seed)
-    lines += _beyond_the_thesis(results, entries, (seed_figures or {}).get(BEYOND_THE_THESIS_ROWS[0]))
+    lines += _beyond_the_thesis(results, entries, beyond_figure)
     return "\n".join(lines).rstrip() + "\n"
 
 
@@ -435,7 +458,7 @@ def _beyond_the_thesis(
         "",
     ]
     if figure:
-        lines += [f"![pbt_best over its seeds]({figure.as_posix()})", ""]
+        lines += [f"![pbt_best's and exp6's learning curves, every seed]({figure.as_posix()})", ""]
     return lines + conclusions.report(rows, per_seed, conclusions.BEYOND_THE_THESIS)
 
 
@@ -469,6 +492,9 @@ def write(results: pathlib.Path, out: pathlib.Path, force: bool = False) -> path
         for row, directory in row_directories(results).items()
         if (directory.parent / GAIT_FIGURE).is_file()
     }
-    text = report(results, shown(figure) if figure else None, curves, gaits)
+    beyond = beyond_figure(results)
+    text = report(
+        results, shown(figure) if figure else None, curves, gaits, shown(beyond) if beyond else None
+    )
     out.write_text(text + f"\n<!-- drs results: {rows} evaluated rows -->\n")
     return out

@@ -291,3 +291,20 @@ def test_pbt_best_is_compared_with_exp6_over_the_same_seeds_beyond_the_thesis(tm
     assert "P(improvement) 0.00 (0.00-0.00), p = 0.1 (at best 0.1 with 3 + 3 seeds)" in more
     # The thesis's own conclusions are unchanged by the row beyond it.
     assert "**DRS (exp6) has the best success rate" in text.split("## Beyond the thesis")[0]
+
+
+def test_the_results_command_draws_pbt_best_against_exp6_from_their_curves(tmp_path):
+    _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
+    out = tmp_path / "RESULTS.md"
+    assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0
+    assert not (tmp_path / "pbt_best").exists()  # no row beyond the thesis: no figure
+    _row(tmp_path, "pbt_best", rough=(0, 1), flat=(0, 2))
+    for row, slope in (("exp6", 1.0), ("pbt_best", 0.5)):
+        curve = {"training_iteration": [1, 2, 3], "env_steps": [4e3, 8e3, 12e3]}
+        curve["episode_return_mean"] = curve["distance"] = [slope * i for i in curve["training_iteration"]]
+        pd.DataFrame(curve).to_csv(tmp_path / row / "learning_curve.csv", index=False)
+    assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0
+    figure = tmp_path / "pbt_best" / "figures" / "against_exp6.png"
+    assert figure.stat().st_size > 10_000
+    beyond = out.read_text().split("## Beyond the thesis")[1]
+    assert "![pbt_best's and exp6's learning curves, every seed](pbt_best/figures/against_exp6.png)" in beyond
