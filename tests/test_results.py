@@ -255,25 +255,10 @@ def test_the_gaits_section_gives_the_numbers_behind_each_label(tmp_path):
 def test_pbt_best_is_compared_with_exp6_over_the_same_seeds_beyond_the_thesis(tmp_path):
     _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
     assert "## Beyond the thesis" not in results.report(tmp_path)  # nothing until pbt_best is evaluated
-    for seed, (pbt_rough, exp6_rough) in enumerate(((0, 73), (2, 74), (1, 49))):
-        suffix = f"_seed{seed}" if seed else ""
-        _row(
-            tmp_path,
-            "pbt_best",
-            rough=(pbt_rough, 1),
-            flat=(0, 1),
-            seed=seed,
-            directory_name=f"pbt_best{suffix}",
-        )
-        if seed:
-            _row(
-                tmp_path,
-                "exp6",
-                rough=(exp6_rough, 6),
-                flat=(70, 4),
-                seed=seed,
-                directory_name=f"exp6{suffix}",
-            )
+    rows = [("pbt_best", seed, (successes, 1), (0, 1)) for seed, successes in enumerate((0, 2, 1))]
+    rows += [("exp6", 1, (74, 6), (70, 4)), ("exp6", 2, (49, 6), (70, 4))]
+    for name, seed, rough, flat in rows:
+        _row(tmp_path, name, rough, flat, seed=seed, directory_name=name + (f"_seed{seed}" if seed else ""))
     text = results.report(tmp_path)
     trained = text.split("## What was trained")[1].split("\n## ")[0]
     assert "| pbt_best | no learning curve committed | - | checkpoint_000099 (iteration 1000) |" in trained
