@@ -14,6 +14,8 @@
 
 pbt_refine:
   base: pbt.yaml:pbt
+  checkpoint_config:
+    num_to_keep: 8  # interval / frequency + 2 at least: a donor's checkpoint must outlive an interval
   config:
     evaluation_interval: 25
   scheduler:

@@ -117,6 +117,9 @@ def test_the_first_sweep_samples_each_members_start_the_refinement_starts_from_a
         ("lr=2.0e-3", "config.lr = 0.002 lies outside hyperparam_mutations.lr"),
         ("num_epochs=7", "config.num_epochs = 7 lies outside hyperparam_mutations.num_epochs"),
         ("scheduler.start_from_base=1", "scheduler.start_from_base: expected bool, got 1 (int)"),
+        # A donor's checkpoint of the sync point, deleted while the member copying it waited
+        # for a CPU, failed that member (and the synchronous population waited for it).
+        ("checkpoint_config.num_to_keep=6", "checkpoint_config.num_to_keep (6) must be at least"),
     ],
 )
 def test_a_refinement_whose_start_lies_outside_the_spaces_is_rejected(capsys, override, expected):

@@ -69,6 +69,7 @@ def validate_entry(entry: dict, where: str, validate_config: Callable[[dict, str
             f"{where}: checkpoint_config.checkpoint_frequency ({frequency}) must divide "
             f"scheduler.perturbation_interval ({interval}): every exploit needs a checkpoint"
         )
+    _validate_checkpoints_kept(checkpoints.get("num_to_keep"), interval, frequency, where)
     _validate_evaluation_metric(entry, interval, where)
     if entry["scheduler"].get("start_from_base"):
         _validate_start_values(entry["scheduler"]["hyperparam_mutations"], entry.get("config", {}), where)
@@ -92,6 +93,21 @@ def _validate_start_values(mutations: dict, config: dict, where: str) -> None:
                 f"{where}: scheduler.start_from_base: config.{key} = {value!r} lies outside "
                 f"hyperparam_mutations.{key} {space!r}"
             )
+
+
+def _validate_checkpoints_kept(kept: int | None, interval: Any, frequency: int, where: str) -> None:
+    """An exploit restores the donor's checkpoint of the sync point when the member that
+    copies it next runs. With fewer CPUs than members that can be a whole perturbation
+    interval later, in which the donor writes interval / frequency more checkpoints, and
+    one at each pause: Tune's num_to_keep must not delete it by then (it did, with 5 kept
+    at an interval of 50: the member failed and the synchronous population waited for it)."""
+    needed = int(interval // frequency) + 2 if interval and frequency else 0
+    if kept is not None and kept < needed:
+        raise ConfigError(
+            f"{where}: checkpoint_config.num_to_keep ({kept}) must be at least scheduler."
+            f"perturbation_interval / checkpoint_frequency + 2 ({needed}): a donor's checkpoint "
+            "must outlive the interval in which the member that copies it may not run yet"
+        )
 
 
 def _validate_evaluation_metric(entry: dict, interval: Any, where: str) -> None:
