@@ -211,6 +211,83 @@ def test_a_member_whose_critic_collapsed_is_never_a_donor():
     assert names(_population(eight)._quantiles()[0]) == ["a", "b"]
 
 
+class _Member:
+    """A trial as synchronous PBT reads it."""
+
+    def __init__(self, name: str, status: str) -> None:
+        self.name = self.trial_id = name
+        self.status = status
+
+    def is_finished(self) -> bool:
+        return self.status in ("ERROR", "TERMINATED")
+
+    def should_recover(self) -> bool:
+        return False  # max_failures 0, as drs runs trials
+
+
+class _Controller:
+    """What the scheduler asks of Tune's controller here: Tune counts a failed trial as live."""
+
+    def __init__(self, members: list[_Member]) -> None:
+        self.members = members
+
+    def get_live_trials(self) -> list[_Member]:
+        return [m for m in self.members if m.status != "TERMINATED"]
+
+    def get_trials(self) -> list[_Member]:
+        return self.members
+
+
+def _synchronous_population(monkeypatch, times: dict[str, int]) -> tuple[SynchronousPBT, list, list]:
+    """Members a, b, c, d at these iterations (their scores too), those at 10 PAUSED at the
+    sync point, the others RUNNING; the scheduler, the members and the list its perturbation
+    steps fill with the donors and the replaced."""
+    scheduler = SynchronousPBT(
+        metric="score",
+        mode="max",
+        synch=True,
+        time_attr="training_iteration",
+        perturbation_interval=10,
+        hyperparam_mutations={"lr": [1, 2]},
+        donor_min_explained_variance=-1.0,  # no critic in these results: every member may donate
+    )
+    members = [_Member(name, "PAUSED" if at == 10 else "RUNNING") for name, at in times.items()]
+    for member, at in zip(members, times.values()):
+        scheduler._trial_state[member] = types.SimpleNamespace(
+            last_score=float(at),
+            last_train_time=at,
+            last_perturbation_time=0,
+            last_result={"training_iteration": at, "score": float(at), "drs": {}},
+        )
+    scheduler._next_perturbation_sync = 10
+    perturbed = []
+
+    def perturb(trial, _controller, upper: list, lower: list) -> None:
+        if trial in upper or trial in lower:  # a donor or replaced; the others only go on
+            perturbed.append(trial.name)
+
+    monkeypatch.setattr(scheduler, "_checkpoint_or_exploit", perturb)
+    return scheduler, members, perturbed
+
+
+def test_a_member_that_fails_leaves_the_synchronous_population_which_goes_on(monkeypatch):
+    # d fails at iteration 5 while a, b and c wait for it at the sync point, 10: the
+    # perturbation it held back runs at once, over the three, and the next sync is at 20.
+    scheduler, members, perturbed = _synchronous_population(monkeypatch, {"a": 10, "b": 10, "c": 10, "d": 5})
+    scheduler.on_trial_error(_Controller(members), members[3])
+    assert sorted(perturbed) == ["a", "c"] and scheduler._next_perturbation_sync == 20  # not d, the worst
+    # d fails while c is still on its way: nothing yet; c's arrival at 10 perturbs the
+    # three without waiting for d (which Tune still lists as live, now in ERROR).
+    scheduler, members, perturbed = _synchronous_population(monkeypatch, {"a": 10, "b": 10, "c": 8, "d": 5})
+    controller = _Controller(members)
+    scheduler.on_trial_error(controller, members[3])
+    members[3].status = "ERROR"
+    assert perturbed == [] and scheduler._next_perturbation_sync == 10
+    scheduler._trial_state[members[2]].last_train_time = 10
+    scheduler.on_trial_result(controller, members[2], {"training_iteration": 10, "score": 11.0, "drs": {}})
+    assert sorted(perturbed) == ["a", "c"] and scheduler._next_perturbation_sync == 20
+
+
 def _result_rows(run_dir: pathlib.Path) -> dict[str, list[dict]]:
     """Result rows by trial index ("0", "1"), in the order reported."""
     rows: dict[str, list[dict]] = {}

@@ -1,4 +1,4 @@
-"""Tune's PopulationBasedTraining with two bugs of its synchronous mode worked around, and
+"""Tune's PopulationBasedTraining with three bugs of its synchronous mode worked around, and
 no exploit of a member whose critic has collapsed."""
 
 from ray.tune.experiment import Trial
@@ -11,6 +11,26 @@ def _explained_variance(result: dict) -> float:
     """The critic's explained variance over the batch in a (flattened) result; 0 without."""
     value = result.get("/".join(EXPLAINED_VARIANCE_PATH))
     return 0.0 if value is None else float(value)
+
+
+class _FailedMembersLeftOut:
+    """The controller as synchronous PBT sees it. Tune counts every trial that has not
+    TERMINATED as live, a failed one too, so the population would wait for a failed member
+    at the next sync point for good (session 22: every member PAUSED, Tune warning about
+    resources once a minute)."""
+
+    def __init__(self, controller, failed: set[str]) -> None:
+        self._controller, self._failed = controller, failed
+
+    def __getattr__(self, name: str):
+        return getattr(self._controller, name)
+
+    def get_live_trials(self) -> list[Trial]:
+        return [
+            t
+            for t in self._controller.get_live_trials()
+            if t.trial_id not in self._failed and t.status != Trial.ERROR
+        ]
 
 
 class SynchronousPBT(PopulationBasedTraining):
@@ -34,11 +54,17 @@ class SynchronousPBT(PopulationBasedTraining):
     in the lower quantile, PBT pauses it again without a checkpoint. Tune then cancels the
     save but caches a STOP for when it would have finished, and the trial's next save,
     after the exploit, terminates it early without an error (ray issue #57906, PR #61448
-    not merged). Drop that stale decision: the trial is PAUSED, its actor gone."""
+    not merged). Drop that stale decision: the trial is PAUSED, its actor gone.
+
+    3. A member that fails for good. Tune keeps it among the live trials, and the others
+    wait for it at the next sync point for ever. It leaves the population instead: never a
+    donor, never compared, not waited for; where the others already wait, the perturbation
+    it held back runs at once."""
 
     def on_trial_result(self, tune_controller, trial, result):
         sync_before = self._next_perturbation_sync
-        decision = super().on_trial_result(tune_controller, trial, result)
+        controller = _FailedMembersLeftOut(tune_controller, self._failed)
+        decision = super().on_trial_result(controller, trial, result)
         if self._synch and self._next_perturbation_sync != sync_before:  # a perturbation step ran
             furthest = max(state.last_train_time for state in self._trial_state.values())
             if self._next_perturbation_sync <= furthest:
@@ -48,6 +74,25 @@ class SynchronousPBT(PopulationBasedTraining):
     def __init__(self, *args, donor_min_explained_variance: float = THRESHOLD, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.donor_min_explained_variance = donor_min_explained_variance
+        self._failed: set[str] = set()  # trial ids of the members that failed for good
+
+    def on_trial_error(self, tune_controller, trial: Trial) -> None:
+        super().on_trial_error(tune_controller, trial)
+        if trial.should_recover():  # Tune retries it (max_failures): it stays a member
+            return
+        self._failed.add(trial.trial_id)
+        self._trial_state[trial].last_score = float("nan")  # out of the quantiles
+        if not self._synch:
+            return
+        live = _FailedMembersLeftOut(tune_controller, self._failed).get_live_trials()
+        waiting = [
+            t
+            for t in live
+            if t.status == Trial.PAUSED
+            and self._trial_state[t].last_train_time >= self._next_perturbation_sync
+        ]
+        if live and len(waiting) == len(live):  # the failed member was the last one awaited
+            self.on_trial_result(tune_controller, waiting[-1], self._trial_state[waiting[-1]].last_result)
 
     def _quantiles(self) -> tuple[list[Trial], list[Trial]]:
         lower, upper = super()._quantiles()
