@@ -17,11 +17,15 @@ RESULTS = pathlib.Path(__file__).parent.parent / "results"
 
 
 def _collapsed_at(curve: pathlib.Path) -> int:
+    """The first iteration the rule flags in a learning curve (exp4 seed 2's critic, collapsed
+    from 101, explains again from 903: flagged while it lasted)."""
     frame = pd.read_csv(curve)
     monitor = CriticCollapse()
     for iteration, value in zip(frame["training_iteration"], frame["vf_explained_var_batch"]):
-        monitor.update(int(iteration), float(value))
-    return monitor.collapsed_at
+        flagged = monitor.update(int(iteration), float(value))["critic_collapsed_at"]
+        if flagged != NOT_COLLAPSED:
+            return flagged
+    return NOT_COLLAPSED
 
 
 NEVER_LEARNED = {"exp5_seed2", "exp2_seed1", "exp2_seed2", "exp3_seed2", "exp4_seed2"}
@@ -51,6 +55,9 @@ def test_a_late_collapse_and_a_replay_after_restore():
         "critic_collapsed": 1,
         "critic_collapsed_at": 169,
     }
+    # A PBT exploit brings a donor's critic: it explains again, and is no longer collapsed.
+    assert monitor.update(170, 0.001)["critic_collapsed_at"] == 169
+    assert monitor.update(171, 0.6) == {"critic_collapsed": 0, "critic_collapsed_at": NOT_COLLAPSED}
     restored = CriticCollapse()
     restored.replay([(i, 0.001) for i in range(120, 150)])
     assert restored.update(150, 0.001)["critic_collapsed_at"] == NOT_COLLAPSED

@@ -8,6 +8,7 @@ iterations and, after iteration 100, for at most 2 iterations in a row, except i
 seed 2, whose critic never learned: below 0.005 for all 1000 iterations (docs/fidelity.md).
 So a critic counts as collapsed once its explained variance has stayed below THRESHOLD for
 WINDOW iterations in a row after iteration AFTER: exp5 seed 2 at iteration 150, no other.
+The later campaign added four such curves (tests/test_collapse.py, NEVER_LEARNED).
 """
 
 from dataclasses import dataclass
@@ -27,7 +28,11 @@ def result_explained_variance(result: dict) -> float | None:
 @dataclass
 class CriticCollapse:
     """The run of iterations after AFTER with explained variance below THRESHOLD, and the
-    iteration at which it first reached WINDOW (NOT_COLLAPSED until then)."""
+    iteration at which it reached WINDOW (NOT_COLLAPSED until then), for as long as it
+    lasts: a critic that explains again is no longer collapsed. One committed curve came
+    back on its own (exp4 seed 2, collapsed from iteration 101, explaining 0.5-0.9 from 903),
+    and a PBT exploit brings the donor's critic (session 22: a pbt_refine member flagged at
+    150 kept the flag while its copied critic explained 0.4-0.9)."""
 
     threshold: float = THRESHOLD
     window: int = WINDOW
@@ -38,7 +43,9 @@ class CriticCollapse:
     def update(self, iteration: int, explained_variance: float) -> dict[str, int]:
         low = iteration > self.after and explained_variance < self.threshold
         self.low_run = self.low_run + 1 if low else 0
-        if self.collapsed_at == NOT_COLLAPSED and self.low_run >= self.window:
+        if self.low_run < self.window:
+            self.collapsed_at = NOT_COLLAPSED
+        elif self.collapsed_at == NOT_COLLAPSED:
             self.collapsed_at = iteration
         return {
             "critic_collapsed": int(self.collapsed_at != NOT_COLLAPSED),
