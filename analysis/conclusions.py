@@ -96,17 +96,16 @@ CONCLUSIONS = (
 )
 
 
-# Beyond the thesis: the hyperparameters the PBT sweep found (experiments/thesis.yaml's
-# pbt_best, issue 30) against appendix A's, trained with the same seeds.
-BEYOND_THE_THESIS = (
-    Conclusion(
-        "The PBT sweep's best hyperparameters (pbt_best) succeed more often than appendix A's (exp6)",
-        _on_both_terrains("pbt_best", ("exp6",), "success"),
-    ),
-    Conclusion(
-        "The PBT sweep's best hyperparameters (pbt_best) fall less often than appendix A's (exp6)",
-        _on_both_terrains("pbt_best", ("exp6",), "falling"),
-    ),
+# Beyond the thesis: the hyperparameters the PBT sweeps found (experiments/thesis.yaml's
+# pbt_best and pbt_refine_best, issue 30) against appendix A's, trained with the same seeds.
+PBT_ROWS = {
+    "pbt_best": "The first PBT sweep's best hyperparameters (pbt_best)",
+    "pbt_refine_best": "The refinement sweep's best hyperparameters (pbt_refine_best)",
+}
+BEYOND_THE_THESIS = tuple(
+    Conclusion(f"{words} {claim} than appendix A's (exp6)", _on_both_terrains(row, ("exp6",), rate))
+    for row, words in PBT_ROWS.items()
+    for claim, rate in (("succeed more often", "success"), ("fall less often", "falling"))
 )
 
 

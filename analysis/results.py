@@ -35,7 +35,7 @@ TABLE_TITLES = {
 
 
 THESIS_ROWS = tables.TABLES["4.3"]
-BEYOND_THE_THESIS_ROWS = conclusions.rows_of(conclusions.BEYOND_THE_THESIS)  # pbt_best, exp6
+BEYOND_THE_THESIS_ROWS = conclusions.rows_of(conclusions.BEYOND_THE_THESIS)  # the PBT rows, exp6
 
 
 def row_directories(results: pathlib.Path, names: tuple[str, ...] = THESIS_ROWS) -> dict[str, pathlib.Path]:
@@ -262,17 +262,17 @@ def seed_figures(results: pathlib.Path) -> dict[str, pathlib.Path]:
     return written
 
 
-BEYOND_FIGURE = "against_exp6"  # results/pbt_best/figures/against_exp6.png
+BEYOND_FIGURE = "pbt_against_exp6"  # results/pbt_against_exp6.png
 
 
 def beyond_figure(results: pathlib.Path) -> pathlib.Path | None:
-    """results/pbt_best/figures/against_exp6.png: the learning curves of every evaluated seed
-    of the rows beyond the thesis and of the row they are compared with, on common axes."""
+    """results/pbt_against_exp6.png: the learning curves of every evaluated seed of the rows
+    beyond the thesis and of the row they are compared with, on common axes."""
     from analysis import figures
     from analysis.learning_curve import read_training_curves
 
     evaluations = seed_directories(results, 1, BEYOND_THE_THESIS_ROWS)
-    if BEYOND_THE_THESIS_ROWS[0] not in evaluations:
+    if not set(evaluations) & set(conclusions.PBT_ROWS):
         return None
     curves = {
         evaluation.parent.name: read_training_curves(evaluation.parent / "learning_curve.csv")
@@ -283,8 +283,7 @@ def beyond_figure(results: pathlib.Path) -> pathlib.Path | None:
     if not curves:
         return None
     figure = figures.comparison_figure(curves, window=20)
-    out = results / BEYOND_THE_THESIS_ROWS[0] / "figures"
-    return figures.save(figure, out, BEYOND_FIGURE, (".png",))[0]
+    return figures.save(figure, results, BEYOND_FIGURE, (".png",))[0]
 
 
 def _tables(directories: dict[str, pathlib.Path], heading: str) -> list[str]:
@@ -435,11 +434,11 @@ def report(
 def _beyond_the_thesis(
     results: pathlib.Path, entries: dict[str, dict], figure: pathlib.Path | None
 ) -> list[str]:
-    """The section on the PBT sweep's hyperparameters (pbt_best) against appendix A (exp6):
-    the two rows over their seeds and conclusions.BEYOND_THE_THESIS tested; nothing until
-    pbt_best is evaluated."""
+    """The section on the PBT sweeps' hyperparameters (pbt_best, pbt_refine_best) against
+    appendix A (exp6): the rows over their seeds and conclusions.BEYOND_THE_THESIS tested;
+    nothing until a PBT row is evaluated."""
     directories = row_directories(results, BEYOND_THE_THESIS_ROWS)
-    if BEYOND_THE_THESIS_ROWS[0] not in directories:
+    if not set(directories) & set(conclusions.PBT_ROWS):
         return []
     rows = {name: tables.measured_row(path, entries).values for name, path in directories.items()}
     evaluations = [d for row in seed_directories(results, 1, BEYOND_THE_THESIS_ROWS).values() for d in row]
@@ -447,18 +446,20 @@ def _beyond_the_thesis(
     frame = seeds.table_over_seeds(per_seed, seeds.aggregate(per_seed), BEYOND_THE_THESIS_ROWS, None)
     lines = [
         "",
-        "## Beyond the thesis: the PBT sweep's hyperparameters against appendix A",
+        "## Beyond the thesis: the PBT sweeps' hyperparameters against appendix A",
         "",
-        "`pbt_best` (experiments/thesis.yaml) is exp6 with the final hyperparameters of the best member "
-        "of the 1000-iteration PBT sweep (`results/pbt/`, its README says how it was chosen), trained from "
-        "scratch with the same seeds as exp6 and evaluated with the same protocol. Cells as in the tables "
-        "over the seeds; the tests as in the thesis's conclusions above.",
+        "`pbt_best` and `pbt_refine_best` (experiments/thesis.yaml) are exp6 with the final "
+        "hyperparameters of the best member of a 1000-iteration PBT sweep: the first one's, whose "
+        "members start from random hyperparameters (`results/pbt/`), and the refinement's, whose "
+        "members start from appendix A (`results/pbt_refine/`; each README says how the member was "
+        "chosen). Each is trained from scratch with exp6's seeds and evaluated with the same protocol. "
+        "Cells as in the tables over the seeds; the tests as in the thesis's conclusions above.",
         "",
         tables.render(frame, "markdown").rstrip(),
         "",
     ]
     if figure:
-        lines += [f"![pbt_best's and exp6's learning curves, every seed]({figure.as_posix()})", ""]
+        lines += [f"![The PBT rows' and exp6's learning curves, every seed]({figure.as_posix()})", ""]
     return lines + conclusions.report(rows, per_seed, conclusions.BEYOND_THE_THESIS)
 
 

@@ -263,12 +263,13 @@ def test_pbt_best_is_compared_with_exp6_over_the_same_seeds_beyond_the_thesis(tm
     trained = text.split("## What was trained")[1].split("\n## ")[0]
     assert "| pbt_best | no learning curve committed | - | checkpoint_000099 (iteration 1000) |" in trained
     assert "| pbt_best_seed2 | no learning curve committed |" in trained
-    beyond = text.split("## Beyond the thesis: the PBT sweep's hyperparameters against appendix A")[1]
+    beyond = text.split("## Beyond the thesis: the PBT sweeps' hyperparameters against appendix A")[1]
     assert "| pbt_best | 0, 1, 2 | 1 % (0-2) [0, 2, 1] | 1 % (1-1) [1, 1, 1] |" in beyond
     assert "| exp6 | 0, 1, 2 | 64 % (49-74) [68, 74, 49] |" in beyond
     assert "(thesis)" not in beyond.split("\n**")[0]  # the thesis has no pbt_best
     more = _conclusion(
-        text, "The PBT sweep's best hyperparameters (pbt_best) succeed more often than appendix A's (exp6)"
+        text,
+        "The first PBT sweep's best hyperparameters (pbt_best) succeed more often than appendix A's (exp6)",
     )
     assert more.startswith(" Seed 0: **does not hold**; over the seeds: **cannot be told with these seeds**.")
     assert "| pbt_best > exp6: rough success | 0 % against 68 %, p = " in more
@@ -282,14 +283,13 @@ def test_the_results_command_draws_pbt_best_against_exp6_from_their_curves(tmp_p
     _row(tmp_path, "exp6", rough=(68, 6), flat=(77, 2))
     out = tmp_path / "RESULTS.md"
     assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0
-    assert not (tmp_path / "pbt_best").exists()  # no row beyond the thesis: no figure
+    assert not (tmp_path / "pbt_against_exp6.png").exists()  # no row beyond the thesis: no figure
     _row(tmp_path, "pbt_best", rough=(0, 1), flat=(0, 2))
     for row, slope in (("exp6", 1.0), ("pbt_best", 0.5)):
         curve = {"training_iteration": [1, 2, 3], "env_steps": [4e3, 8e3, 12e3]}
         curve["episode_return_mean"] = curve["distance"] = [slope * i for i in curve["training_iteration"]]
         pd.DataFrame(curve).to_csv(tmp_path / row / "learning_curve.csv", index=False)
     assert cli.main(["results", "--results", str(tmp_path), "--out", str(out)]) == 0
-    figure = tmp_path / "pbt_best" / "figures" / "against_exp6.png"
-    assert figure.stat().st_size > 10_000
+    assert (tmp_path / "pbt_against_exp6.png").stat().st_size > 10_000
     beyond = out.read_text().split("## Beyond the thesis")[1]
-    assert "![pbt_best's and exp6's learning curves, every seed](pbt_best/figures/against_exp6.png)" in beyond
+    assert "![The PBT rows' and exp6's learning curves, every seed](pbt_against_exp6.png)" in beyond
