@@ -116,3 +116,20 @@ pbt_best:  # exp6 with the PBT sweep's best member's final hyperparameters (resu
     kl_target: 0.0031813921742334435
     num_epochs: 10
     minibatch_size: 64
+
+pbt_refine_best:  # exp6 with the refinement sweep's best member's final hyperparameters
+  #                 (results/pbt_refine/, issue 30): member 1 of `drs run experiments/pbt_refine.yaml`
+  #                 (4 x 1000 iterations, every member from appendix A), the highest evaluation
+  #                 return at iteration 1000 (326.9 on 10 + 10 fixed worlds)
+  <<: *experiment
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, lidar: new, velocity_dims: x, penalty: drs}
+    lr: 5.12719208914021e-05
+    lambda: 0.9
+    clip_param: 0.331776
+    entropy_coeff: 3.818769379090103e-05
+    vf_loss_coeff: 1.0
+    kl_target: 0.007698940029900995
+    num_epochs: 10
+    minibatch_size: 256

@@ -80,7 +80,7 @@ APPENDIX_A = {
 
 
 # Rows beyond the thesis's tables: exp6 with hyperparameters the PBT sweep found (issue 30).
-BEYOND_THE_THESIS = ["pbt_best"]
+BEYOND_THE_THESIS = ["pbt_best", "pbt_refine_best"]
 
 
 def test_the_file_holds_the_baseline_experiments_1_to_6_and_then_the_pbt_row():
@@ -111,14 +111,16 @@ def test_experiments_differ_from_the_shared_base_only_in_env_config():
         assert {k: v for k, v in entry["config"].items() if k != "env_config"} == reference_config
 
 
-def test_pbt_best_is_exp6_with_exactly_the_sweeps_best_config():
+@pytest.mark.parametrize("row, sweep", [("pbt_best", "pbt"), ("pbt_refine_best", "pbt_refine")])
+def test_a_pbt_row_is_exp6_with_exactly_its_sweeps_best_config(row, sweep):
     entries = experiment_file.load_file(THESIS)
-    exp6, pbt_best = entries["exp6"], entries["pbt_best"]
-    best = yaml.safe_load((ROOT / "results" / "pbt" / "pbt_best_config.yaml").read_text())
+    exp6, entry = entries["exp6"], entries[row]
+    best = yaml.safe_load((ROOT / "results" / sweep / "pbt_best_config.yaml").read_text())
     outside_config = {k: v for k, v in exp6.items() if k != "config"}
-    assert {k: v for k, v in pbt_best.items() if k != "config"} == outside_config
-    assert pbt_best["config"] == {**exp6["config"], **best}
-    assert all(exp6["config"][key] != value for key, value in best.items())  # every key was mutated
+    assert {k: v for k, v in entry.items() if k != "config"} == outside_config
+    assert entry["config"] == {**exp6["config"], **best}
+    sweep_entry = experiment_file.load_file(ROOT / "experiments" / f"{sweep}.yaml")[sweep]
+    assert set(best) == set(sweep_entry["scheduler"]["hyperparam_mutations"])  # what the sweep moved
 
 
 def test_stop_block_builds_max_iterations_and_opt_in_entropy_convergence():
