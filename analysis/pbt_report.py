@@ -157,6 +157,18 @@ def _stretches(rows: pd.DataFrame) -> list[pd.DataFrame]:
     return [segment for _, segment in rows.groupby(stretch)]
 
 
+def score_axis_floor(scored: pd.DataFrame) -> float | None:
+    """Where to cut the score axis so that the second half of the run, where the members
+    differ by tens of points, is not flattened by the first iterations' scores (thousands
+    below): under the second half's lowest score by a tenth of its range, None where the
+    whole run spans less than five times what is left."""
+    late = scored.loc[scored["training_iteration"] > scored["training_iteration"].max() / 2, "metric"]
+    if late.empty:
+        return None
+    floor = late.min() - 0.1 * max(late.max() - late.min(), 1.0)
+    return floor if scored["metric"].min() < floor - 4 * (late.max() - floor) else None
+
+
 def plot(
     trials: pd.DataFrame,
     exploits: list[Exploit],
@@ -209,7 +221,11 @@ def plot(
         [], [], marker="v", color="white", edgecolor="black", label="exploit (replaced member's colour)"
     )
     axis.set(xlabel="training iteration", ylabel=label.split(", reward")[0])
-    axis.set_title(f"(a) PBT: {label}; triangles: a member restarted from a donor", fontsize=10)
+    cut = score_axis_floor(scored)
+    if cut is not None:
+        axis.set_ylim(bottom=cut)
+    cut_words = f"; axis cut at {cut:.0f} (lowest {scored['metric'].min():.0f})" if cut is not None else ""
+    axis.set_title(f"(a) PBT: {label}; triangles: a member restarted from a donor{cut_words}", fontsize=10)
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8, ncol=3)
     for index, key in enumerate(keys):

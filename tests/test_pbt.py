@@ -9,6 +9,7 @@ import tarfile
 import time
 import types
 
+import pandas as pd
 import pytest
 import yaml
 
@@ -520,3 +521,15 @@ def test_the_report_names_its_metric_in_words_with_the_reward_scale():
     )
     assert metric_words("env_runners/episode_return_mean", 1.0).startswith("training return (stochastic")
     assert metric_words("learners/default_policy/vf_explained_var_batch", 5.0).startswith("learners/")
+
+
+def test_the_score_axis_is_cut_where_the_first_iterations_would_flatten_the_second_half():
+    from analysis.pbt_report import score_axis_floor
+
+    def scores(values: list[float]) -> pd.DataFrame:
+        return pd.DataFrame({"training_iteration": range(1, len(values) + 1), "metric": values})
+
+    # The refinement sweep's shape: -9000 early, 250-330 in the second half.
+    floor = score_axis_floor(scores([-9000.0, -3000.0, 100.0, 200.0, 250.0, 300.0, 330.0, 280.0]))
+    assert floor == pytest.approx(250.0 - 8.0)
+    assert score_axis_floor(scores([-100.0, 0.0, 100.0, 200.0, 250.0, 300.0])) is None  # it all fits
