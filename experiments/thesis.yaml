@@ -133,3 +133,15 @@ pbt_refine_best:  # exp6 with the refinement sweep's best member's final hyperpa
     kl_target: 0.007698940029900995
     num_epochs: 10
     minibatch_size: 256
+
+pbt_refine_replay:  # exp6 with the refinement sweep's selected member's hyperparameter
+  #                   schedule replayed from scratch (its final values alone, pbt_refine_best,
+  #                   did not reach it): appendix A until iteration 100, then each change of
+  #                   results/pbt_refine/pbt_policies/member1.txt at its iteration; no weights copied
+  <<: *experiment
+  scheduler:
+    type: PopulationBasedTrainingReplay
+    policy_file: results/pbt_refine/pbt_policies/member1.txt
+  config:
+    <<: *ppo_config
+    env_config: {<<: *env, lidar: new, velocity_dims: x, penalty: drs}

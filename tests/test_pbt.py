@@ -533,3 +533,58 @@ def test_the_score_axis_is_cut_where_the_first_iterations_would_flatten_the_seco
     floor = score_axis_floor(scores([-9000.0, -3000.0, 100.0, 200.0, 250.0, 300.0, 330.0, 280.0]))
     assert floor == pytest.approx(250.0 - 8.0)
     assert score_axis_floor(scores([-100.0, 0.0, 100.0, 200.0, 250.0, 300.0])) is None  # it all fits
+
+
+REPLAY_TINY = [  # the tiny sweep's settings that are not the scheduler's
+    *("--set", "train_batch_size=200", "--set", "num_envs_per_env_runner=1"),
+    *(
+        "--set",
+        "_model_config.fcnet_hiddens=[32, 32]",
+        "--set",
+        "num_epochs=1",
+        "--set",
+        "minibatch_size=100",
+    ),
+    *("--set", "learner_config_dict.compile_update=false", "--set", "num_env_runners=0"),
+]
+
+
+def test_a_schedule_replay_changes_only_the_moved_keys_at_the_recorded_iterations(tmp_path, drs, capsys):
+    # A member's lineage as Tune writes it (target, donor, donor's and target's iteration,
+    # configs before and after; the last line its latest exploit): lr and minibatch_size
+    # change at iterations 2 and 3; the recorded seed (5) is the member's, not the run's.
+    lineage = [
+        [
+            "b",
+            "c",
+            2,
+            2,
+            {"lr": 1e-4, "minibatch_size": 100, "seed": 5},
+            {"lr": 2e-4, "minibatch_size": 100, "seed": 5},
+        ],
+        [
+            "a",
+            "b",
+            3,
+            3,
+            {"lr": 2e-4, "minibatch_size": 100, "seed": 5},
+            {"lr": 3e-4, "minibatch_size": 50, "seed": 6},
+        ],
+    ]
+    policy = tmp_path / "member.txt"
+    policy.write_text("".join(json.dumps(line) + "\n" for line in lineage))
+    replay = ["--set", f"scheduler.policy_file={policy}", "--set", "seed=7", "--stop-iters", "4"]
+    run = ["run", "experiments/thesis.yaml", "--only", "pbt_refine_replay", "--storage", str(tmp_path)]
+    status, output = drs(*run, *REPLAY_TINY, *replay).wait(400)
+    assert status == 0, output[-3000:]
+    rows = [json.loads(line) for line in next(tmp_path.glob("pbt_refine_replay/PPO_*/result.json")).open()]
+    schedule = {row["training_iteration"]: row["drs"]["hyperparameters"] for row in rows}
+    assert [schedule[i]["lr"] for i in (1, 2, 3, 4)] == [1e-4, 1e-4, 2e-4, 3e-4]
+    assert [schedule[i]["minibatch_size"] for i in (1, 2, 3, 4)] == [100, 100, 100, 50]
+    assert [row["drs"]["learner_lr"] for row in rows][-1] == pytest.approx(3e-4)  # the learner's own
+    assert {row["config"]["seed"] for row in rows} == {7}
+    assert cli.main(["validate", "experiments/thesis.yaml", "--only", "pbt_refine_replay"]) == 0
+    policy.write_text("not a policy file\n")
+    only = ["validate", "experiments/thesis.yaml", "--only", "pbt_refine_replay"]
+    assert cli.main([*only, "--set", f"scheduler.policy_file={policy}"]) == 2
+    assert "is not a Tune PBT policy file" in capsys.readouterr().err

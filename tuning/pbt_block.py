@@ -22,6 +22,8 @@ SCHEDULER_KEYS = (
     "start_from_base",
     "hyperparam_mutations",
 )
+REPLAY = "PopulationBasedTrainingReplay"  # one member's schedule, tuning/pbt_replay.py
+REPLAY_KEYS = ("type", "policy_file")
 SPACE_KINDS = ("uniform", "loguniform", "randint", "choice")
 # What PBT may select on: the per-episode metrics RLlib and tuning/callbacks.py report, of
 # the training episodes (env_runners/) or of the evaluation during training (evaluation/
@@ -50,6 +52,9 @@ def validate_entry(entry: dict, where: str, validate_config: Callable[[dict, str
     """A PBT entry: its scheduler block, and what the block asks of the rest of the entry
     (the whole population at once, a checkpoint at every perturbation, an evaluation at
     every perturbation where it selects on one); `validate_config` checks config keys."""
+    if isinstance(entry["scheduler"], dict) and entry["scheduler"].get("type") == REPLAY:
+        _validate_replay(entry, f"{where}: scheduler", validate_config)
+        return
     checkpoints = entry.get("checkpoint_config", {})
     validate_scheduler(entry["scheduler"], f"{where}: scheduler", validate_config)
     population, at_once = entry.get("num_samples", 1), entry.get("max_concurrent_trials")
@@ -95,6 +100,22 @@ def _validate_start_values(mutations: dict, config: dict, where: str) -> None:
             )
 
 
+def _validate_replay(entry: dict, where: str, validate_config: Callable[[dict, str], None]) -> None:
+    """A schedule replay: its policy file readable, its keys config keys, one trial."""
+    from tuning.pbt_replay import read_schedule
+
+    check_keys(entry["scheduler"], REPLAY_KEYS, where)
+    if "policy_file" not in entry["scheduler"]:
+        raise ConfigError(f"{where}: 'policy_file' is required (Tune's pbt_policy_<trial>.txt)")
+    try:
+        start, _ = read_schedule(entry["scheduler"]["policy_file"])
+    except ConfigError as error:
+        raise ConfigError(f"{where}.{str(error).removeprefix('scheduler.')}") from None
+    validate_config(dict(start), f"{where}.policy_file")
+    if entry.get("num_samples", 1) != 1:
+        raise ConfigError(f"{where}: a schedule replay trains one trial; num_samples must be 1")
+
+
 def _validate_checkpoints_kept(kept: int | None, interval: Any, frequency: int, where: str) -> None:
     """An exploit restores the donor's checkpoint of the sync point when the member that
     copies it next runs. With fewer CPUs than members that can be a whole perturbation
@@ -129,7 +150,9 @@ def validate_scheduler(block: Any, where: str, validate_config: Callable[[dict, 
     require_type(block, dict, where)
     check_keys(block, SCHEDULER_KEYS, where)
     if block.get("type", "PopulationBasedTraining") != "PopulationBasedTraining":
-        raise ConfigError(f"{where}.type: only 'PopulationBasedTraining' is supported, got {block['type']!r}")
+        raise ConfigError(
+            f"{where}.type: 'PopulationBasedTraining' or {REPLAY!r} (with policy_file), got {block['type']!r}"
+        )
     for key in ("metric", "hyperparam_mutations"):
         if key not in block:
             raise ConfigError(f"{where}: {key!r} is required")

@@ -231,6 +231,12 @@ def build_search(experiment: Experiment) -> tuple[Any, Any, int]:
     param_space = build_ppo_config(experiment)
     if experiment.scheduler is None:
         return param_space, None, experiment.num_samples
+    from tuning.pbt_block import REPLAY
+
+    if experiment.scheduler.get("type") == REPLAY:
+        from tuning.pbt_replay import ScheduleReplay
+
+        return param_space, ScheduleReplay(experiment.scheduler["policy_file"]), 1
     from ray import tune
 
     from tuning.pbt import build_scheduler

@@ -1,0 +1,74 @@
+"""One PBT member's hyperparameter schedule replayed on a run of its own (issue 30: a
+sweep's final values alone need not reproduce what its member reached).
+
+    scheduler:
+      type: PopulationBasedTrainingReplay
+      policy_file: results/pbt_refine/pbt_policies/member1.txt   # Tune's pbt_policy_<trial>.txt
+
+Tune's PopulationBasedTrainingReplay sets the recorded member's whole config at each change,
+its seed included. This replay changes only the hyperparameters PBT moved (the keys whose
+values differ between the recorded configs, the seed aside) and keeps the rest of the run's
+own config: its seed, env and evaluation. Weights are not copied: the schedule trains one
+policy from scratch.
+"""
+
+import json
+import pathlib
+from typing import Any
+
+from ray.tune.experiment import Trial
+from ray.tune.schedulers import PopulationBasedTrainingReplay
+
+from tuning.errors import ConfigError
+
+NOT_REPLAYED = ("seed",)  # what differs between members besides the mutated keys
+
+
+def read_schedule(policy_file: str | pathlib.Path) -> tuple[dict[str, Any], list[tuple[int, dict[str, Any]]]]:
+    """The replayed keys' values at the start and at each change (iteration, values), as Tune
+    reads the policy file (the member's lineage, its last line its latest exploit);
+    ConfigError where the file is missing or not a policy file."""
+    path = pathlib.Path(policy_file)
+    if not path.is_file():
+        raise ConfigError(f"scheduler.policy_file: no such file: {path}")
+    try:
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        start, changes = PopulationBasedTrainingReplay._load_policy(None, str(path))
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"scheduler.policy_file: {path} is not a Tune PBT policy file ({error})") from None
+    if not rows or not changes:
+        raise ConfigError(f"scheduler.policy_file: {path} records no exploit to replay")
+    configs = [start, *(config for _, config in changes)]
+    keys = sorted(
+        key
+        for key in set().union(*configs)
+        if key not in NOT_REPLAYED and any(config.get(key) != start.get(key) for config in configs)
+    )
+    return {key: start[key] for key in keys}, [
+        (step, {key: config[key] for key in keys}) for step, config in changes
+    ]
+
+
+class ScheduleReplay(PopulationBasedTrainingReplay):
+    """Tune's replay (at the result of a recorded iteration: checkpoint, pause, restart with
+    the new values), with only the replayed keys taken from the policy file. A trial that
+    comes back from `drs resume` starts with the values in force at its iteration."""
+
+    def __init__(self, policy_file: str) -> None:
+        super().__init__(policy_file)
+        self.start_values, self.changes = read_schedule(policy_file)
+
+    def on_trial_add(self, tune_controller, trial: Trial) -> None:
+        if self._trial:
+            raise ValueError("a schedule replay trains one trial (num_samples 1)")
+        self._trial = trial
+        done = (trial.last_result or {}).get("training_iteration", 0)
+        in_force = self.start_values
+        for step, values in self.changes:
+            if step <= done:
+                in_force = values
+        self.config = self.current_config = {**trial.config, **in_force}
+        self._policy = [(step, {**trial.config, **values}) for step, values in self.changes if step > done]
+        self._policy_iter = iter(self._policy)
+        self._next_policy = next(self._policy_iter, None)
+        trial.set_config(self.config)
