@@ -97,10 +97,12 @@ CONCLUSIONS = (
 
 
 # Beyond the thesis: the hyperparameters the PBT sweeps found (experiments/thesis.yaml's
-# pbt_best and pbt_refine_best, issue 30) against appendix A's, trained with the same seeds.
+# pbt_best, pbt_refine_best and pbt_refine_replay, issue 30) against appendix A's, trained
+# with the same seeds.
 PBT_ROWS = {
     "pbt_best": "The first PBT sweep's best hyperparameters (pbt_best)",
     "pbt_refine_best": "The refinement sweep's best hyperparameters (pbt_refine_best)",
+    "pbt_refine_replay": "The refinement sweep's best member's schedule replayed (pbt_refine_replay)",
 }
 BEYOND_THE_THESIS = tuple(
     Conclusion(f"{words} {claim} than appendix A's (exp6)", _on_both_terrains(row, ("exp6",), rate))

@@ -452,8 +452,10 @@ def _beyond_the_thesis(
         "hyperparameters of the best member of a 1000-iteration PBT sweep: the first one's, whose "
         "members start from random hyperparameters (`results/pbt/`), and the refinement's, whose "
         "members start from appendix A (`results/pbt_refine/`; each README says how the member was "
-        "chosen). Each is trained from scratch with exp6's seeds and evaluated with the same protocol. "
-        "Cells as in the tables over the seeds; the tests as in the thesis's conclusions above.",
+        "chosen). `pbt_refine_replay` is exp6 with that member's whole hyperparameter schedule "
+        "replayed (its policy file; no weights copied). Each is trained from scratch with exp6's seeds "
+        "and evaluated with the same protocol. Cells as in the tables over the seeds; the tests as in "
+        "the thesis's conclusions above.",
         "",
         tables.render(frame, "markdown").rstrip(),
         "",

@@ -80,7 +80,7 @@ APPENDIX_A = {
 
 
 # Rows beyond the thesis's tables: exp6 with hyperparameters the PBT sweep found (issue 30).
-BEYOND_THE_THESIS = ["pbt_best", "pbt_refine_best"]
+BEYOND_THE_THESIS = ["pbt_best", "pbt_refine_best", "pbt_refine_replay"]
 
 
 def test_the_file_holds_the_baseline_experiments_1_to_6_and_then_the_pbt_row():
@@ -121,6 +121,21 @@ def test_a_pbt_row_is_exp6_with_exactly_its_sweeps_best_config(row, sweep):
     assert entry["config"] == {**exp6["config"], **best}
     sweep_entry = experiment_file.load_file(ROOT / "experiments" / f"{sweep}.yaml")[sweep]
     assert set(best) == set(sweep_entry["scheduler"]["hyperparam_mutations"])  # what the sweep moved
+
+
+def test_the_replay_row_is_exp6_with_the_refinement_members_schedule_from_appendix_a():
+    from tuning.pbt_replay import read_schedule
+
+    entries = experiment_file.load_file(THESIS)
+    exp6, replay = entries["exp6"], entries["pbt_refine_replay"]
+    assert replay["config"] == exp6["config"]
+    assert {k: v for k, v in replay.items() if k not in ("config", "scheduler")} == {
+        k: v for k, v in exp6.items() if k != "config"
+    }
+    start, changes = read_schedule(ROOT / replay["scheduler"]["policy_file"])
+    assert start == {key: exp6["config"][key] for key in start}  # the member started from appendix A
+    final = yaml.safe_load((ROOT / "results" / "pbt_refine" / "pbt_best_config.yaml").read_text())
+    assert changes[-1][1] == final  # and ended with the values pbt_refine_best trains with
 
 
 def test_stop_block_builds_max_iterations_and_opt_in_entropy_convergence():
