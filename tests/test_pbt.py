@@ -574,11 +574,15 @@ def test_a_schedule_replay_changes_only_the_moved_keys_at_the_recorded_iteration
     policy = tmp_path / "member.txt"
     policy.write_text("".join(json.dumps(line) + "\n" for line in lineage))
     replay = ["--set", f"scheduler.policy_file={policy}", "--set", "seed=7", "--stop-iters", "4"]
+    # A checkpoint every iteration: Tune's replay left a STOP that ended the run at the
+    # first checkpoint after a change (the first pbt_refine_replay run, at 110).
+    replay += ["--set", "checkpoint_config.checkpoint_frequency=1"]
     run = ["run", "experiments/thesis.yaml", "--only", "pbt_refine_replay", "--storage", str(tmp_path)]
     status, output = drs(*run, *REPLAY_TINY, *replay).wait(400)
     assert status == 0, output[-3000:]
     rows = [json.loads(line) for line in next(tmp_path.glob("pbt_refine_replay/PPO_*/result.json")).open()]
     schedule = {row["training_iteration"]: row["drs"]["hyperparameters"] for row in rows}
+    assert sorted(schedule) == [1, 2, 3, 4]  # to the stop
     assert [schedule[i]["lr"] for i in (1, 2, 3, 4)] == [1e-4, 1e-4, 2e-4, 3e-4]
     assert [schedule[i]["minibatch_size"] for i in (1, 2, 3, 4)] == [100, 100, 100, 50]
     assert [row["drs"]["learner_lr"] for row in rows][-1] == pytest.approx(3e-4)  # the learner's own

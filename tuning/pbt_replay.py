@@ -20,6 +20,7 @@ from ray.tune.experiment import Trial
 from ray.tune.schedulers import PopulationBasedTrainingReplay
 
 from tuning.errors import ConfigError
+from tuning.synchronous_pbt import drop_stale_decision
 
 NOT_REPLAYED = ("seed",)  # what differs between members besides the mutated keys
 
@@ -52,7 +53,9 @@ def read_schedule(policy_file: str | pathlib.Path) -> tuple[dict[str, Any], list
 class ScheduleReplay(PopulationBasedTrainingReplay):
     """Tune's replay (at the result of a recorded iteration: checkpoint, pause, restart with
     the new values), with only the replayed keys taken from the policy file. A trial that
-    comes back from `drs resume` starts with the values in force at its iteration."""
+    comes back from `drs resume` starts with the values in force at its iteration. Tune's
+    replay pauses the trial while its save is in flight, which leaves a STOP that ended the
+    first pbt_refine_replay run at its next checkpoint (iteration 110): dropped."""
 
     def __init__(self, policy_file: str) -> None:
         super().__init__(policy_file)
@@ -72,3 +75,10 @@ class ScheduleReplay(PopulationBasedTrainingReplay):
         self._policy_iter = iter(self._policy)
         self._next_policy = next(self._policy_iter, None)
         trial.set_config(self.config)
+
+    def on_trial_result(self, tune_controller, trial: Trial, result: dict) -> str:
+        changes = self._num_perturbations
+        decision = super().on_trial_result(tune_controller, trial, result)
+        if self._num_perturbations != changes:
+            drop_stale_decision(tune_controller, trial)
+        return decision

@@ -13,6 +13,13 @@ def _explained_variance(result: dict) -> float:
     return 0.0 if value is None else float(value)
 
 
+def drop_stale_decision(tune_controller, trial: Trial) -> None:
+    """Forget the STOP Tune caches for a trial paused while it saves (ray issue #57906):
+    it would end the trial, silently, at its next save after the restart."""
+    # The scheduler gets a wrapper around the controller, which holds the decisions.
+    tune_controller._tune_controller._cached_trial_decisions.pop(trial.trial_id, None)
+
+
 class _FailedMembersLeftOut:
     """The controller as synchronous PBT sees it. Tune counts every trial that has not
     TERMINATED as live, a failed one too, so the population would wait for a failed member
@@ -104,5 +111,4 @@ class SynchronousPBT(PopulationBasedTraining):
         pausing_during_save = trial.status != Trial.PAUSED and trial.is_saving
         super()._exploit(tune_controller, trial, trial_to_clone)
         if pausing_during_save:
-            # The scheduler gets a wrapper around the controller, which holds the decisions.
-            tune_controller._tune_controller._cached_trial_decisions.pop(trial.trial_id, None)
+            drop_stale_decision(tune_controller, trial)
