@@ -102,7 +102,7 @@ CONCLUSIONS = (
 PBT_ROWS = {
     "pbt_best": "The first PBT sweep's best hyperparameters (pbt_best)",
     "pbt_refine_best": "The refinement sweep's best hyperparameters (pbt_refine_best)",
-    "pbt_refine_replay": "The refinement sweep's best member's schedule replayed (pbt_refine_replay)",
+    "pbt_refine_replay": "Runs with the refinement sweep's best schedule replayed (pbt_refine_replay)",
 }
 BEYOND_THE_THESIS = tuple(
     Conclusion(f"{words} {claim} than appendix A's (exp6)", _on_both_terrains(row, ("exp6",), rate))
