@@ -124,7 +124,7 @@ def test_a_pbt_row_is_exp6_with_exactly_its_sweeps_best_config(row, sweep):
 
 
 def test_the_replay_row_is_exp6_with_the_refinement_members_schedule_from_appendix_a():
-    from tuning.pbt_replay import read_schedule
+    from tuning.pbt_block import read_schedule
 
     entries = experiment_file.load_file(THESIS)
     exp6, replay = entries["exp6"], entries["pbt_refine_replay"]

@@ -41,6 +41,7 @@ LAYERS = {
     "tuning.retries": (2, "training"),
     "tuning.pbt": (2, "training"),
     "tuning.synchronous_pbt": (2, "training"),
+    "tuning.pbt_replay": (2, "training"),
     "analysis.protocol": (1, "config"),
     "tuning.ray_version": (1, "config"),
     "analysis.episode": (2, "evaluation"),

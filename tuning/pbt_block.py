@@ -1,6 +1,8 @@
 """The `scheduler` block of a PBT experiment (section 4.4; tuning/pbt.py builds the
 scheduler from it), checked with the entry around it before Ray starts."""
 
+import json
+import pathlib
 from collections.abc import Callable
 from typing import Any
 
@@ -100,10 +102,38 @@ def _validate_start_values(mutations: dict, config: dict, where: str) -> None:
             )
 
 
+NOT_REPLAYED = ("seed",)  # what differs between members besides the mutated keys
+
+
+def read_schedule(policy_file: str | pathlib.Path) -> tuple[dict[str, Any], list[tuple[int, dict[str, Any]]]]:
+    """The replayed keys' values at the start and at each change (iteration, values), as Tune
+    reads the policy file (the member's lineage, its last line its latest exploit);
+    ConfigError where the file is missing or not a policy file."""
+    path = pathlib.Path(policy_file)
+    if not path.is_file():
+        raise ConfigError(f"scheduler.policy_file: no such file: {path}")
+    try:
+        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+        from ray.tune.schedulers import PopulationBasedTrainingReplay
+
+        start, changes = PopulationBasedTrainingReplay._load_policy(None, str(path))
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"scheduler.policy_file: {path} is not a Tune PBT policy file ({error})") from None
+    if not rows or not changes:
+        raise ConfigError(f"scheduler.policy_file: {path} records no exploit to replay")
+    configs = [start, *(config for _, config in changes)]
+    keys = sorted(
+        key
+        for key in set().union(*configs)
+        if key not in NOT_REPLAYED and any(config.get(key) != start.get(key) for config in configs)
+    )
+    return {key: start[key] for key in keys}, [
+        (step, {key: config[key] for key in keys}) for step, config in changes
+    ]
+
+
 def _validate_replay(entry: dict, where: str, validate_config: Callable[[dict, str], None]) -> None:
     """A schedule replay: its policy file readable, its keys config keys, one trial."""
-    from tuning.pbt_replay import read_schedule
-
     check_keys(entry["scheduler"], REPLAY_KEYS, where)
     if "policy_file" not in entry["scheduler"]:
         raise ConfigError(f"{where}: 'policy_file' is required (Tune's pbt_policy_<trial>.txt)")

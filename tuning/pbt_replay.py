@@ -12,42 +12,11 @@ own config: its seed, env and evaluation. Weights are not copied: the schedule t
 policy from scratch.
 """
 
-import json
-import pathlib
-from typing import Any
-
 from ray.tune.experiment import Trial
 from ray.tune.schedulers import PopulationBasedTrainingReplay
 
-from tuning.errors import ConfigError
+from tuning.pbt_block import read_schedule
 from tuning.synchronous_pbt import drop_stale_decision
-
-NOT_REPLAYED = ("seed",)  # what differs between members besides the mutated keys
-
-
-def read_schedule(policy_file: str | pathlib.Path) -> tuple[dict[str, Any], list[tuple[int, dict[str, Any]]]]:
-    """The replayed keys' values at the start and at each change (iteration, values), as Tune
-    reads the policy file (the member's lineage, its last line its latest exploit);
-    ConfigError where the file is missing or not a policy file."""
-    path = pathlib.Path(policy_file)
-    if not path.is_file():
-        raise ConfigError(f"scheduler.policy_file: no such file: {path}")
-    try:
-        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-        start, changes = PopulationBasedTrainingReplay._load_policy(None, str(path))
-    except (ValueError, TypeError) as error:
-        raise ConfigError(f"scheduler.policy_file: {path} is not a Tune PBT policy file ({error})") from None
-    if not rows or not changes:
-        raise ConfigError(f"scheduler.policy_file: {path} records no exploit to replay")
-    configs = [start, *(config for _, config in changes)]
-    keys = sorted(
-        key
-        for key in set().union(*configs)
-        if key not in NOT_REPLAYED and any(config.get(key) != start.get(key) for config in configs)
-    )
-    return {key: start[key] for key in keys}, [
-        (step, {key: config[key] for key in keys}) for step, config in changes
-    ]
 
 
 class ScheduleReplay(PopulationBasedTrainingReplay):
