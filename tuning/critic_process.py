@@ -10,9 +10,9 @@ the learner updates, the env runners wait, so the second core is free; on a clus
 whose learner node reserves one CPU for it, set `learner_config_dict.critic_process:
 false`.
 
-The process is `python -m tuning.critic_process FD`: it reads a job (run_half's
-arguments, plain numpy data), runs it and sends the result back over a socket pair, until
-the learner closes its end. It keeps no state between updates: parameters and Adam's
+The process is `python -m tuning.critic_process FD`: it reads a job (one
+half's UpdateJob, plain numpy data), runs it and sends the result back over a socket
+pair, until the learner closes its end. It keeps no state between updates: parameters and Adam's
 moments travel with each job, so checkpoints, restores and PBT exploits stay in the
 learner. If the process cannot start or dies, the half runs in the learner's process,
 after the policy's, with one warning: the same numbers, in the old time.
@@ -41,12 +41,12 @@ class CriticProcess:
     def __init__(self) -> None:
         self._connection: Connection | None = None
         self._process: subprocess.Popen | None = None
-        self._job: dict[str, Any] | None = None
+        self._job: jax_update.UpdateJob | None = None
         self._finalizer: weakref.finalize | None = None
         self.failed = False
         self.updates = 0  # halves it ran
 
-    def start(self, job: dict[str, Any]) -> bool:
+    def start(self, job: jax_update.UpdateJob) -> bool:
         """Send `job` to the process (started on first use). False where it cannot run
         there: the caller runs the half itself."""
         if self.failed:
@@ -68,7 +68,7 @@ class CriticProcess:
             status, payload = pickle.loads(self._connection.recv_bytes())
         except (EOFError, OSError) as error:
             self._give_up(f"it ended ({error!r}, exit code {self._process.poll()})")
-            return jax_update.run_half(**job)
+            return jax_update.run_half(job)
         if status != "ok":  # the half itself failed: the same error as in this process
             raise RuntimeError(f"the value function's update failed in its process:\n{payload}")
         self.updates += 1
@@ -122,7 +122,7 @@ def main(fd: int) -> None:
         except EOFError:
             return
         try:
-            reply = ("ok", jax_update.run_half(**job))
+            reply = ("ok", jax_update.run_half(job))
         except Exception:  # sent back, raised in the learner
             reply = ("error", traceback.format_exc())
         connection.send_bytes(pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL))

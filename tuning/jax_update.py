@@ -36,6 +36,7 @@ on two cores, and more wall time than on one thread beside a Ray trial (BENCHMAR
 """
 
 import contextlib
+import dataclasses
 import functools
 import importlib.util
 import math
@@ -352,6 +353,48 @@ def _compiled_half(
     return jax.jit(update)
 
 
+@dataclasses.dataclass(frozen=True)
+class UpdateJob:
+    """One iteration's update as plain data (what tuning/critic_process.py receives): the
+    networks, their parameters and Adam moments keyed by torch's names, the batch columns,
+    the minibatch plan and the loss's settings. `half` is None for the whole update, or
+    the half (`HALVES`) that `for_half` cut it down to."""
+
+    layers: dict[str, tuple[Layer, ...]]
+    params: Arrays
+    exp_avg: Arrays
+    exp_avg_sq: Arrays
+    step: float
+    hyper: dict[str, float]
+    batch: Arrays
+    plan: np.ndarray
+    window: int
+    vf_clip_mode: str
+    use_kl: bool
+    adam: tuple[float, float, float]
+    half: str | None = None
+
+    def for_half(self, half: str) -> "UpdateJob":
+        """This job cut down to one half: its networks, their parameters and Adam moments,
+        and the batch columns its loss reads (less to send to a process)."""
+        layers = {part: self.layers[part] for part in HALVES[half].networks}
+        names = [
+            name for part in layers.values() for layer in part if layer[0] == "linear" for name in layer[1:]
+        ]
+        columns = [name for name in HALVES[half].columns if self.batch.get(name) is not None]
+        if self.vf_clip_mode == "ray":  # the clip needs no old values
+            columns = [name for name in columns if name != "vf_preds"]
+        return dataclasses.replace(
+            self,
+            half=half,
+            layers=layers,
+            params={name: self.params[name] for name in names},
+            exp_avg={name: self.exp_avg[name] for name in names},
+            exp_avg_sq={name: self.exp_avg_sq[name] for name in names},
+            batch={name: self.batch[name] for name in columns},
+        )
+
+
 def run_update(
     layers: dict[str, tuple[Layer, ...]],
     params: Arrays,
@@ -374,82 +417,48 @@ def run_update(
     last step's total loss and statistics (`stats`), values and value targets; and the
     means of the share the value clip cut and of the KL over the last `window` steps."""
     window = max(1, min(window, len(plan)))
-    settings = {"window": window, "vf_clip_mode": vf_clip_mode, "use_kl": use_kl, "adam": adam}
-    state = (params, exp_avg, exp_avg_sq, step, hyper, batch, plan)
-    jobs = {half: half_job(half, layers, *state, **settings) for half in HALVES}
+    whole = UpdateJob(
+        layers,
+        params,
+        exp_avg,
+        exp_avg_sq,
+        step,
+        hyper,
+        batch,
+        plan,
+        window,
+        vf_clip_mode,
+        use_kl,
+        tuple(adam),
+    )
+    jobs = {half: whole.for_half(half) for half in HALVES}
     started = critic is not None and critic.start(jobs["value"])
-    policy = run_half(**jobs["policy"])
-    value = critic.finish() if started else run_half(**jobs["value"])
+    policy = run_half(jobs["policy"])
+    value = critic.finish() if started else run_half(jobs["value"])
     merged = {key: {**policy[key], **value[key]} for key in ("params", "exp_avg", "exp_avg_sq", "stats")}
     merged["stats"]["total_loss"] = np.array(policy["stats"]["total_loss"] + value["stats"]["total_loss"])
     return {**value, **policy, **merged}
 
 
-def half_job(
-    half: str,
-    layers: dict[str, tuple[Layer, ...]],
-    params: Arrays,
-    exp_avg: Arrays,
-    exp_avg_sq: Arrays,
-    step: float,
-    hyper: dict[str, float],
-    batch: Arrays,
-    plan: np.ndarray,
-    **settings: Any,
-) -> dict[str, Any]:
-    """run_half's arguments for one half: its networks, their parameters and Adam
-    moments, and the batch columns its loss reads (plain data, to send to a process)."""
-    own_layers = {part: layers[part] for part in HALVES[half].networks}
-    linear = [layer for part in own_layers.values() for layer in part if layer[0] == "linear"]
-    names = [name for layer in linear for name in layer[1:]]
-    columns = [name for name in HALVES[half].columns if batch.get(name) is not None]
-    if settings["vf_clip_mode"] == "ray":  # the clip needs no old values
-        columns = [name for name in columns if name != "vf_preds"]
-    return {
-        "half": half,
-        "layers": own_layers,
-        "params": {name: params[name] for name in names},
-        "exp_avg": {name: exp_avg[name] for name in names},
-        "exp_avg_sq": {name: exp_avg_sq[name] for name in names},
-        "step": step,
-        "hyper": hyper,
-        "batch": {name: batch[name] for name in columns},
-        "plan": plan,
-        **settings,
-    }
-
-
-def run_half(
-    half: str,
-    layers: dict[str, tuple[Layer, ...]],
-    params: Arrays,
-    exp_avg: Arrays,
-    exp_avg_sq: Arrays,
-    step: float,
-    hyper: dict[str, float],
-    batch: Arrays,
-    plan: np.ndarray,
-    *,
-    window: int,
-    vf_clip_mode: str,
-    use_kl: bool,
-    adam: tuple[float, float, float],
-) -> dict[str, Any]:
-    """Every minibatch step of one half as one program; its outputs as numpy arrays."""
+def run_half(job: UpdateJob) -> dict[str, Any]:
+    """Every minibatch step of one half (`UpdateJob.for_half`) as one program; its outputs
+    as numpy arrays."""
     import jax.numpy as jnp
 
-    update = _compiled_half(half, tuple(sorted(layers.items())), vf_clip_mode, use_kl, tuple(adam))
-    numbers = {name: jnp.float32(hyper.get(name, 0.0)) for name in HYPERPARAMETERS}
+    update = _compiled_half(
+        job.half, tuple(sorted(job.layers.items())), job.vf_clip_mode, job.use_kl, job.adam
+    )
+    numbers = {name: jnp.float32(job.hyper.get(name, 0.0)) for name in HYPERPARAMETERS}
     final = update(
-        params,
-        exp_avg,
-        exp_avg_sq,
-        jnp.float32(step),
+        job.params,
+        job.exp_avg,
+        job.exp_avg_sq,
+        jnp.float32(job.step),
         numbers,
-        {name: jnp.asarray(_padded(array, ROW_BUCKET)) for name, array in batch.items()},
-        jnp.asarray(_padded(plan, STEP_BUCKET), dtype=jnp.int32),
-        jnp.int32(len(plan)),
-        jnp.int32(window),
+        {name: jnp.asarray(_padded(array, ROW_BUCKET)) for name, array in job.batch.items()},
+        jnp.asarray(_padded(job.plan, STEP_BUCKET), dtype=jnp.int32),
+        jnp.int32(len(job.plan)),
+        jnp.int32(job.window),
     )
     return {
         name: {key: np.array(array) for key, array in value.items()}
