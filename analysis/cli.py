@@ -240,7 +240,12 @@ def _add_plot(commands) -> None:
     curves.add_argument("--window", type=int, default=20, help="smoothing window, iterations")
     compare = kinds.add_parser("compare", help="several runs' learning curves, to the iteration all reached")
     compare.add_argument("sources", type=pathlib.Path, nargs="+", help="run directories, learning_curve.csv")
-    compare.add_argument("--labels", nargs="+", help="one name per source (default: the directory names)")
+    compare.add_argument(
+        "--labels",
+        nargs="+",
+        help="one name per source (default: the directory names); sources with the same name are one "
+        "row's seeds: one colour, each seed thin, their mean thick",
+    )
     compare.add_argument("--window", type=int, default=10, help="smoothing window, iterations")
     compare.add_argument("--name", default="comparison", help="file name without extension")
     over_seeds = kinds.add_parser("seeds", help="one row's learning curves over training seeds, with a band")

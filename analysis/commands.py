@@ -196,7 +196,9 @@ def _plot_compare(args: argparse.Namespace, out: pathlib.Path) -> list[pathlib.P
     for source in args.sources:
         if not source.exists():
             raise ConfigError(f"{source}: no such file or directory")
-    curves = {label: read_training_curves(source) for label, source in zip(labels, args.sources)}
+    curves: dict[str, list] = {}
+    for label, source in zip(labels, args.sources):  # sources with one label: that row's seeds
+        curves.setdefault(label, []).append(read_training_curves(source))
     return figures.save(figures.comparison_figure(curves, args.window), out, args.name)
 
 

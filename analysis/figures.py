@@ -10,6 +10,7 @@ drs plot velocity-reward                       figure 4.9: the velocity reward's
 drs plot pd-response                           figure 3.6: PD control frequency
 """
 
+import itertools
 import pathlib
 from collections.abc import Sequence
 
@@ -157,16 +158,26 @@ COMPARED = (
 )
 
 
-def comparison_figure(curves: dict[str, pd.DataFrame], window: int = 10) -> plt.Figure:
-    """Several runs' learning curves on common axes (smoothed over `window` iterations),
-    cut to the iterations all of them reached, so that they compare at equal budget."""
-    common = min(int(frame.index.max()) for frame in curves.values())
+def comparison_figure(curves: dict[str, list[pd.DataFrame]], window: int = 10) -> plt.Figure:
+    """Several rows' learning curves on common axes (smoothed over `window` iterations),
+    cut to the iterations every run reached, so that they compare at equal budget. A row
+    of one run is one line; a row of several (its training seeds) is one colour, each seed
+    thin and their mean (IQM from 4 seeds, `seed_statistic`) thick."""
+    common = min(int(frame.index.max()) for runs in curves.values() for frame in runs)
     figure, axes = plt.subplots(2, 3, figsize=(15, 7), sharex=True)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for axis, (column, label) in zip(axes.flat, COMPARED):
-        for name, frame in curves.items():
-            if column in frame:
-                values = frame.loc[frame.index <= common, column]
-                axis.plot(values.index, smooth(values, window), linewidth=1.3, label=name)
+        for (name, runs), colour in zip(curves.items(), itertools.cycle(colours)):
+            present = [frame.loc[frame.index <= common, column] for frame in runs if column in frame]
+            if not present:
+                continue
+            aligned = pd.concat([smooth(values, window) for values in present], axis=1).dropna()
+            iterations, smoothed = aligned.index, aligned.to_numpy().T
+            if len(present) > 1:
+                for seed in smoothed:
+                    axis.plot(iterations, seed, color=colour, linewidth=0.6, alpha=0.45)
+                name = f"{name} ({len(present)} seeds, {'IQM' if len(present) >= 4 else 'mean'})"
+            axis.plot(iterations, seed_statistic(smoothed), color=colour, linewidth=1.6, label=name)
         axis.set_title(label, fontsize=10)
         axis.grid(alpha=0.3)
     for axis in axes[-1]:

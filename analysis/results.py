@@ -267,7 +267,8 @@ BEYOND_FIGURE = "pbt_against_exp6"  # results/pbt_against_exp6.png
 
 def beyond_figure(results: pathlib.Path) -> pathlib.Path | None:
     """results/pbt_against_exp6.png: the learning curves of every evaluated seed of the rows
-    beyond the thesis and of the row they are compared with, on common axes."""
+    beyond the thesis and of the row they are compared with, on common axes, one colour
+    per row."""
     from analysis import figures
     from analysis.learning_curve import read_training_curves
 
@@ -275,11 +276,14 @@ def beyond_figure(results: pathlib.Path) -> pathlib.Path | None:
     if not set(evaluations) & set(conclusions.PBT_ROWS):
         return None
     curves = {
-        evaluation.parent.name: read_training_curves(evaluation.parent / "learning_curve.csv")
-        for row in evaluations.values()
-        for evaluation in row
-        if (evaluation.parent / "learning_curve.csv").is_file()
+        row: [
+            read_training_curves(evaluation.parent / "learning_curve.csv")
+            for evaluation in row_evaluations
+            if (evaluation.parent / "learning_curve.csv").is_file()
+        ]
+        for row, row_evaluations in evaluations.items()
     }
+    curves = {row: runs for row, runs in curves.items() if runs}
     if not curves:
         return None
     figure = figures.comparison_figure(curves, window=20)

@@ -345,3 +345,27 @@ def test_figure_titles_name_the_row_never_a_path_and_the_return_axis_keeps_the_m
     assert low > -1_000 and curves["episode_return_mean"].min() > low and high > 300
     for figure in (test, training, figures.curves_figure(curves, "exp6", 300.0)):
         assert not any(title.startswith("/") or "/tmp/" in title for title in _titles(figure))
+
+
+def test_drs_plot_compare_draws_sources_with_one_label_as_one_rows_seeds(tmp_path):
+    sources = []
+    for name, seed in (("exp6", 0), ("exp6", 1), ("exp6", 2), ("replay", 0)):
+        run = tmp_path / f"{name}_seed{seed}"
+        run.mkdir()
+        _seed_curve(seed + (10 if name == "replay" else 0), 30 + seed).to_csv(run / "learning_curve.csv")
+        sources.append(str(run / "learning_curve.csv"))
+    labels = ["exp6", "exp6", "exp6", "replay"]
+    assert main(["plot", "compare", *sources, "--labels", *labels, "--out", str(tmp_path / "out")]) == 0
+    _assert_images(tmp_path / "out", ["comparison"])
+    curves = {"exp6": [_seed_curve(seed, 30 + seed) for seed in range(3)], "replay": [_seed_curve(10, 30)]}
+    returns = figures.comparison_figure(curves, window=1).axes[2]
+    lines = returns.get_lines()
+    assert len(lines) == 5  # exp6: three seeds and their mean; replay: one run
+    assert len({line.get_color() for line in lines[:4]}) == 1 and lines[4].get_color() != lines[0].get_color()
+    assert [line.get_label() for line in lines if not line.get_label().startswith("_")] == [
+        "exp6 (3 seeds, mean)",
+        "replay",
+    ]
+    seeds = np.stack([frame["episode_return_mean"].to_numpy()[:30] for frame in curves["exp6"]])
+    np.testing.assert_allclose(lines[3].get_ydata(), seeds.mean(axis=0))  # cut to iteration 30
+    assert max(lines[4].get_xdata()) == 30
