@@ -90,11 +90,18 @@ sessions:
   - --storage
   - /work/main/runs
   iterations_reached: 299
+- started: '2026-12-24T08:56:02'
+  ended: '2026-12-24T09:06:30'
+  command:
+  - /work/main/.venv/bin/drs
+  - resume
+  - /work/main/runs/seed1/pbt_refine_best
+  iterations_reached: 1000
 outcome:
-  recorded: '2026-12-24T07:36:40'
+  recorded: '2026-12-24T09:06:30'
   trials:
     PPO_QuadrupedWalker-v0_c9591_00000_0_2026-12-24_07-29-42:
-      iterations: 299
-      entropy_converged_at: -1
+      iterations: 1000
+      entropy_converged_at: 619
       learner_update: jax+critic-process
-      checkpoint: /work/main/runs/seed1/pbt_refine_best/PPO_QuadrupedWalker-v0_c9591_00000_0_2026-12-24_07-29-42/checkpoint_000029
+      checkpoint: /work/main/runs/seed1/pbt_refine_best/PPO_QuadrupedWalker-v0_c9591_00000_0_2026-12-24_07-29-42/checkpoint_000100
