@@ -173,11 +173,12 @@ def comparison_figure(curves: dict[str, list[pd.DataFrame]], window: int = 10) -
                 continue
             aligned = pd.concat([smooth(values, window) for values in present], axis=1).dropna()
             iterations, smoothed = aligned.index, aligned.to_numpy().T
+            legend = name
             if len(present) > 1:
                 for seed in smoothed:
                     axis.plot(iterations, seed, color=colour, linewidth=0.6, alpha=0.45)
-                name = f"{name} ({len(present)} seeds, {'IQM' if len(present) >= 4 else 'mean'})"
-            axis.plot(iterations, seed_statistic(smoothed), color=colour, linewidth=1.6, label=name)
+                legend = f"{name} ({len(present)} seeds, {'IQM' if len(present) >= 4 else 'mean'})"
+            axis.plot(iterations, seed_statistic(smoothed), color=colour, linewidth=1.6, label=legend)
         axis.set_title(label, fontsize=10)
         axis.grid(alpha=0.3)
     for axis in axes[-1]:

@@ -1,7 +1,6 @@
 """The `scheduler` block of a PBT experiment (section 4.4; tuning/pbt.py builds the
 scheduler from it), checked with the entry around it before Ray starts."""
 
-import json
 import pathlib
 from collections.abc import Callable
 from typing import Any
@@ -112,14 +111,13 @@ def read_schedule(policy_file: str | pathlib.Path) -> tuple[dict[str, Any], list
     path = pathlib.Path(policy_file)
     if not path.is_file():
         raise ConfigError(f"scheduler.policy_file: no such file: {path}")
-    try:
-        rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-        from ray.tune.schedulers import PopulationBasedTrainingReplay
+    from ray.tune.schedulers import PopulationBasedTrainingReplay
 
+    try:
         start, changes = PopulationBasedTrainingReplay._load_policy(None, str(path))
     except (ValueError, TypeError) as error:
         raise ConfigError(f"scheduler.policy_file: {path} is not a Tune PBT policy file ({error})") from None
-    if not rows or not changes:
+    if not changes:
         raise ConfigError(f"scheduler.policy_file: {path} records no exploit to replay")
     configs = [start, *(config for _, config in changes)]
     keys = sorted(
