@@ -6,6 +6,10 @@ PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 EXPERIMENT ?= exp6
+# The suite is CPU-bound: two pytest-xdist workers keep 2 cores busy (10.6 min instead of
+# 17.6 serially, BENCHMARKS.md). Each test module runs whole on one worker, its fixtures once.
+TEST_WORKERS ?= 2
+PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadscope
 
 .PHONY: train demo test smoke lint benchmark clean
 
@@ -23,11 +27,11 @@ demo: $(BIN)/.installed
 
 # pytest exits 5 when it collects no tests; that is not a failure here.
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q; status=$$?; if [ $$status -eq 5 ]; then exit 0; else exit $$status; fi
+	$(PYTEST); status=$$?; if [ $$status -eq 5 ]; then exit 0; else exit $$status; fi
 
 # The fast tier (under 90 s on 2 cores): the tests marked smoke.
 smoke: $(BIN)/.installed
-	$(BIN)/python -m pytest -q -m smoke; status=$$?; if [ $$status -eq 5 ]; then exit 0; else exit $$status; fi
+	$(PYTEST) -m smoke; status=$$?; if [ $$status -eq 5 ]; then exit 0; else exit $$status; fi
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
