@@ -1,7 +1,7 @@
 """A collapsed critic is told while it happens (tuning/collapse.py): the rule flags the
 committed learning curves whose critic never learned (exp5 seeds 2 and 3, exp2 seeds 1 and 2,
 exp4 seed 2, exp3 seed 2: explained variance under 0.005 from iteration 101 on; exp5 seed 4
-until iteration 181)
+until iteration 181, exp4 seed 3 until 386)
 and none of the others; the progress line says so; `stop.critic_collapsed: true` ends such a trial."""
 
 import pathlib
@@ -29,7 +29,7 @@ def _collapsed_at(curve: pathlib.Path) -> int:
     return NOT_COLLAPSED
 
 
-NEVER_LEARNED = {"exp5_seed2", "exp5_seed3", "exp5_seed4", "exp2_seed1", "exp2_seed2", "exp3_seed2", "exp4_seed2"}
+NEVER_LEARNED = {"exp5_seed2", "exp5_seed3", "exp5_seed4", "exp4_seed3", "exp2_seed1", "exp2_seed2", "exp3_seed2", "exp4_seed2"}
 
 
 def test_the_rule_flags_the_critics_that_never_learned_and_no_other_committed_curve():
