@@ -29,7 +29,16 @@ def _collapsed_at(curve: pathlib.Path) -> int:
     return NOT_COLLAPSED
 
 
-NEVER_LEARNED = {"exp5_seed2", "exp5_seed3", "exp5_seed4", "exp4_seed3", "exp2_seed1", "exp2_seed2", "exp3_seed2", "exp4_seed2"}
+NEVER_LEARNED = {
+    "exp2_seed1",
+    "exp2_seed2",
+    "exp3_seed2",
+    "exp4_seed2",
+    "exp4_seed3",
+    "exp5_seed2",
+    "exp5_seed3",
+    "exp5_seed4",
+}
 
 
 def test_the_rule_flags_the_critics_that_never_learned_and_no_other_committed_curve():
