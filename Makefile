@@ -6,7 +6,7 @@ PYTHON ?= python3.11
 VENV ?= .venv
 BIN := $(VENV)/bin
 EXPERIMENT ?= exp6
-# The suite is CPU-bound: two pytest-xdist workers keep 2 cores busy (10.6 min instead of
+# The suite is CPU-bound: two pytest-xdist workers keep 2 cores busy (7.8-10.6 min instead of
 # 17.6 serially, BENCHMARKS.md). Each test module runs whole on one worker, its fixtures once.
 TEST_WORKERS ?= 2
 PYTEST := $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadscope
