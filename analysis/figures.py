@@ -40,7 +40,8 @@ def save(
 ) -> list[pathlib.Path]:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{name}{suffix}" for suffix in suffixes]
-    figure.tight_layout()
+    if figure.get_layout_engine() is None:  # a figure laid out as it was made keeps its layout
+        figure.tight_layout()
     for path in paths:
         figure.savefig(path, dpi=120)
     plt.close(figure)
@@ -317,7 +318,7 @@ def thesis_comparison_figure(table: pd.DataFrame, per_seed: pd.DataFrame | None 
     """Success and falling rate of each row of table 4.3 on each terrain: ours (seed 0, with
     its 95 % Wilson interval; other seeds as small dots) beside the thesis's number (a
     hollow diamond). `table` is `drs table --paper`'s frame, `per_seed` `drs seeds`'."""
-    figure, axes = plt.subplots(1, 2, figsize=(13, 4.2), sharey=True)
+    figure, axes = plt.subplots(1, 2, figsize=(13, 4.4), sharey=True, layout="constrained")
     rows = list(table["Exp."])
     x = np.arange(len(rows))
     for axis, outcome in zip(axes, ("success", "falling")):
@@ -326,7 +327,7 @@ def thesis_comparison_figure(table: pd.DataFrame, per_seed: pd.DataFrame | None 
             ours = table[column].to_numpy(dtype=float)
             spread = np.maximum(0.0, [ours - table[f"{column}_low"], table[f"{column}_high"] - ours])
             axis.errorbar(
-                x + offset, ours, yerr=spread, fmt="o", color=colour, capsize=3, label=f"ours, {terrain}"
+                x + offset, ours, yerr=spread, fmt="o", color=colour, capsize=3, label=f"seed 0, {terrain}"
             )
             axis.scatter(
                 x + offset,
@@ -346,14 +347,15 @@ def thesis_comparison_figure(table: pd.DataFrame, per_seed: pd.DataFrame | None 
                     s=12,
                     color=colour,
                     alpha=0.6,
-                    label=f"seeds 1, 2, {terrain}" if len(others) else None,
+                    label=f"other seeds, {terrain}" if len(others) else None,
                 )
         axis.set_xticks(x, rows)
         axis.set(title=f"{outcome} rate, {EPISODES_PER_TERRAIN} episodes per terrain", ylim=(-0.04, 1.04))
         axis.grid(alpha=0.3, axis="y")
     axes[0].set_ylabel("share of episodes")
     handles, labels = axes[0].get_legend_handles_labels()
-    axes[1].legend(handles, labels, fontsize=8, loc="upper left", ncol=2)  # the falling panel's top is free
+    # Below the panels: a seed that falls every time puts a dot at the top of any panel.
+    figure.legend(handles, labels, fontsize=8, loc="outside lower center", ncol=len(labels))
     figure.suptitle("Tables 4.1-4.3: this reproduction (deterministic policy) against the thesis")
     return figure
 

@@ -369,3 +369,25 @@ def test_drs_plot_compare_draws_sources_with_one_label_as_one_rows_seeds(tmp_pat
     seeds = np.stack([frame["episode_return_mean"].to_numpy()[:30] for frame in curves["exp6"]])
     np.testing.assert_allclose(lines[3].get_ydata(), seeds.mean(axis=0))  # cut to iteration 30
     assert max(lines[4].get_xdata()) == 30
+
+
+def test_the_thesis_comparison_names_seed_0_and_the_other_seeds_however_many():
+    """The headline figure's legend: seed 0 with its interval, every other seed as a dot (rows
+    have three or five seeds), the thesis's number."""
+    columns = {}
+    for terrain in ("rough", "flat"):
+        for outcome in ("success", "falling"):
+            column = f"{terrain}_{outcome}"
+            columns |= {column: [0.6, 0.1], f"{column}_low": [0.5, 0.05], f"{column}_high": [0.7, 0.2]}
+            columns[f"{column} (thesis)"] = [0.9, 0.0]
+    table = pd.DataFrame({"Exp.": ["exp6", "exp1"], **columns})
+    per_seed = pd.DataFrame(
+        {"Exp.": ["exp6"] * 5, "seed": [0, 1, 2, 3, 4], **{c: [0.5] * 5 for c in columns if "_" in c}}
+    )
+    figure = figures.thesis_comparison_figure(table, per_seed)
+    labels = [text.get_text() for text in figure.legends[0].get_texts()]
+    assert sorted(labels) == sorted(
+        ["thesis", "seed 0, rough", "seed 0, flat", "other seeds, rough", "other seeds, flat"]
+    )
+    dots = [c for c in figure.axes[0].collections if c.get_label() == "other seeds, rough"]
+    assert len(dots) == 1 and len(dots[0].get_offsets()) == 4  # seeds 1-4 of exp6, not seed 0
