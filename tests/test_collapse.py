@@ -1,7 +1,7 @@
 """A collapsed critic is told while it happens (tuning/collapse.py): the rule flags the
-committed learning curves whose critic never learned (exp5 seeds 2 and 3, exp2 seeds 1 and 2,
-exp4 seed 2, exp3 seed 2: explained variance under 0.005 from iteration 101 on; exp5 seed 4
-until iteration 181, exp4 seed 3 until 386)
+committed learning curves whose critic had not learned by iteration 150 (explained variance
+under 0.005 from iteration 101 on: for good in exp2 seeds 1 and 2, exp3 seed 2, exp5 seeds 2
+and 3; until iteration 903 in exp4 seed 2, 386 in exp4 seed 3, 181 in exp5 seed 4)
 and none of the others; the progress line says so; `stop.critic_collapsed: true` ends such a trial."""
 
 import pathlib
@@ -29,7 +29,7 @@ def _collapsed_at(curve: pathlib.Path) -> int:
     return NOT_COLLAPSED
 
 
-NEVER_LEARNED = {
+COLLAPSED_BY_150 = {
     "exp2_seed1",
     "exp2_seed2",
     "exp3_seed2",
@@ -41,15 +41,15 @@ NEVER_LEARNED = {
 }
 
 
-def test_the_rule_flags_the_critics_that_never_learned_and_no_other_committed_curve():
+def test_the_rule_flags_the_critics_not_learned_by_iteration_150_and_no_other_committed_curve():
     curves = {path.parent.name: path for path in RESULTS.glob("*/learning_curve.csv")}
     with_critic = {
         name: path for name, path in curves.items() if "vf_explained_var_batch" in pd.read_csv(path)
     }
     assert len(with_critic) >= 11
     flagged = {name: _collapsed_at(path) for name, path in with_critic.items() if _collapsed_at(path) != -1}
-    assert flagged == dict.fromkeys(NEVER_LEARNED, 150)
-    for name in NEVER_LEARNED:  # the data behind the expectation: no explained variance at all
+    assert flagged == dict.fromkeys(COLLAPSED_BY_150, 150)
+    for name in COLLAPSED_BY_150:  # the data behind the expectation: no explained variance at all
         explained = pd.read_csv(with_critic[name]).set_index("training_iteration")["vf_explained_var_batch"]
         assert explained.loc[101:150].max() < 0.005
 
