@@ -184,7 +184,10 @@ def comparison_figure(curves: dict[str, list[pd.DataFrame]], window: int = 10) -
         axis.grid(alpha=0.3)
     for axis in axes[-1]:
         axis.set_xlabel("training iteration")
-    axes[0, 0].legend(fontsize=8)
+    # The legend goes on the first panel that drew a line: a curve may lack a column (distance).
+    labelled = next((axis for axis in axes.flat if axis.get_legend_handles_labels()[0]), None)
+    if labelled is not None:
+        labelled.legend(fontsize=8)
     figure.suptitle(f"learning curves to iteration {common} (mean over {window} iterations)")
     return figure
 

@@ -358,7 +358,12 @@ def test_drs_plot_compare_draws_sources_with_one_label_as_one_rows_seeds(tmp_pat
     assert main(["plot", "compare", *sources, "--labels", *labels, "--out", str(tmp_path / "out")]) == 0
     _assert_images(tmp_path / "out", ["comparison"])
     curves = {"exp6": [_seed_curve(seed, 30 + seed) for seed in range(3)], "replay": [_seed_curve(10, 30)]}
-    returns = figures.comparison_figure(curves, window=1).axes[2]
+    figure = figures.comparison_figure(curves, window=1)
+    legends = [axis.get_legend() for axis in figure.axes if axis.get_legend() is not None]
+    assert [[text.get_text() for text in legend.get_texts()] for legend in legends] == [
+        ["exp6 (3 seeds, mean)", "replay"]
+    ]  # on the first panel with lines: these curves have no distance column
+    returns = figure.axes[2]
     lines = returns.get_lines()
     assert len(lines) == 5  # exp6: three seeds and their mean; replay: one run
     assert len({line.get_color() for line in lines[:4]}) == 1 and lines[4].get_color() != lines[0].get_color()
