@@ -18,7 +18,7 @@ import re
 
 import pandas as pd
 
-from analysis import conclusions, seeds, tables
+from analysis import collapses, conclusions, seeds, tables
 from analysis.evaluation import EvaluationRecord, finished_without_falling
 from analysis.protocol import EPISODES_PER_TERRAIN, seed_range
 from envs import constants as C
@@ -429,6 +429,7 @@ def report(
         multi = [directory for row in several.values() for directory in row]
         frame = seeds.per_seed(multi)
         lines.append(seeds.render(frame, seeds.aggregate(frame), "markdown").rstrip())
+    lines += collapses.section({row: row_seed_directories(results, row) for row in THESIS_ROWS})
     lines += ["", "## The thesis's conclusions, tested", "", conclusions.HOW_THEY_ARE_TESTED, ""]
     lines += conclusions.report(rows, per_seed)
     lines += _beyond_the_thesis(results, entries, beyond_figure)

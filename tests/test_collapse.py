@@ -9,24 +9,13 @@ import pathlib
 import pandas as pd
 import pytest
 
+from analysis import collapses
 from tuning import experiment, experiment_file
 from tuning.collapse import NOT_COLLAPSED, CriticCollapse
 from tuning.progress import progress_line
 from tuning.runner import build_stopper
 
 RESULTS = pathlib.Path(__file__).parent.parent / "results"
-
-
-def _collapsed_at(curve: pathlib.Path) -> int:
-    """The first iteration the rule flags in a learning curve (exp4 seed 2's critic, collapsed
-    from 101, explains again from 903: flagged while it lasted)."""
-    frame = pd.read_csv(curve)
-    monitor = CriticCollapse()
-    for iteration, value in zip(frame["training_iteration"], frame["vf_explained_var_batch"]):
-        flagged = monitor.update(int(iteration), float(value))["critic_collapsed_at"]
-        if flagged != NOT_COLLAPSED:
-            return flagged
-    return NOT_COLLAPSED
 
 
 COLLAPSED_BY_150 = {
@@ -47,7 +36,8 @@ def test_the_rule_flags_the_critics_not_learned_by_iteration_150_and_no_other_co
         name: path for name, path in curves.items() if "vf_explained_var_batch" in pd.read_csv(path)
     }
     assert len(with_critic) >= 11
-    flagged = {name: _collapsed_at(path) for name, path in with_critic.items() if _collapsed_at(path) != -1}
+    spans = {name: collapses.collapse_span(pd.read_csv(path)) for name, path in with_critic.items()}
+    flagged = {name: start for name, (start, _) in spans.items() if start != NOT_COLLAPSED}
     assert flagged == dict.fromkeys(COLLAPSED_BY_150, 150)
     for name in COLLAPSED_BY_150:  # the data behind the expectation: no explained variance at all
         explained = pd.read_csv(with_critic[name]).set_index("training_iteration")["vf_explained_var_batch"]

@@ -8,7 +8,8 @@ iterations and, after iteration 100, for at most 2 iterations in a row, except i
 seed 2, whose critic never learned: below 0.005 for all 1000 iterations (docs/fidelity.md).
 So a critic counts as collapsed once its explained variance has stayed below THRESHOLD for
 WINDOW iterations in a row after iteration AFTER: exp5 seed 2 at iteration 150, no other.
-The later campaign added four such curves (tests/test_collapse.py, NEVER_LEARNED).
+Later campaigns added more such curves (tests/test_collapse.py, COLLAPSED_BY_150; RESULTS.md,
+"Where the critic collapses", analysis/collapses.py).
 """
 
 from dataclasses import dataclass
