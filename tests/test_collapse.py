@@ -1,6 +1,6 @@
 """A collapsed critic is told while it happens (tuning/collapse.py): the rule flags the
 committed learning curves whose critic had not learned by iteration 150 (explained variance
-under 0.005 from iteration 101 on: for good in exp2 seeds 1 and 2, exp3 seed 2, exp5 seeds 2
+under 0.005 from iteration 101 on: for good in exp2 seeds 1, 2 and 4, exp3 seed 2, exp5 seeds 2
 and 3; until iteration 903 in exp4 seed 2, 386 in exp4 seed 3, 181 in exp5 seed 4)
 and none of the others; the progress line says so; `stop.critic_collapsed: true` ends such a trial."""
 
@@ -21,6 +21,7 @@ RESULTS = pathlib.Path(__file__).parent.parent / "results"
 COLLAPSED_BY_150 = {
     "exp2_seed1",
     "exp2_seed2",
+    "exp2_seed4",
     "exp3_seed2",
     "exp4_seed2",
     "exp4_seed3",
