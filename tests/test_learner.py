@@ -74,12 +74,12 @@ def _first_iteration(
     )
     register_env()
     algorithm = build_ppo_config(experiment.Experiment.from_entry("exp6", entry)).build_algo()
-    before = algorithm.get_module().state_dict()
-    before = {name: tensor.clone() for name, tensor in before.items()}
+    module = algorithm.learner_group._learner.module["default_policy"]  # the critic too, not inference-only
+    before = {name: tensor.detach().clone() for name, tensor in module.state_dict().items()}
     with _minibatch_plans() as plans:
         result = algorithm.train()
     result["minibatches"] = sum(len(plan) for plan in plans)
-    after = {name: tensor.clone() for name, tensor in algorithm.get_module().state_dict().items()}
+    after = {name: tensor.detach().clone() for name, tensor in module.state_dict().items()}
     assert type(algorithm.learner_group._learner).__name__ == (
         "LeanPPOTorchLearner" if learner == "lean" else "PPOTorchLearner"
     )
@@ -91,6 +91,26 @@ def _first_iteration(
         result["adam_steps"] = {float(state["step"]) for state in optimizer.state.values()}
     algorithm.stop()
     return result, before, after
+
+
+NETWORKS = {  # the learner's module: RLlib's default actor-critic, no shared layers
+    "actor": ("encoder.actor_encoder.", "pi."),
+    "critic": ("encoder.critic_encoder.", "vf."),
+}
+
+
+def _assert_same_weights(before: dict, after_a: dict, after_b: dict, relative: float) -> dict[str, float]:
+    """The two updates left each network at most `relative` of its largest move apart: the
+    actor and the critic apart, so that neither hides under the other's larger steps (a
+    network that did not move must not have moved in either). Returns each one's move."""
+    moves = {}
+    for network, prefixes in NETWORKS.items():
+        names = [n for n in after_a if n.startswith(prefixes) and "log_std" not in n]
+        assert names, f"no {network} weights in the learner's module"
+        moves[network] = max(float((after_a[n] - before[n]).abs().max()) for n in names)
+        disagreement = max(float((after_b[n] - after_a[n]).abs().max()) for n in names)
+        assert disagreement <= relative * moves[network], (network, disagreement, moves[network])
+    return moves
 
 
 @pytest.fixture(scope="module")
@@ -116,11 +136,10 @@ def test_first_iteration_losses_and_updated_weights_agree(both_learners):
     rllib_losses, lean_losses = rllib["learners"]["default_policy"], lean["learners"]["default_policy"]
     for key in LOSSES:
         assert lean_losses[key] == pytest.approx(rllib_losses[key], rel=1e-4, abs=1e-6), key
-    # The update moved the weights, and both learners moved them to the same place.
-    moved = max(float((rllib_after[n] - rllib_before[n]).abs().max()) for n in rllib_after)
-    disagreement = max(float((lean_after[n] - rllib_after[n]).abs().max()) for n in rllib_after)
-    assert moved > 1e-4
-    assert disagreement < 1e-3 * moved
+    # The update moved the weights, and both learners moved them to the same place. (Ray's
+    # clamp of the value loss at vf_clip_param stops the critic while its error is large.)
+    moves = _assert_same_weights(rllib_before, rllib_after, lean_after, relative=1e-3)
+    assert moves["actor"] > 1e-4 and moves["critic"] == 0.0
 
 
 def test_adam_update_is_torchs_adam_up_to_rounding():
@@ -271,9 +290,8 @@ def _assert_same_update(first: tuple, second: tuple, relative: float) -> None:
     losses_a, losses_b = result_a["learners"]["default_policy"], result_b["learners"]["default_policy"]
     for key in LOSSES:
         assert losses_b[key] == pytest.approx(losses_a[key], rel=1e-4, abs=1e-6), key
-    moved = max(float((after_a[n] - before_a[n]).abs().max()) for n in after_a)
-    disagreement = max(float((after_b[n] - after_a[n]).abs().max()) for n in after_a)
-    assert disagreement <= relative * moved, (disagreement, moved)
+    moves = _assert_same_weights(before_a, after_a, after_b, relative)
+    assert min(moves.values()) > 1e-4, moves  # with PPO2's clip the critic trains as well
 
 
 @pytest.fixture(scope="module")
