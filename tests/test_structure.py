@@ -59,6 +59,7 @@ LAYERS = {
     "analysis.seeds": (3, "reports"),
     "analysis.statistics": (3, "reports"),
     "analysis.conclusions": (3, "reports"),
+    "analysis.collapses": (3, "reports"),
     "analysis.publish": (3, "reports"),
     "analysis.dashboard": (3, "reports"),
     "tuning.commands": (3, "training"),
