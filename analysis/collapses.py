@@ -18,7 +18,7 @@ import pandas as pd
 from scipy import stats
 
 from analysis import statistics, tables
-from tuning.collapse import NOT_COLLAPSED, CriticCollapse
+from tuning.collapse import AFTER, NOT_COLLAPSED, THRESHOLD, WINDOW, CriticCollapse
 from tuning.run_record import RunRecord
 
 CURVE = "learning_curve.csv"
@@ -48,6 +48,7 @@ class Training:
     row: str
     seed: int
     setting: str  # reward, penalty, v*
+    reward: str
     penalty: str
     target_velocity: float
     collapsed_at: int  # NOT_COLLAPSED where the rule never flagged it
@@ -68,9 +69,10 @@ def setting_of(env_config: dict) -> str:
     return ", ".join([*parts, f"v* = {env_config['target_velocity']:g}"])
 
 
-def training(directory: pathlib.Path, row: str) -> Training | None:
-    """A row directory's training (results/<row>/ or <row>_seed<N>/); None without a learning
-    curve that has the critic's explained variance, or without a run record."""
+def training(directory: pathlib.Path, row: str, per_seed: pd.DataFrame) -> Training | None:
+    """A row directory's training (results/<row>/ or <row>_seed<N>/), its success read off
+    `per_seed` (analysis/seeds.py's frame); None without a learning curve that has the
+    critic's explained variance, or without a run record."""
     curve_path = directory / CURVE
     record = RunRecord.read(str(directory)) if RunRecord.is_run_dir(directory) else None
     if record is None or not curve_path.is_file():
@@ -79,15 +81,14 @@ def training(directory: pathlib.Path, row: str) -> Training | None:
     if EXPLAINED_VARIANCE not in curve.columns:
         return None
     env_config = record.entry["config"]["env_config"]
-    success = {}
-    if (directory / "evaluation" / "summary.csv").is_file():
-        values = tables.measured_row(directory / "evaluation", tables.thesis_entries()).values
-        success = {terrain: values[f"{terrain}_success"] for terrain in ("rough", "flat")}
+    evaluated = per_seed[(per_seed["Exp."] == row) & (per_seed["seed"] == record.seed)]
+    success = {} if evaluated.empty else {t: evaluated.iloc[0][f"{t}_success"] for t in ("rough", "flat")}
     flagged, ended = collapse_span(curve)
     return Training(
         row=row,
         seed=int(record.seed),
         setting=setting_of(env_config),
+        reward=env_config["reward"],
         penalty=env_config["penalty"],
         target_velocity=float(env_config["target_velocity"]),
         collapsed_at=flagged,
@@ -140,7 +141,7 @@ def static_against_drs(trainings: list[Training]) -> pd.DataFrame:
     penalty's collapses against DRS's, Fisher's exact test (two-sided) and its verdict on
     "the static penalty collapses more often"."""
     lines = []
-    velocity_rows = [t for t in trainings if t.setting.startswith(REWARD_NAMES["velocity"])]
+    velocity_rows = [t for t in trainings if t.reward == "velocity"]
     for target in sorted({t.target_velocity for t in velocity_rows}):
         groups = {
             penalty: [t for t in velocity_rows if t.target_velocity == target and t.penalty == penalty]
@@ -164,14 +165,14 @@ def static_against_drs(trainings: list[Training]) -> pd.DataFrame:
     return pd.DataFrame(lines)
 
 
-def section(directories: dict[str, list[pathlib.Path]]) -> list[str]:
+def section(directories: dict[str, list[pathlib.Path]], per_seed: pd.DataFrame) -> list[str]:
     """RESULTS.md's section on the collapsed critics of the rows' committed trainings
-    (`directories`: per row, its seeds' directories)."""
+    (`directories`: per row, its seeds' directories; `per_seed`: their evaluations' rates)."""
     trainings = [
         found
         for row, seeds in directories.items()
         for directory in seeds
-        if (found := training(directory, row)) is not None
+        if (found := training(directory, row, per_seed)) is not None
     ]
     if not trainings:
         return []
@@ -179,10 +180,11 @@ def section(directories: dict[str, list[pathlib.Path]]) -> list[str]:
         "",
         "## Where the critic collapses",
         "",
-        "A critic counts as collapsed where its explained variance stayed below 0.005 for 50 iterations "
-        "in a row after iteration 100, as `drs run` reports it (tuning/collapse.py), replayed over each "
-        "committed learning curve. Which: each collapsed seed's iterations from the one it was flagged at "
-        "to the one its critic explained again. Success: the mean over the seeds' evaluations.",
+        f"A critic counts as collapsed where its explained variance stayed below {THRESHOLD:g} for "
+        f"{WINDOW} iterations in a row after iteration {AFTER}, as `drs run` reports it "
+        "(tuning/collapse.py), replayed over each committed learning curve. Which: each collapsed "
+        "seed's iterations from the one it was flagged at to the one its critic explained again. "
+        "Success: the mean over the seeds' evaluations.",
         "",
         tables.render(per_row(trainings), "markdown").rstrip(),
     ]

@@ -22,10 +22,10 @@ from analysis import collapses, conclusions, seeds, tables
 from analysis.evaluation import EvaluationRecord, finished_without_falling
 from analysis.protocol import EPISODES_PER_TERRAIN, seed_range
 from envs import constants as C
+from tuning import collapse
 from tuning.errors import DrsError
 from tuning.run_record import RunRecord
 
-COLLAPSED_EXPLAINED_VARIANCE = 0.005  # below this in every one of the last iterations
 NEARBY_THRESHOLDS = (250.0, 275.0, 300.0, 325.0, 350.0)  # "How much hangs on the threshold"
 TABLE_TITLES = {
     "4.1": "Table 4.1: target velocity (experiments 1-3)",
@@ -107,7 +107,7 @@ def critic_fit(curve: pd.DataFrame | None, window: int = 10) -> str:
         return "-"
     last = curve["vf_explained_var_batch"].tail(window)
     mean = f"{round(last.mean(), 2) + 0.0:.2f}"  # + 0.0: no "-0.00"
-    if last.abs().max() < COLLAPSED_EXPLAINED_VARIANCE:
+    if last.abs().max() < collapse.THRESHOLD:  # in every one of the last iterations
         return f"{mean}: collapsed, one value for every state"
     return mean
 
@@ -376,9 +376,8 @@ def report(
                 pending = f"{directory.name} (in training, iteration {iteration})"
                 in_training.setdefault(name, []).append(pending)
     everything = [directory for row in seed_directories(results, fewest=1).values() for directory in row]
-    per_seed = (
-        seeds.per_seed(everything) if everything else pd.DataFrame(columns=["Exp.", *tables.RATE_COLUMNS])
-    )
+    no_seeds = pd.DataFrame(columns=["Exp.", "seed", *tables.RATE_COLUMNS])
+    per_seed = seeds.per_seed(everything) if everything else no_seeds
     if everything:
         lines += _tables_over_seeds(per_seed, everything, _left_out(in_training))
     if seed_figures:
@@ -429,7 +428,7 @@ def report(
         multi = [directory for row in several.values() for directory in row]
         frame = seeds.per_seed(multi)
         lines.append(seeds.render(frame, seeds.aggregate(frame), "markdown").rstrip())
-    lines += collapses.section({row: row_seed_directories(results, row) for row in THESIS_ROWS})
+    lines += collapses.section({row: row_seed_directories(results, row) for row in THESIS_ROWS}, per_seed)
     lines += ["", "## The thesis's conclusions, tested", "", conclusions.HOW_THEY_ARE_TESTED, ""]
     lines += conclusions.report(rows, per_seed)
     lines += _beyond_the_thesis(results, entries, beyond_figure)

@@ -39,6 +39,7 @@ def _training(row: str, seed: int, penalty: str, collapsed: bool, success: float
         row=row,
         seed=seed,
         setting=collapses.setting_of({**ENV, "penalty": penalty}),
+        reward="velocity",
         penalty=penalty,
         target_velocity=4.0,
         collapsed_at=150 if collapsed else NOT_COLLAPSED,
