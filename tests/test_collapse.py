@@ -1,7 +1,8 @@
 """A collapsed critic is told while it happens (tuning/collapse.py): the rule flags the
 committed learning curves whose critic had not learned by iteration 150 (explained variance
 under 0.005 from iteration 101 on: for good in exp2 seeds 1, 2 and 4, exp3 seed 2, exp5 seeds 2
-and 3, exp6 seed 5; until iteration 903 in exp4 seed 2, 386 in exp4 seed 3, 181 in exp5 seed 4)
+and 3, exp6 seed 5; until iteration 903 in exp4 seed 2, 386 in exp4 seed 3, 181 in exp5 seed 4,
+178 in exp6 seed 6)
 and none of the others; the progress line says so; `stop.critic_collapsed: true` ends such a trial."""
 
 import pathlib
@@ -29,6 +30,7 @@ COLLAPSED_BY_150 = {
     "exp5_seed3",
     "exp5_seed4",
     "exp6_seed5",
+    "exp6_seed6",
 }
 
 
