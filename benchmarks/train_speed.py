@@ -13,14 +13,17 @@ minibatch 20, 20 epochs), split into sampling and learner time, for:
             learner's process (experiments/thesis.yaml until session 20)
   fast-2rv  ... with the value function's half of the update in its own process at the
             same time (tuning/critic_process.py): experiments/thesis.yaml today
+  fast-1rv-1p the lean sampler in 1 env runner x 10 envs, the whole update in the
+            learner's process: one core per trial, for several trials at once
   rllib-2rv RLlib's learner with that sampling
-All variants but the two fast ones sample with RLlib's env runner (sampler=rllib), all lean
+All variants but the fast ones sample with RLlib's env runner (sampler=rllib), all lean
 ones but jax-2rv and the fast ones run the learner's torch path (jax_update=false).
 
 Then, unless --no-floor: the JAX update alone (tuning/jax_update.py on appendix-A-sized
 random data, the number to compare with ../shared/probes/jax_learner_floor.py) and the
 plain-PyTorch floor. --side-by-side also runs each fast variant of --variants in two
-processes at once and reports their env steps per second together against one alone; --drs-run N times
+processes at once and reports their env steps per second together against one alone and
+against the fastest layout alone; --drs-run N times
 `drs run` of exp6 itself.
 The first five sample one stream (1 env runner, 1 env) as appendix A's layout did;
 rollout_fragment_length stays appendix A's 200 (2 x 5 x 200 = 2000 steps per round).
@@ -72,6 +75,17 @@ VARIANTS = {
         ],
     },
     "fast-2rv": {"learner": "lean", "overrides": ["sampler=lean", "learner_config_dict.jax_update=true"]},
+    # one core per trial: one runner with all 10 envs, the whole update in the learner's process
+    "fast-1rv-1p": {
+        "learner": "lean",
+        "overrides": [
+            "sampler=lean",
+            "learner_config_dict.jax_update=true",
+            "learner_config_dict.critic_process=false",
+            "num_env_runners=1",
+            "num_envs_per_env_runner=10",
+        ],
+    },
     "rllib-2rv": {"learner": "rllib", "overrides": [RLLIB_SAMPLER]},
 }
 OBS_SIZE, ACTION_SIZE, HIDDEN, MINIBATCH, UPDATES = 44, 8, 256, 20, 4000
@@ -384,11 +398,15 @@ def main() -> None:
             f"| drs run exp6 (median of iterations 2-{args.drs_run}) | {through_drs:.1f} | | "
             f"| {reference / through_drs:.2f}x (against the {first} median) |"
         )
-    for name, (alone, together) in pairs.items():
-        print(
-            f"\n{name} alone {alone:.0f} env steps/s; two at once {together:.0f} together "
-            f"({together / alone:.2f}x)"
-        )
+    if pairs:
+        fastest = max(pairs, key=lambda name: pairs[name][0])
+        print(f"\n| layout | alone, env steps/s | two at once | two / one | two / {fastest} alone |")
+        print("| --- | --- | --- | --- | --- |")
+        for name, (alone, together) in pairs.items():
+            print(
+                f"| {name} | {alone:.0f} | {together:.0f} | {together / alone:.2f}x "
+                f"| {together / pairs[fastest][0]:.2f}x |"
+            )
 
 
 if __name__ == "__main__":

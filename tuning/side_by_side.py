@@ -20,9 +20,10 @@ LOG_UPLOAD_SECONDS = 30  # how often running side-by-side runs' logs go to a rem
 def run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], concurrent: int) -> int:
     """Each job (an experiment, or an experiment with one of --seeds) as its own `drs run`
     (its own Ray, its own trial; `jobs`: label -> its --only, --set seed and --storage),
-    at most `concurrent` at a time: on 2 cores two appendix-A trials fill the core that
-    one trial's learner leaves idle (BENCHMARKS.md). Output per job in a log file in
-    --storage (a remote one's in its local mirror, uploaded beside the runs as they go)."""
+    at most `concurrent` at a time (on 2 cores one trial of experiments/thesis.yaml's layout
+    already keeps both busy; trials of one core each gain from it, BENCHMARKS.md session 26).
+    Output per job in a log file in --storage (a remote one's in its local mirror, uploaded
+    beside the runs as they go)."""
     from tuning import storage
 
     logs = storage.local_path(args.storage)
