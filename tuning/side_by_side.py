@@ -21,7 +21,7 @@ def run_side_by_side(args: argparse.Namespace, jobs: dict[str, list[str]], concu
     """Each job (an experiment, or an experiment with one of --seeds) as its own `drs run`
     (its own Ray, its own trial; `jobs`: label -> its --only, --set seed and --storage),
     at most `concurrent` at a time (on 2 cores one trial of experiments/thesis.yaml's layout
-    already keeps both busy; trials of one core each gain from it, BENCHMARKS.md session 26).
+    already keeps both busy, so a second adds little: BENCHMARKS.md, session 26).
     Output per job in a log file in --storage (a remote one's in its local mirror, uploaded
     beside the runs as they go)."""
     from tuning import storage
